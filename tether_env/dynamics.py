@@ -1,0 +1,260 @@
+"""Equations of motion of a tethered subsatellite, Fujii, Uchiyama & Kokubun, Eqs. (1a)-(1c).
+
+Frame (see ``README.md``): origin at the main body's centre of mass C on a circular orbit of rate
+Omega; X radially outward, Y along the orbital velocity, Z along the orbital angular velocity.
+The subsatellite sits at ``l (cos phi cos Theta, cos phi sin Theta, sin phi)``.
+
+Everything here is nondimensional: ``tau = Omega t``, ``()' = d/dtau``,
+``Lambda = l / |l0 - lm|`` and ``T_hat = T / (m Omega^2 |l0 - lm|)``.
+
+The state is ``(Lambda, Lambda', Theta, Theta', phi, phi')`` with angles in radians. Two forms of
+every function are given: a scalar one on plain floats with :mod:`math` (the single env's step
+path) and a batched one on ``(6, N)`` numpy arrays (the vector env). Both call the same
+arithmetic core, so each equation is written once.
+
+Derivation (checked in the tests): with the Hill-frame Lagrangian per unit mass
+``L = |r'|^2/2 + (x y' - y x') + 3x^2/2 - z^2/2`` and the tension as the generalized force
+``-T_hat`` on Lambda, Lagrange's equations give Eqs. (1a)-(1c) below.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "STATE_NAMES",
+    "radial_accel_free",
+    "accelerations",
+    "rhs",
+    "rhs_batch",
+    "libration_energy",
+    "libration_energy_rate",
+    "rate_scale",
+    "substep_count",
+    "substep_count_batch",
+    "step_hold",
+    "step_hold_batch",
+    "validate_state",
+    "DEFAULT_STEP_RATE",
+    "MAX_SUBSTEPS",
+]
+
+STATE_NAMES = ("Lambda", "dLambda", "Theta", "dTheta", "phi", "dphi")
+
+#: Default largest ``h * rate_scale`` of one RK4 substep (see :func:`substep_count`).
+DEFAULT_STEP_RATE = 0.05
+#: Hard cap on RK4 substeps in one control interval.
+MAX_SUBSTEPS = 4000
+
+
+# ---------------------------------------------------------------------------
+# Arithmetic cores: only + - * /, so they work on floats and on numpy arrays alike.
+# ---------------------------------------------------------------------------
+def radial_accel_free(lam, dphi, dth, c_th, s_ph, c_ph):
+    """Tension-free part of Lambda'': ``Lambda'' + T_hat`` from Eq. (1a).
+
+    ``Lambda (phi'^2 + cos^2 phi (Theta'^2 + 2 Theta' + 3 cos^2 Theta) - sin^2 phi)``. The same
+    expression is the first term of the tension law, Eq. (5).
+    """
+    return lam * (dphi * dphi + c_ph * c_ph * (dth * dth + 2.0 * dth + 3.0 * c_th * c_th) - s_ph * s_ph)
+
+
+def accelerations(lam, dlam, dth, dphi, s_th, c_th, s_ph, c_ph, tension_hat):
+    """``(Lambda'', Theta'', phi'')`` from Eqs. (1a)-(1c), given the trig values of the angles.
+
+    Eq. (1b) divided by ``Lambda cos phi``:
+    ``Theta'' = 2 (Theta' + 1) (phi' tan phi - Lambda'/Lambda) - 3 sin Theta cos Theta``.
+    Eq. (1c) divided by ``Lambda``:
+    ``phi'' = -2 Lambda' phi'/Lambda - sin phi cos phi ((Theta' + 1)^2 + 3 cos^2 Theta)``.
+    """
+    w = dth + 1.0  # in-plane rate seen from inertial space
+    ddlam = radial_accel_free(lam, dphi, dth, c_th, s_ph, c_ph) - tension_hat
+    ddth = 2.0 * w * (dphi * s_ph / c_ph - dlam / lam) - 3.0 * s_th * c_th
+    ddphi = -2.0 * dlam * dphi / lam - s_ph * c_ph * (w * w + 3.0 * c_th * c_th)
+    return ddlam, ddth, ddphi
+
+
+def _libration_energy(dth, dphi, s_th, s_ph, c_ph):
+    # The b1 bracket of Eq. (3).
+    c2 = c_ph * c_ph
+    return dth * dth * c2 + dphi * dphi + 3.0 * s_th * s_th * c2 + 4.0 * s_ph * s_ph
+
+
+def _libration_energy_rate(lam, dlam, dth, dphi, c_ph):
+    # dW/dtau = -4 (Lambda'/Lambda)(Theta'^2 cos^2 phi + Theta' cos^2 phi + phi'^2), from Eqs. (1b)-(1c).
+    c2 = c_ph * c_ph
+    return -4.0 * dlam / lam * (c2 * (dth * dth + dth) + dphi * dphi)
+
+
+def _rate_scale(lam, dlam, dth, dphi):
+    # Fastest rate in the state: stretching |Lambda'|/Lambda, rotation |Theta'| + 1, |phi'|, and
+    # the libration frequencies (sqrt 3 and 2, so at least 2).
+    return max(abs(dlam) / lam, abs(dth) + 1.0, abs(dphi), 2.0)
+
+
+# ---------------------------------------------------------------------------
+# Scalar forms (plain floats).
+# ---------------------------------------------------------------------------
+def rhs(state: Sequence[float], tension_hat: float) -> tuple[float, float, float, float, float, float]:
+    """Time derivative of the state, Eqs. (1a)-(1c), for one tether. ``tension_hat`` is T_hat."""
+    lam, dlam, th, dth, ph, dphi = state
+    ddlam, ddth, ddphi = accelerations(
+        lam, dlam, dth, dphi, math.sin(th), math.cos(th), math.sin(ph), math.cos(ph), tension_hat
+    )
+    return dlam, ddlam, dth, ddth, dphi, ddphi
+
+
+def libration_energy(state) -> float | np.ndarray:
+    """W = Theta'^2 cos^2 phi + phi'^2 + 3 sin^2 Theta cos^2 phi + 4 sin^2 phi (Eq. 3's b1 bracket).
+
+    Accepts one state (6 floats) or a batch ``(6, N)``.
+    """
+    if isinstance(state, np.ndarray) and state.ndim == 2:
+        _, _, th, dth, ph, dphi = state
+        return _libration_energy(dth, dphi, np.sin(th), np.sin(ph), np.cos(ph))
+    _, _, th, dth, ph, dphi = state
+    return _libration_energy(dth, dphi, math.sin(th), math.sin(ph), math.cos(ph))
+
+
+def libration_energy_rate(state) -> float | np.ndarray:
+    """dW/dtau along Eqs. (1b)-(1c); it does not depend on the tension. One state or ``(6, N)``."""
+    if isinstance(state, np.ndarray) and state.ndim == 2:
+        lam, dlam, _, dth, ph, dphi = state
+        return _libration_energy_rate(lam, dlam, dth, dphi, np.cos(ph))
+    lam, dlam, _, dth, ph, dphi = state
+    return _libration_energy_rate(lam, dlam, dth, dphi, math.cos(ph))
+
+
+def rate_scale(state: Sequence[float]) -> float:
+    """Fastest rate of the state, in 1/tau; RK4 substeps are sized against it."""
+    lam, dlam, _, dth, _, dphi = state
+    return _rate_scale(lam, dlam, dth, dphi)
+
+
+def substep_count(state: Sequence[float], dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> int:
+    """RK4 substeps for one hold of length ``dtau``: ``ceil(dtau * rate_scale / step_rate)``.
+
+    The count adapts to the state at the start of the interval, so the stiff start of a deployment
+    (Lambda'/Lambda ~ 220, phi' ~ 70) takes many substeps and the slow phase takes one or two.
+    """
+    n = math.ceil(dtau * rate_scale(state) / step_rate)
+    return min(max(n, 1), MAX_SUBSTEPS)
+
+
+def step_hold(
+    state: Sequence[float], tension_hat: float, dtau: float, n_sub: int
+) -> tuple[float, float, float, float, float, float]:
+    """Advance one tether by ``dtau`` with T_hat held constant, by ``n_sub`` classical RK4 steps.
+
+    Returns a tuple of NaNs if the state leaves the domain of the equations (Lambda -> 0 or
+    phi -> 90 deg make them singular); the caller decides what that means.
+    """
+    h = dtau / n_sub
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    y0, y1, y2, y3, y4, y5 = state
+    T = tension_hat
+    f = rhs
+    try:
+        for _ in range(n_sub):
+            k0, k1, k2, k3, k4, k5 = f((y0, y1, y2, y3, y4, y5), T)
+            l0, l1, l2, l3, l4, l5 = f((y0 + h2 * k0, y1 + h2 * k1, y2 + h2 * k2, y3 + h2 * k3, y4 + h2 * k4, y5 + h2 * k5), T)
+            m0, m1, m2, m3, m4, m5 = f((y0 + h2 * l0, y1 + h2 * l1, y2 + h2 * l2, y3 + h2 * l3, y4 + h2 * l4, y5 + h2 * l5), T)
+            n0, n1, n2, n3, n4, n5 = f((y0 + h * m0, y1 + h * m1, y2 + h * m2, y3 + h * m3, y4 + h * m4, y5 + h * m5), T)
+            y0 += h6 * (k0 + 2.0 * (l0 + m0) + n0)
+            y1 += h6 * (k1 + 2.0 * (l1 + m1) + n1)
+            y2 += h6 * (k2 + 2.0 * (l2 + m2) + n2)
+            y3 += h6 * (k3 + 2.0 * (l3 + m3) + n3)
+            y4 += h6 * (k4 + 2.0 * (l4 + m4) + n4)
+            y5 += h6 * (k5 + 2.0 * (l5 + m5) + n5)
+    except (ZeroDivisionError, OverflowError, ValueError):
+        nan = math.nan
+        return nan, nan, nan, nan, nan, nan
+    return y0, y1, y2, y3, y4, y5
+
+
+# ---------------------------------------------------------------------------
+# Batched forms: state (6, N), tension (N,) or scalar.
+# ---------------------------------------------------------------------------
+def rhs_batch(state: np.ndarray, tension_hat) -> np.ndarray:
+    """Time derivative of a ``(6, N)`` batch of states, Eqs. (1a)-(1c); returns ``(6, N)``."""
+    lam, dlam, th, dth, ph, dphi = state
+    s_th, c_th = np.sin(th), np.cos(th)
+    s_ph, c_ph = np.sin(ph), np.cos(ph)
+    ddlam, ddth, ddphi = accelerations(lam, dlam, dth, dphi, s_th, c_th, s_ph, c_ph, tension_hat)
+    out = np.empty_like(state)
+    out[0] = dlam
+    out[1] = ddlam
+    out[2] = dth
+    out[3] = ddth
+    out[4] = dphi
+    out[5] = ddphi
+    return out
+
+
+def substep_count_batch(state: np.ndarray, dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> np.ndarray:
+    """Per-tether RK4 substep counts for a ``(6, N)`` batch; same rule as :func:`substep_count`."""
+    lam, dlam, _, dth, _, dphi = state
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.maximum.reduce([np.abs(dlam) / lam, np.abs(dth) + 1.0, np.abs(dphi), np.full_like(lam, 2.0)])
+        n = np.ceil(dtau * rate / step_rate)
+    n = np.where(np.isfinite(n), n, 1.0)
+    return np.clip(n, 1, MAX_SUBSTEPS).astype(np.int64)
+
+
+def step_hold_batch(state: np.ndarray, tension_hat: np.ndarray, dtau: float, n_sub: np.ndarray) -> np.ndarray:
+    """Advance a ``(6, N)`` batch by ``dtau`` with per-tether T_hat held, each by its own RK4 count.
+
+    Tether i takes ``n_sub[i]`` steps of ``dtau / n_sub[i]``, exactly as :func:`step_hold` would,
+    so a batch reproduces single-tether runs to rounding. Tethers that are done drop out of the
+    loop. Non-finite results are left for the caller to detect.
+    """
+    y = np.array(state, dtype=np.float64, copy=True)
+    n_sub = np.asarray(n_sub, dtype=np.int64)
+    T = np.broadcast_to(np.asarray(tension_hat, dtype=np.float64), n_sub.shape)
+    h_all = dtau / n_sub
+    n_max = int(n_sub.max()) if n_sub.size else 0
+    n_min = int(n_sub.min()) if n_sub.size else 0
+    with np.errstate(all="ignore"):
+        # Phase 1: every tether is still stepping; no indexing.
+        for _ in range(n_min):
+            y = _rk4_batch(y, T, h_all)
+        # Phase 2: only those with more substeps left.
+        for k in range(n_min, n_max):
+            idx = np.flatnonzero(n_sub > k)
+            y[:, idx] = _rk4_batch(y[:, idx], T[idx], h_all[idx])
+    return y
+
+
+def _rk4_batch(y: np.ndarray, T: np.ndarray, h: np.ndarray) -> np.ndarray:
+    # Classical RK4, written so each operation matches step_hold's float order.
+    h2 = 0.5 * h
+    k = rhs_batch(y, T)
+    l = rhs_batch(y + h2 * k, T)
+    m = rhs_batch(y + h2 * l, T)
+    n = rhs_batch(y + h * m, T)
+    return y + (h / 6.0) * (k + 2.0 * (l + m) + n)
+
+
+# ---------------------------------------------------------------------------
+def validate_state(state: Sequence[float], name: str = "state") -> tuple[float, ...]:
+    """Check a nondimensional state and return it as a tuple of floats.
+
+    Raises ValueError for a wrong length, non-finite values, Lambda <= 0 or |phi| >= 90 deg
+    (where Eqs. (1b)-(1c) are singular).
+    """
+    vals = tuple(float(v) for v in np.asarray(state, dtype=np.float64).reshape(-1))
+    if len(vals) != 6:
+        raise ValueError(f"{name} must have 6 entries {STATE_NAMES}, got {len(vals)}")
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{name} must be finite, got {vals}")
+    if vals[0] <= 0.0:
+        raise ValueError(f"{name}: Lambda must be > 0 (tether length), got {vals[0]}")
+    if abs(vals[4]) >= 0.5 * math.pi:
+        raise ValueError(
+            f"{name}: |phi| must be < 90 deg (the equations are singular there), got {math.degrees(vals[4])} deg"
+        )
+    return vals
