@@ -1,0 +1,407 @@
+"""The task definition shared by the single and the batched tether envs.
+
+Pure functions over a frozen :class:`TaskParams`: how an action becomes a tension, how a state
+becomes an observation, the shaping potential of the reward, the success box and the failure
+tests. Each comes as a scalar function (plain floats, for the single env's step path) and a
+batched one on ``(6, N)`` states; the formulas live in ``_*`` cores that take the math module
+(``math`` or ``numpy``) as an argument, so each is written once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Any, Mapping
+
+import numpy as np
+
+from tether_env.dynamics import DEFAULT_STEP_RATE, _libration_energy
+from tether_env.mission import Gains, get_scenario, orbit_rate_rad_s, physical_to_state
+
+OBS_NAMES = (
+    "l_over_lref",  # Lambda / Lambda_ref = l / max(l0, lm)
+    "length_error",  # Lambda - Lambda_m = (l - lm) / |l0 - lm|
+    "dLambda",  # Lambda'
+    "sin_theta",
+    "cos_theta",
+    "asinh_dtheta",  # asinh(Theta')
+    "phi_rad",
+    "asinh_dphi",  # asinh(phi')
+    "time_fraction",  # t / max_time
+)
+OBS_DIM = len(OBS_NAMES)
+
+#: The physical-state perturbations that reset can draw, each uniform in [-w, w].
+RANDOMIZE_KEYS = (
+    "l_km", "ldot_km_per_min", "theta_deg", "thetadot_deg_per_min", "phi_deg", "phidot_deg_per_min",
+)
+
+TERMINATION_REASONS = ("", "success", "collapse", "overrun", "phi_limit", "non_finite", "time_limit")
+_FAIL_COLLAPSE, _FAIL_OVERRUN, _FAIL_PHI, _FAIL_NONFINITE = 2, 3, 4, 5
+
+#: W is saturated at this level in the reward's potential (the largest value of W's potential
+#: part, 3 sin^2 Theta cos^2 phi + 4 sin^2 phi, is 4), so that the deployment's initial
+#: phi'^2 ~ 5000 does not swamp the signal.
+W_CAP = 4.0
+
+DEFAULT_EPOCH = datetime(2026, 1, 1, 0, 0, 0, tzinfo=timezone.utc)
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _positive(name: str, value: Any) -> float:
+    v = _finite(name, value)
+    if v <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def _nonneg(name: str, value: Any) -> float:
+    v = _finite(name, value)
+    if v < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
+def validate_randomize(ranges: Mapping[str, float] | None) -> dict[str, float]:
+    """Half-widths of the uniform reset perturbations; unknown keys and negatives are errors."""
+    out = {k: 0.0 for k in RANDOMIZE_KEYS}
+    if ranges is None:
+        return out
+    if not isinstance(ranges, Mapping):
+        raise ValueError(f"randomize must be a dict of half-widths with keys {RANDOMIZE_KEYS}, got {ranges!r}")
+    for k, v in ranges.items():
+        if k not in out:
+            raise ValueError(f"unknown randomize key {k!r}; allowed keys are {RANDOMIZE_KEYS}")
+        out[k] = _nonneg(f"randomize[{k!r}]", v)
+    return out
+
+
+@dataclass(frozen=True)
+class TaskParams:
+    """Every number of a tether task, resolved and validated. Built by :func:`make_params`."""
+
+    scenario: str
+    l0_km: float
+    lm_km: float
+    init_physical: tuple[float, float, float, float, float, float]
+    gains: Gains
+    mass_kg: float
+    r0_km: float
+    omega_rad_s: float
+    control_interval_min: float
+    max_time_min: float
+    tension_min_N: float
+    tension_max_N: float
+    length_tol_km: float
+    ldot_tol_km_per_min: float
+    angle_tol_deg: float
+    hold_min: float
+    l_min_km: float
+    l_max_km: float
+    phi_max_deg: float
+    time_cost_per_min: float
+    success_bonus: float
+    failure_penalty: float
+    step_rate: float
+    randomize: dict[str, float]
+    inclination_deg: float
+    raan_deg: float
+    arg_lat0_deg: float
+    epoch: datetime
+    # Derived, nondimensional.
+    length_scale_km: float = field(init=False)
+    lam_m: float = field(init=False)
+    lam_ref: float = field(init=False)
+    dtau: float = field(init=False)
+    newton_per_hat: float = field(init=False)
+    tension_min_hat: float = field(init=False)
+    tension_max_hat: float = field(init=False)
+    tol_lam: float = field(init=False)
+    tol_dlam: float = field(init=False)
+    tol_angle_rad: float = field(init=False)
+    hold_steps: int = field(init=False)
+    max_steps: int = field(init=False)
+    lam_min: float = field(init=False)
+    lam_max: float = field(init=False)
+    phi_max_rad: float = field(init=False)
+    m_tol: float = field(init=False)
+
+    def __post_init__(self):
+        s = object.__setattr__
+        L = abs(self.l0_km - self.lm_km)
+        s(self, "length_scale_km", L)
+        s(self, "lam_m", self.lm_km / L)
+        s(self, "lam_ref", max(self.l0_km, self.lm_km) / L)
+        s(self, "dtau", self.omega_rad_s * 60.0 * self.control_interval_min)
+        nph = self.mass_kg * self.omega_rad_s**2 * L * 1000.0
+        s(self, "newton_per_hat", nph)
+        s(self, "tension_min_hat", self.tension_min_N / nph)
+        s(self, "tension_max_hat", self.tension_max_N / nph)
+        s(self, "tol_lam", self.length_tol_km / L)
+        s(self, "tol_dlam", self.ldot_tol_km_per_min / (L * self.omega_rad_s * 60.0))
+        s(self, "tol_angle_rad", math.radians(self.angle_tol_deg))
+        s(self, "hold_steps", max(1, math.ceil(self.hold_min / self.control_interval_min - 1e-9)))
+        s(self, "max_steps", math.ceil(self.max_time_min / self.control_interval_min - 1e-9))
+        s(self, "lam_min", self.l_min_km / L)
+        s(self, "lam_max", self.l_max_km / L)
+        s(self, "phi_max_rad", math.radians(self.phi_max_deg))
+        # The reward potential's M_r at the corner of the success box.
+        sa = math.sin(self.tol_angle_rad)
+        g = self.gains
+        m_tol = 0.5 * (g.a1 * self.tol_dlam**2 + g.a2 * self.tol_lam**2 + g.b1 * 7.0 * sa * sa)
+        s(self, "m_tol", m_tol)
+
+    def initial_state(self, perturbation: Mapping[str, float] | None = None):
+        """Nondimensional initial state, with optional physical perturbations added."""
+        vals = list(self.init_physical)
+        if perturbation:
+            for i, k in enumerate(RANDOMIZE_KEYS):
+                vals[i] += perturbation.get(k, 0.0)
+        return physical_to_state(*vals, self.length_scale_km, self.omega_rad_s)
+
+
+def make_params(
+    scenario: str = "deploy",
+    *,
+    l0_km: float | None = None,
+    lm_km: float | None = None,
+    ldot0_km_per_min: float | None = None,
+    theta0_deg: float | None = None,
+    thetadot0_deg_per_min: float | None = None,
+    phi0_deg: float | None = None,
+    phidot0_deg_per_min: float | None = None,
+    a1: float | None = None,
+    a2: float | None = None,
+    b1: float | None = None,
+    k: float | None = None,
+    mass_kg: float = 100.0,
+    r0_km: float | None = None,
+    control_interval_min: float = 0.1,
+    max_time_min: float | None = None,
+    tension_min_N: float = 0.0,
+    tension_max_N: float | None = None,
+    length_tol_km: float | None = None,
+    ldot_tol_km_per_min: float = 0.1,
+    angle_tol_deg: float = 5.0,
+    hold_min: float = 5.0,
+    l_min_km: float | None = None,
+    l_max_km: float | None = None,
+    phi_max_deg: float = 80.0,
+    time_cost_per_min: float = 0.01,
+    success_bonus: float = 5.0,
+    failure_penalty: float = 10.0,
+    step_rate: float = DEFAULT_STEP_RATE,
+    randomize: Mapping[str, float] | None = None,
+    inclination_deg: float = 28.5,
+    raan_deg: float = 0.0,
+    arg_lat0_deg: float = 0.0,
+    epoch: datetime | None = None,
+) -> TaskParams:
+    """Resolve keyword arguments against the paper scenario and validate them (ValueError)."""
+    sc = get_scenario(scenario)
+
+    def pick(v, default):
+        return default if v is None else v
+
+    l0 = _positive("l0_km", pick(l0_km, sc.l0_km))
+    lm = _positive("lm_km", pick(lm_km, sc.lm_km))
+    if l0 == lm:
+        raise ValueError(f"l0_km and lm_km must differ (Lambda = l/|l0 - lm|), both are {l0}")
+    init = (
+        l0,
+        _finite("ldot0_km_per_min", pick(ldot0_km_per_min, sc.ldot0_km_per_min)),
+        _finite("theta0_deg", pick(theta0_deg, sc.theta0_deg)),
+        _finite("thetadot0_deg_per_min", pick(thetadot0_deg_per_min, sc.thetadot0_deg_per_min)),
+        _finite("phi0_deg", pick(phi0_deg, sc.phi0_deg)),
+        _finite("phidot0_deg_per_min", pick(phidot0_deg_per_min, sc.phidot0_deg_per_min)),
+    )
+    if abs(init[4]) >= 90.0:
+        raise ValueError(f"phi0_deg must be in (-90, 90) deg, got {init[4]}")
+    gains = Gains(
+        a1=_positive("a1", pick(a1, sc.gains.a1)),
+        a2=_positive("a2", pick(a2, sc.gains.a2)),
+        b1=_positive("b1", pick(b1, sc.gains.b1)),
+        k=_positive("k", pick(k, sc.gains.k)),
+    )
+    mass = _positive("mass_kg", mass_kg)
+    r0 = _positive("r0_km", pick(r0_km, sc.r0_km))
+    omega = orbit_rate_rad_s(r0)
+    dt = _positive("control_interval_min", control_interval_min)
+    t_max = _positive("max_time_min", pick(max_time_min, 200.0 if sc.name == "deploy" else 300.0))
+    if dt > t_max:
+        raise ValueError(f"control_interval_min ({dt}) must not exceed max_time_min ({t_max})")
+    t_lo = _nonneg("tension_min_N", tension_min_N)
+    # Default ceiling: 5x the radial-equilibrium tension 3 m Omega^2 l at the longer length.
+    t_hi_default = 5.0 * 3.0 * mass * omega**2 * max(l0, lm) * 1000.0
+    t_hi = _positive("tension_max_N", pick(tension_max_N, t_hi_default))
+    if t_hi <= t_lo:
+        raise ValueError(f"tension_max_N ({t_hi}) must exceed tension_min_N ({t_lo})")
+    l_min = _positive("l_min_km", pick(l_min_km, 0.1 * min(l0, lm)))
+    l_max = _positive("l_max_km", pick(l_max_km, 1.5 * max(l0, lm)))
+    if not (l_min < min(l0, lm) and l_max > max(l0, lm)):
+        raise ValueError(
+            f"need l_min_km < min(l0_km, lm_km) and l_max_km > max(l0_km, lm_km); got l_min_km={l_min}, "
+            f"l_max_km={l_max}, l0_km={l0}, lm_km={lm}"
+        )
+    phi_max = _positive("phi_max_deg", phi_max_deg)
+    if phi_max >= 90.0:
+        raise ValueError(f"phi_max_deg must be < 90 deg (the equations are singular at 90), got {phi_max}")
+    step_rate_v = _positive("step_rate", step_rate)
+    if step_rate_v > 0.5:
+        raise ValueError(f"step_rate must be <= 0.5 (RK4 accuracy), got {step_rate_v}")
+    if epoch is None:
+        epoch = DEFAULT_EPOCH
+    if not isinstance(epoch, datetime):
+        raise ValueError(f"epoch must be a datetime (UTC), got {epoch!r}")
+    return TaskParams(
+        scenario=sc.name, l0_km=l0, lm_km=lm, init_physical=init, gains=gains, mass_kg=mass, r0_km=r0,
+        omega_rad_s=omega, control_interval_min=dt, max_time_min=t_max,
+        tension_min_N=t_lo, tension_max_N=t_hi,
+        length_tol_km=_positive("length_tol_km", pick(length_tol_km, 2.0 if sc.name == "deploy" else 0.5)),
+        ldot_tol_km_per_min=_positive("ldot_tol_km_per_min", ldot_tol_km_per_min),
+        angle_tol_deg=_positive("angle_tol_deg", angle_tol_deg),
+        hold_min=_nonneg("hold_min", hold_min),
+        l_min_km=l_min, l_max_km=l_max, phi_max_deg=phi_max,
+        time_cost_per_min=_nonneg("time_cost_per_min", time_cost_per_min),
+        success_bonus=_nonneg("success_bonus", success_bonus),
+        failure_penalty=_nonneg("failure_penalty", failure_penalty),
+        step_rate=step_rate_v,
+        randomize=validate_randomize(randomize),
+        inclination_deg=_finite("inclination_deg", inclination_deg),
+        raan_deg=_finite("raan_deg", raan_deg),
+        arg_lat0_deg=_finite("arg_lat0_deg", arg_lat0_deg),
+        epoch=epoch,
+    )
+
+
+def sample_perturbation(rng: np.random.Generator, ranges: Mapping[str, float]) -> dict[str, float]:
+    """Draw one uniform perturbation per key, in RANDOMIZE_KEYS order (so draws are reproducible)."""
+    u = rng.uniform(-1.0, 1.0, size=len(RANDOMIZE_KEYS))
+    return {k: float(u[i]) * ranges[k] for i, k in enumerate(RANDOMIZE_KEYS)}
+
+
+# ---------------------------------------------------------------------------
+# Cores (xp is math or numpy).
+# ---------------------------------------------------------------------------
+def _potential(xp, lam, dlam, th, dth, ph, dphi, p: TaskParams):
+    # Phi = -ln(1 + M_r / M_tol), M_r = 1/2 [a1 L'^2 + a2 (L - Lm)^2 + b1 W_cap tanh(W / W_cap)].
+    w = _libration_energy(dth, dphi, xp.sin(th), xp.sin(ph), xp.cos(ph))
+    g = p.gains
+    e = lam - p.lam_m
+    m_r = 0.5 * (g.a1 * dlam * dlam + g.a2 * e * e + g.b1 * W_CAP * xp.tanh(w / W_CAP))
+    return -xp.log1p(m_r / p.m_tol)
+
+
+def potential(state, p: TaskParams) -> float:
+    """The reward's shaping potential Phi(s) for one state (see the env docstring)."""
+    return _potential(math, *state, p)
+
+
+def potential_batch(state: np.ndarray, p: TaskParams) -> np.ndarray:
+    return _potential(np, *state, p)
+
+
+def in_box(state, p: TaskParams) -> bool:
+    """Is the state inside the success box (length, length rate and both angles, Theta wrapped)?"""
+    lam, dlam, th, dth, ph, dphi = state
+    th_w = math.remainder(th, 2.0 * math.pi)
+    return (
+        abs(lam - p.lam_m) <= p.tol_lam
+        and abs(dlam) <= p.tol_dlam
+        and abs(th_w) <= p.tol_angle_rad
+        and abs(ph) <= p.tol_angle_rad
+    )
+
+
+def in_box_batch(state: np.ndarray, p: TaskParams) -> np.ndarray:
+    lam, dlam, th, dth, ph, dphi = state
+    th_w = np.remainder(th + np.pi, 2.0 * np.pi) - np.pi
+    return (
+        (np.abs(lam - p.lam_m) <= p.tol_lam)
+        & (np.abs(dlam) <= p.tol_dlam)
+        & (np.abs(th_w) <= p.tol_angle_rad)
+        & (np.abs(ph) <= p.tol_angle_rad)
+    )
+
+
+def failure_code(state, p: TaskParams) -> int:
+    """0 if the state is fine, else the index in TERMINATION_REASONS of why the episode fails."""
+    lam, dlam, th, dth, ph, dphi = state
+    if not (math.isfinite(lam) and math.isfinite(dlam) and math.isfinite(th)
+            and math.isfinite(dth) and math.isfinite(ph) and math.isfinite(dphi)):
+        return _FAIL_NONFINITE
+    if lam <= p.lam_min:
+        return _FAIL_COLLAPSE
+    if lam >= p.lam_max:
+        return _FAIL_OVERRUN
+    if abs(ph) >= p.phi_max_rad:
+        return _FAIL_PHI
+    return 0
+
+
+def failure_code_batch(state: np.ndarray, p: TaskParams) -> np.ndarray:
+    lam, _, _, _, ph, _ = state
+    code = np.zeros(state.shape[1], dtype=np.int64)
+    with np.errstate(invalid="ignore"):
+        code[np.abs(ph) >= p.phi_max_rad] = _FAIL_PHI
+        code[lam >= p.lam_max] = _FAIL_OVERRUN
+        code[lam <= p.lam_min] = _FAIL_COLLAPSE
+    code[~np.isfinite(state).all(axis=0)] = _FAIL_NONFINITE
+    return code
+
+
+def _observe(xp, lam, dlam, th, dth, ph, dphi, t_frac, p: TaskParams):
+    return (
+        lam / p.lam_ref,
+        lam - p.lam_m,
+        dlam,
+        xp.sin(th),
+        xp.cos(th),
+        xp.asinh(dth),
+        ph,
+        xp.asinh(dphi),
+        t_frac,
+    )
+
+
+def observe(state, t_frac: float, p: TaskParams) -> np.ndarray:
+    """float32 observation of one state; layout in OBS_NAMES."""
+    return np.array(_observe(math, *state, t_frac, p), dtype=np.float32)
+
+
+def observe_batch(state: np.ndarray, t_frac: np.ndarray, p: TaskParams) -> np.ndarray:
+    """``(N, OBS_DIM)`` float32 observations of a ``(6, N)`` batch."""
+    return np.stack(_observe(np, *state, t_frac, p), axis=1).astype(np.float32)
+
+
+def state_from_obs(obs, p: TaskParams) -> np.ndarray:
+    """Invert the observation: ``(..., OBS_DIM)`` -> ``(6, ...)`` nondimensional state.
+
+    Theta comes back wrapped to (-pi, pi]; the equations depend on it only through sin and cos.
+    """
+    o = np.asarray(obs, dtype=np.float64)
+    if o.shape[-1] != OBS_DIM:
+        raise ValueError(f"observation must have last dimension {OBS_DIM}, got shape {o.shape}")
+    o = np.moveaxis(o, -1, 0)
+    return np.stack([o[0] * p.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])])
+
+
+def action_to_tension_hat(a: float, p: TaskParams) -> float:
+    """Affine map of a clipped action in [-1, 1] to T_hat in [tension_min, tension_max]."""
+    return p.tension_min_hat + 0.5 * (a + 1.0) * (p.tension_max_hat - p.tension_min_hat)
+
+
+def tension_hat_to_action(t_hat, p: TaskParams):
+    """Inverse of :func:`action_to_tension_hat`, clipped to [-1, 1]."""
+    a = 2.0 * (np.asarray(t_hat, dtype=np.float64) - p.tension_min_hat) / (p.tension_max_hat - p.tension_min_hat) - 1.0
+    return np.clip(a, -1.0, 1.0)
