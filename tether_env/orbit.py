@@ -460,6 +460,10 @@ def gmst_rad(jd_ut1) -> np.ndarray:
     """
     jd = np.asarray(jd_ut1, dtype=float)
     _finite("jd_ut1", jd)
+    return _gmst(jd)
+
+
+def _gmst(jd: np.ndarray) -> np.ndarray:
     tut1 = (jd - 2451545.0) / 36525.0
     sec = (-6.2e-6 * tut1 * tut1 * tut1 + 0.093104 * tut1 * tut1
            + (876600.0 * 3600 + 8640184.812866) * tut1 + 67310.54841)
@@ -482,6 +486,10 @@ def eci_to_ecef(r_km, gmst_rad) -> np.ndarray:
     r = _vec3("r_km", r_km)
     th = np.asarray(gmst_rad, dtype=float)
     _finite("gmst_rad", th)
+    return _eci_to_ecef(r, th)
+
+
+def _eci_to_ecef(r: np.ndarray, th: np.ndarray) -> np.ndarray:
     c, s = np.cos(th), np.sin(th)
     out = np.empty(np.broadcast_shapes(r.shape, th.shape + (3,)))
     x, y = r[..., 0], r[..., 1]
@@ -496,15 +504,18 @@ def ecef_to_geodetic(r_ecef_km, a_km: float = R_EARTH_KM,
     """(lat_deg, lon_deg in [-180, 180), alt_km) on the WGS-84 ellipsoid.
 
     Vermeille's closed form (J. Geodesy 76, 2002), exact to rounding (well
-    below 1 mm).  Valid outside the ellipsoid's evolute, i.e. for points more
-    than ~50 km from the Earth's centre (ValueError otherwise).
+    below 1 mm).  Valid outside the ellipsoid's evolute (radius ~43 km); points
+    closer than ~100 km to the Earth's centre raise ValueError.
     """
-    r = _vec3("r_ecef_km", r_ecef_km)
+    return _geodetic(_vec3("r_ecef_km", r_ecef_km), a_km, f)
+
+
+def _geodetic(r: np.ndarray, a_km: float = R_EARTH_KM, f: float = WGS84_F):
     X, Y, Z = r[..., 0], r[..., 1], r[..., 2]
     e2 = f * (2.0 - f)
     rho2 = X * X + Y * Y
-    if np.any(rho2 + Z * Z < (100.0 * a_km / R_EARTH_KM) ** 2):
-        raise ValueError("ecef_to_geodetic needs points more than 100 km from the Earth's centre")
+    if (rho2 + Z * Z < (0.015 * a_km) ** 2).any():
+        raise ValueError("ecef_to_geodetic needs points more than ~100 km from the Earth's centre")
     p = rho2 / a_km ** 2
     q = (1.0 - e2) * Z * Z / a_km ** 2
     rr = (p + q - e2 * e2) / 6.0
@@ -520,7 +531,7 @@ def ecef_to_geodetic(r_ecef_km, a_km: float = R_EARTH_KM,
     lat = 2.0 * np.arctan2(Z, D + dz)
     alt = (k + e2 - 1.0) / k * dz
     lon = np.degrees(np.arctan2(Y, X))
-    lon = np.where(lon >= 180.0, lon - 360.0, lon)
+    lon = lon - 360.0 * (lon >= 180.0)  # atan2 gives (-180, 180]
     return np.degrees(lat), lon, alt
 
 
@@ -538,8 +549,8 @@ def geodetic_to_ecef(lat_deg, lon_deg, alt_km, a_km: float = R_EARTH_KM,
 
 
 def _ground_track_jd(r_eci_km, t_s, jd0: float):
-    th = gmst_rad(jd0 + np.asarray(t_s, dtype=float) / 86400.0)
-    return ecef_to_geodetic(eci_to_ecef(r_eci_km, th))
+    th = _gmst(jd0 + np.asarray(t_s, dtype=float) / 86400.0)
+    return _geodetic(_eci_to_ecef(r_eci_km, th))
 
 
 def ground_track(r_eci_km, t_s, epoch: datetime) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

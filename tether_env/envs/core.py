@@ -284,6 +284,17 @@ def make_params(
     )
 
 
+def observation_space():
+    """The float32 Box of the observation (OBS_NAMES). Bounds are loose but finite: asinh keeps
+    any finite rate below 50, and the failure limits keep the rest well inside."""
+    from gymnasium import spaces
+
+    high = np.array([100.0, 100.0, 1e3, 1.0, 1.0, 50.0, 10.0, 50.0, 1.0], dtype=np.float32)
+    low = -high
+    low[0] = low[8] = 0.0
+    return spaces.Box(low, high, dtype=np.float32)
+
+
 def sample_perturbation(rng: np.random.Generator, ranges: Mapping[str, float]) -> dict[str, float]:
     """Draw one uniform perturbation per key, in RANDOMIZE_KEYS order (so draws are reproducible)."""
     u = rng.uniform(-1.0, 1.0, size=len(RANDOMIZE_KEYS))

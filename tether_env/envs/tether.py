@@ -52,7 +52,8 @@ class TetherEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box((9,), float32)``, with ``Lambda = l / |l0 - lm|`` and rates per radian of orbit
+    ``Box((9,), float32)`` with loose finite bounds (``tether_env.envs.core.observation_space``;
+    a failing step's observation is clipped into them), with ``Lambda = l / |l0 - lm|`` and rates per radian of orbit
     (``()' = d/d(Omega t)``):
 
     | index | value | unit / range |
@@ -160,12 +161,7 @@ class TetherEnv(gym.Env):
         self.params: TaskParams = make_params(scenario, **kwargs)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        high = np.full(OBS_DIM, np.inf, dtype=np.float32)
-        low = -high
-        low[0] = 0.0
-        low[3:5], high[3:5] = -1.0, 1.0
-        low[8], high[8] = 0.0, 1.0
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = core.observation_space()
         self._track = None  # host ground track, built on first use
         self._renderer = None
         self.state: tuple[float, ...] | None = None
@@ -231,8 +227,8 @@ class TetherEnv(gym.Env):
             if fail == 5:  # non-finite: keep the last finite state and observation
                 new = self.state
                 obs = self._last_obs
-            else:
-                obs = core.observe(new, t_frac, p)
+            else:  # clip: a failing step may leave the documented bounds
+                obs = np.clip(core.observe(new, t_frac, p), self.observation_space.low, self.observation_space.high)
         else:
             pot = core.potential(new, p)
             reward += pot - self._phi_pot
