@@ -7,6 +7,13 @@ mean-to-osculating transformation of the semimajor axis to first order, so the
 position error is of order J2 (kilometres in LEO) but does not grow like
 J2 * (t - t0).
 
+Accuracy: against a numerically integrated two-body + J2 model (LEO,
+a = 6678-6978 km, e <= 0.01, i = 0-97.8 deg) the maximum position error is
+10-31 km over one day and <= 43 km over three days (the naive propagator:
+hundreds to thousands of km).  Only J2 is modelled: drag, higher harmonics
+and luni-solar terms are ignored (drag alone can move a 400 km orbit by
+kilometres per day in-track).
+
 Frame
 -----
 Positions and velocities are in an Earth-centred inertial frame; the

@@ -93,3 +93,51 @@ def save_gif(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: int = 2
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "episode.gif", policy=None,
+                   every: int = 20, seed: int = 0, fps: int = 20, **env_kwargs) -> str:
+    """Run one episode with ``policy`` (default: the mission-function baseline) and save a GIF.
+
+    A frame is kept every ``every`` control steps (20 steps = 2 min at the default interval).
+    """
+    import gymnasium as gym
+
+    import tether_env  # noqa: F401  (registration)
+
+    if every < 1:
+        raise ValueError(f"every must be >= 1 step, got {every}")
+    env = gym.make(env_id, render_mode="rgb_array", **env_kwargs)
+    if policy is None:
+        from agents.mission_function import MissionFunctionPolicy
+
+        policy = MissionFunctionPolicy(env)
+    obs, _ = env.reset(seed=seed)
+    frames = [env.render()]
+    n = 0
+    while True:
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, term, trunc, _ = env.step(action)
+        n += 1
+        if n % every == 0 or term or trunc:
+            frames.append(env.render())
+        if term or trunc:
+            break
+    env.close()
+    return save_gif(frames, path, fps=fps)
+
+
+def main(argv=None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Save a GIF of one episode of the mission-function baseline.")
+    ap.add_argument("--env", default="TetherDeploy-v0", help="env id (default: %(default)s)")
+    ap.add_argument("--out", default="episode.gif", help="GIF path (default: %(default)s)")
+    ap.add_argument("--every", type=int, default=20, help="keep a frame every N control steps (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    print(record_episode(args.env, args.out, every=args.every, seed=args.seed))
+
+
+if __name__ == "__main__":
+    main()
