@@ -161,8 +161,8 @@ def test_element_round_trip():
     i = rng.uniform(0.0, math.pi, n)
     i[20:40] = 0.0
     i[40:50] = math.pi
-    O, w, f = (rng.uniform(0.0, 2 * math.pi, n) for _ in range(3))
-    r, v = elements_to_cartesian(a, e, i, O, w, f)
+    om, w, f = (rng.uniform(0.0, 2 * math.pi, n) for _ in range(3))
+    r, v = elements_to_cartesian(a, e, i, om, w, f)
     assert r.shape == (n, 3)
     el = cartesian_to_elements(r, v)
     r2, v2 = elements_to_cartesian(*el)
@@ -176,7 +176,7 @@ def test_element_round_trip():
         return (x + math.pi) % (2 * math.pi) - math.pi
 
     good = (e > 1e-3) & (np.sin(i) > 1e-3)
-    for got, want in ((el.raan_rad, O), (el.argp_rad, w), (el.nu_rad, f)):
+    for got, want in ((el.raan_rad, om), (el.argp_rad, w), (el.nu_rad, f)):
         assert np.abs(wrap(got - want))[good].max() < 1e-8
     # argument of latitude is well defined whenever the node is
     assert np.abs(wrap(el.u_rad - (w + f)))[np.sin(i) > 1e-3].max() < 1e-9
@@ -430,3 +430,21 @@ def test_overridable_constants():
     assert p.mu == 1.0e5 and p.r_earth_km == 6000.0
     assert p.n_bar_rad_s == pytest.approx(math.sqrt(1.0e5 / 7000.0 ** 3), rel=1e-2)
     assert orbit.J2 == pytest.approx(1.08262668e-3)
+
+
+def test_ground_track_plot(tmp_path):
+    from tether_env.groundtrack_plot import plot_ground_tracks, split_at_antimeridian
+
+    lat, lon = split_at_antimeridian([0.0, 1.0, 2.0, 3.0], [170.0, 178.0, -178.0, -170.0])
+    np.testing.assert_allclose(lon, [170, 178, 180, np.nan, -180, -178, -170])
+    np.testing.assert_allclose(lat, [0, 1, 1.5, np.nan, 1.5, 2, 3])
+    lat, lon = split_at_antimeridian([0.0, 1.0], [-179.0, 179.0])  # westward wrap
+    np.testing.assert_allclose(lon, [-179, -180, np.nan, 180, 179])
+    p = J2Propagator.from_elements(6778.0, 0.001, 51.6, 40.0, 60.0, 0.0,
+                                   epoch=datetime(2024, 6, 1))
+    la, lo, _ = p.ground_track(np.arange(0.0, 11000.0, 30.0))
+    out = plot_ground_tracks({"host": (la, lo), "sub": (la - 0.5, lo)}, tmp_path / "gt.png",
+                             title="test")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError):
+        plot_ground_tracks({}, tmp_path / "x.png")

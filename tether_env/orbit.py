@@ -192,9 +192,10 @@ def elements_to_cartesian(a_km, e, i_rad, raan_rad, argp_rad, nu_rad,
     Inputs broadcast together; outputs have shape broadcast_shape + (3,).
     Requires 0 <= e < 1 and a > 0 (ValueError otherwise).
     """
-    a, e, i, O, w, f = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
-                                             (a_km, e, i_rad, raan_rad, argp_rad, nu_rad)))
-    for name, x in zip(("a_km", "e", "i_rad", "raan_rad", "argp_rad", "nu_rad"), (a, e, i, O, w, f)):
+    names = ("a_km", "e", "i_rad", "raan_rad", "argp_rad", "nu_rad")
+    a, e, i, om, w, f = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
+                                              (a_km, e, i_rad, raan_rad, argp_rad, nu_rad)))
+    for name, x in zip(names, (a, e, i, om, w, f), strict=True):
         _finite(name, x)
     _check_orbit(a, e, 0.0)
     p = a * (1.0 - e * e)
@@ -203,7 +204,7 @@ def elements_to_cartesian(a_km, e, i_rad, raan_rad, argp_rad, nu_rad,
     cu, su = cw * cf - sw * sf, sw * cf + cw * sf
     r = p / (1.0 + e * cf)
     return _perifocal_out(r, np.sqrt(mu / p), cu, su, e * cw, e * sw,
-                          np.cos(O), np.sin(O), np.cos(i), np.sin(i))
+                          np.cos(om), np.sin(om), np.cos(i), np.sin(i))
 
 
 def _perifocal_out(r, vp, cu, su, ecw, esw, cO, sO, ci, si):
@@ -321,7 +322,8 @@ class J2Propagator:
             raise ValueError(f"epoch must be a datetime or None; got {type(epoch).__name__}")
         a0, e, i = float(a_km), float(e), float(i_rad)
         self.epoch = epoch
-        self.mu, self.r_earth_km, self.j2, self.naive = float(mu), float(r_earth_km), float(j2), naive
+        self.mu, self.r_earth_km, self.j2 = float(mu), float(r_earth_km), float(j2)
+        self.naive = bool(naive)
         self.osculating0 = Elements(a0, e, i, float(raan_rad), float(argp_rad), float(nu_rad))
         self._jd0 = datetime_to_jd(epoch) if epoch is not None else None
 
@@ -420,7 +422,7 @@ class J2Propagator:
         e, eta = self._e, self._eta
         M = self._M0 + self.n_bar_rad_s * t  # Eq. (3)
         w = self._w0 + self.argp_dot_rad_s * t  # Eq. (9)
-        O = self._O0 + self.raan_dot_rad_s * t  # Eq. (10)
+        om = self._O0 + self.raan_dot_rad_s * t  # Eq. (10)
         sE, cE = kepler(M, e)
         dn = 1.0 - e * cE  # r/a
         cf = (cE - e) / dn
@@ -431,7 +433,7 @@ class J2Propagator:
         a = self._c0 + (self._c1 + self._c2 * (cu * cu - su * su)) / (dn * dn * dn)  # Eq. (11)
         r = a * dn
         vp = sqrt(self.mu / a) / eta
-        cO, sO = cos(O), sin(O)
+        cO, sO = cos(om), sin(om)
         ci, si = self._ci, self._si
         A = su + e * sw
         B = cu + e * cw
@@ -519,27 +521,38 @@ def ecef_to_geodetic(r_ecef_km, a_km: float = R_EARTH_KM,
 
 def _geodetic(r: np.ndarray, a_km: float = R_EARTH_KM, f: float = WGS84_F):
     X, Y, Z = r[..., 0], r[..., 1], r[..., 2]
+    if (X * X + Y * Y + Z * Z < (0.015 * a_km) ** 2).any():
+        raise ValueError("ecef_to_geodetic needs points more than ~100 km from the Earth's centre")
+    return _geodetic_xyz(np, X, Y, Z, a_km, f)
+
+
+def _geodetic_xyz(xp, X, Y, Z, a_km: float = R_EARTH_KM, f: float = WGS84_F):
+    """Vermeille's formula of :func:`ecef_to_geodetic` on components, without input checks.
+
+    ``xp`` is :mod:`math` (X, Y, Z floats: a fast scalar path) or :mod:`numpy` (arrays).
+    The caller guarantees finite points more than ~100 km from the Earth's centre.
+    """
+    cbrt = getattr(xp, "cbrt", None) or (lambda x: x ** (1.0 / 3.0))  # math.cbrt is 3.11+; x > 0 here
+    atan2 = getattr(xp, "atan2", None) or xp.arctan2  # np.atan2 is numpy 2+
     e2 = f * (2.0 - f)
     rho2 = X * X + Y * Y
-    if (rho2 + Z * Z < (0.015 * a_km) ** 2).any():
-        raise ValueError("ecef_to_geodetic needs points more than ~100 km from the Earth's centre")
     p = rho2 / a_km ** 2
     q = (1.0 - e2) * Z * Z / a_km ** 2
     rr = (p + q - e2 * e2) / 6.0
     s = e2 * e2 * p * q / (4.0 * rr ** 3)
-    t = np.cbrt(1.0 + s + np.sqrt(s * (2.0 + s)))
+    t = cbrt(1.0 + s + xp.sqrt(s * (2.0 + s)))
     u = rr * (1.0 + t + 1.0 / t)
-    v = np.sqrt(u * u + e2 * e2 * q)
+    v = xp.sqrt(u * u + e2 * e2 * q)
     w = e2 * (u + v - q) / (2.0 * v)
-    k = np.sqrt(u + v + w * w) - w
-    rho = np.sqrt(rho2)
+    k = xp.sqrt(u + v + w * w) - w
+    rho = xp.sqrt(rho2)
     D = k * rho / (k + e2)
-    dz = np.hypot(D, Z)
-    lat = 2.0 * np.arctan2(Z, D + dz)
+    dz = xp.hypot(D, Z)
+    lat = 2.0 * atan2(Z, D + dz)
     alt = (k + e2 - 1.0) / k * dz
-    lon = np.degrees(np.arctan2(Y, X))
+    lon = xp.degrees(atan2(Y, X))
     lon = lon - 360.0 * (lon >= 180.0)  # atan2 gives (-180, 180]
-    return np.degrees(lat), lon, alt
+    return xp.degrees(lat), lon, alt
 
 
 def geodetic_to_ecef(lat_deg, lon_deg, alt_km, a_km: float = R_EARTH_KM,

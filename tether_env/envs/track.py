@@ -14,6 +14,8 @@ display resolves.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tether_env import orbit
@@ -37,25 +39,28 @@ class HostTrack:
         self.r_ecef = orbit.eci_to_ecef(r, gmst)
         # (n, 3 axes, 3 components), Earth-fixed.
         self.axes_ecef = np.stack([orbit.eci_to_ecef(A, gmst) for A in (X, Y, Z)], axis=1)
-        # Python lists make the per-step lookups cheap.
+        # Per step: the host's Earth-fixed position and orbital-frame axes as 12 floats
+        # (r, X, Y, Z); Python lists make the single env's per-step lookups cheap.
+        self._frame_arr = np.concatenate([self.r_ecef, self.axes_ecef.reshape(n, 9)], axis=1)
+        self._frame = [tuple(row) for row in self._frame_arr.tolist()]
         self._host = list(zip(self.lat_deg.tolist(), self.lon_deg.tolist(), self.alt_km.tolist()))
 
     def sub_ecef(self, step, l_km, theta_rad, phi_rad) -> np.ndarray:
         """Earth-fixed subsatellite position(s), km; every argument may be an array of the same shape."""
-        cph = np.cos(phi_rad)
-        rel = np.stack([l_km * cph * np.cos(theta_rad), l_km * cph * np.sin(theta_rad), l_km * np.sin(phi_rad)], axis=-1)
-        ax = self.axes_ecef[step]
-        return self.r_ecef[step] + np.einsum("...i,...ij->...j", rel, ax)
+        return np.stack(_sub_point(np, np.moveaxis(self._frame_arr[step], -1, 0), l_km, theta_rad, phi_rad), axis=-1)
 
     def fill_info(self, info: dict, step: int, l_km: float, theta_rad: float, phi_rad: float) -> None:
-        """Add host_* and sub_* ground points for one env at control step ``step``."""
+        """Add host_* and sub_* ground points for one env at control step ``step`` (plain floats)."""
         info["host_lat_deg"], info["host_lon_deg"], info["host_alt_km"] = self._host[step]
-        lat, lon, alt = orbit.ecef_to_geodetic(self.sub_ecef(step, l_km, theta_rad, phi_rad))
-        info["sub_lat_deg"], info["sub_lon_deg"], info["sub_alt_km"] = float(lat), float(lon), float(alt)
+        x, y, z = _sub_point(math, self._frame[step], l_km, theta_rad, phi_rad)
+        _check_radius(x * x + y * y + z * z)
+        info["sub_lat_deg"], info["sub_lon_deg"], info["sub_alt_km"] = orbit._geodetic_xyz(math, x, y, z)
 
     def batch(self, step: np.ndarray, l_km: np.ndarray, theta_rad: np.ndarray, phi_rad: np.ndarray) -> dict:
         """The same six keys for a batch of envs, as arrays."""
-        lat, lon, alt = orbit.ecef_to_geodetic(self.sub_ecef(step, l_km, theta_rad, phi_rad))
+        x, y, z = _sub_point(np, self._frame_arr[step].T, l_km, theta_rad, phi_rad)
+        _check_radius(np.min(x * x + y * y + z * z, initial=np.inf))
+        lat, lon, alt = orbit._geodetic_xyz(np, x, y, z)
         return {
             "host_lat_deg": self.lat_deg[step],
             "host_lon_deg": self.lon_deg[step],
@@ -64,3 +69,20 @@ class HostTrack:
             "sub_lon_deg": lon,
             "sub_alt_km": alt,
         }
+
+
+def _sub_point(xp, frame, l_km, theta_rad, phi_rad):
+    """Earth-fixed (x, y, z) of the subsatellite: host r + l (cos phi cos Theta X + cos phi sin Theta Y
+    + sin phi Z). ``frame`` is the 12 components (r, X, Y, Z); xp is math (floats) or numpy."""
+    rx, ry, rz, xx, xy, xz, yx, yy, yz, zx, zy, zz = frame
+    lc = l_km * xp.cos(phi_rad)
+    a = lc * xp.cos(theta_rad)
+    b = lc * xp.sin(theta_rad)
+    c = l_km * xp.sin(phi_rad)
+    return rx + a * xx + b * yx + c * zx, ry + a * xy + b * yy + c * zy, rz + a * xz + b * yz + c * zz
+
+
+def _check_radius(r2_km2) -> None:
+    # ecef_to_geodetic's domain (Vermeille's formula is valid outside the ellipsoid's evolute).
+    if r2_km2 < (0.015 * orbit.R_EARTH_KM) ** 2:
+        raise ValueError("the subsatellite must stay more than ~100 km from the Earth's centre for its ground point")
