@@ -149,9 +149,13 @@ def detect_algo(model_zip: str | os.PathLike) -> str:
     with zipfile.ZipFile(model_zip) as zf:
         data = json.loads(zf.read("data").decode())
     module = str(data.get("policy_class", {}).get("__module__", ""))
-    for name in ALGOS:
-        if f".{name}." in module or module.endswith(f".{name}"):
-            return name
+    for name in ("sac", "td3", "ddpg"):
+        if f".{name}." in module:
+            return "ddpg" if name == "td3" and data.get("policy_delay") == 1 and data.get("target_policy_noise") == 0.0 else name
+    if "clip_range" in data or "n_epochs" in data:
+        return "ppo"
+    if "normalize_advantage" in data or "rms_prop_eps" in str(data.get("policy_kwargs", "")):
+        return "a2c"
     raise ValueError(f"cannot tell the algorithm of {model_zip} (policy module {module!r}); pass --algo")
 
 

@@ -101,8 +101,13 @@ def paper_runs():
 def test_eq7_along_integrated_paper_trajectories(paper_runs, name):
     """dM/dtau from the chain rule (analytic grad M . rhs) vs -2 k Lambda Lambda'^2 M along the run.
 
-    Measured relative error ~1e-13 (deploy) to ~1e-12 (retrieve); asserted 1e-6. Where Lambda' = 0
-    (the retrieval's first instant) both sides vanish; those points are compared absolutely.
+    The chain-rule sum cancels heavily (at the deployment start its terms are ~1e6 and the result
+    ~1e4; where Lambda' ~ 0 the result vanishes), so the error is judged against the size of the
+    terms S = sum |dM/dy_i y_i'|. Measured: |lhs - formula| <= 9e-16 S everywhere (asserted 1e-12 S),
+    and where |formula| > 1e-3 S (~85% of the points) the relative error is <= 1.6e-13 (asserted 1e-6).
+    (A central-difference gradient of mission_function instead of the analytic one only reaches
+    ~4e-6 relative on the deployment and 1e-2 on the retrieval's near-zero-Lambda' stretches; the
+    analytic gradient is checked against such differences in test_mission_function_value_and_gradient.)
     """
     sol = paper_runs[name]
     sc = sol.scenario
@@ -110,13 +115,16 @@ def test_eq7_along_integrated_paper_trajectories(paper_runs, name):
     Y = sol.states(t)
     M = mission_function_batch(Y, sc.lam_m, sc.gains)
     T = tension_law_batch(Y, sc.lam_m, sc.gains)
-    lhs = np.array([grad_M(Y[:, i], sc.lam_m, sc.gains) @ np.array(rhs(Y[:, i], T[i])) for i in range(t.size)])
+    terms = np.array([grad_M(Y[:, i], sc.lam_m, sc.gains) * np.array(rhs(Y[:, i], T[i])) for i in range(t.size)])
+    lhs = terms.sum(axis=1)
+    scale = np.abs(terms).sum(axis=1)
     formula = -2.0 * sc.gains.k * Y[0] * Y[1] ** 2 * M
-    big = np.abs(formula) > 1e-10 * np.abs(M)
-    assert big.sum() > 0.99 * t.size
-    rel = np.abs(lhs[big] - formula[big]) / np.abs(formula[big])
+    err = np.abs(lhs - formula)
+    assert np.all(err <= 1e-12 * scale + 1e-300), (err / (scale + 1e-300)).max()
+    big = np.abs(formula) > 1e-3 * scale
+    assert big.sum() > 0.75 * t.size
+    rel = err[big] / np.abs(formula[big])
     assert rel.max() < 1e-6, rel.max()
-    assert np.all(np.abs(lhs[~big] - formula[~big]) < 1e-9 * M[~big])
     # M only decreases.
     assert np.all(np.diff(M) <= 1e-12 * M[:-1])
 
@@ -343,9 +351,10 @@ def _cartesian_closed_loop(sc: Scenario, t_min):
 def test_reproduce_agrees_with_independent_integrations(repro_dir, name):
     """Every CSV row vs (a) the same equations at rtol 1e-12 and (b) the Cartesian Hill form at rtol 1e-12.
 
-    Requirement: within 0.5 km in l and 0.5 deg in Theta and phi. Measured max differences:
-    deploy (a) 1.3e-7 km, 4e-6 deg; (b) 1.4e-7 km, 4e-6 deg; retrieve (a) 2e-8 km, 3e-6 deg;
-    (b) 3e-8 km, 3e-6 deg. Asserted at 1e-3 km / 1e-3 deg (and the 0.5 requirement).
+    Requirement: within 0.5 km in l and 0.5 deg in Theta and phi. Measured max differences of the
+    CSV values (10 significant digits, so rounding dominates): deploy 4.9e-8 km, 5.0e-9 deg (Theta),
+    4.7e-9 deg (phi); retrieve 5.0e-9 km, 5.0e-9 deg; the unrounded rtol-1e-10 arrays differ from both
+    references by <= 1.3e-9 km and 6e-11 deg. Asserted at 1e-5 km / 1e-5 deg (and the 0.5 requirement).
     """
     sc = get_scenario(name)
     d = reproduce.read_csv(str(repro_dir / f"{name}.csv"))
@@ -359,7 +368,7 @@ def test_reproduce_agrees_with_independent_integrations(repro_dir, name):
         dph = np.abs(d["phi_deg"] - ph_ref).max()
         print(f"{name}: max |dl| = {dl:.2e} km, |dTheta| = {dth:.2e} deg, |dphi| = {dph:.2e} deg")
         assert dl < 0.5 and dth < 0.5 and dph < 0.5
-        assert dl < 1e-3 and dth < 1e-3 and dph < 1e-3
+        assert dl < 1e-5 and dth < 1e-5 and dph < 1e-5
 
 
 def test_simulate_continuous_and_metrics_fast_path():

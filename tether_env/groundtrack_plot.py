@@ -50,22 +50,30 @@ def split_at_antimeridian(lat_deg, lon_deg) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_ground_tracks(tracks: Mapping[str, tuple], path, title: str = "Ground track", *,
                        figsize: tuple[float, float] = (10.0, 5.4), dpi: int = 120,
-                       grid_step_deg: float = 30.0) -> Path:
+                       grid_step_deg: float = 30.0, offset_from: str | None = None) -> Path:
     """Write a PNG of ground tracks on a lat/lon graticule (equirectangular).
 
     tracks maps a label to (lat_deg, lon_deg) arrays (e.g. from
     ``J2Propagator.ground_track``); lines are broken at +/-180 deg longitude
     and each track's first point is marked.  Uses the Agg canvas directly, so
     the global pyplot backend is untouched.  Returns the path written.
+
+    With ``offset_from`` (a label in tracks), a second panel shows every other track's ground
+    offset from that one, in km east and north (local flat-Earth scale, 6371 km sphere): a
+    100 km tether is invisible at world scale.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     if not tracks:
         raise ValueError("tracks must contain at least one (lat_deg, lon_deg) track")
+    if offset_from is not None and offset_from not in tracks:
+        raise ValueError(f"offset_from must be one of the track labels {list(tracks)}, got {offset_from!r}")
+    if offset_from is not None:
+        figsize = (figsize[0], figsize[1] * 1.6)
     fig = Figure(figsize=figsize, dpi=dpi)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    ax = fig.add_subplot(2, 1, 1) if offset_from is not None else fig.add_subplot(1, 1, 1)
     for label, tr in tracks.items():
         if len(tr) < 2:
             raise ValueError(f"track {label!r} must be (lat_deg, lon_deg)")
@@ -89,6 +97,25 @@ def plot_ground_tracks(tracks: Mapping[str, tuple], path, title: str = "Ground t
     ax.set_ylabel("geodetic latitude [deg]")
     ax.set_title(title)
     ax.legend(loc="lower left", fontsize="small", framealpha=0.85)
+    if offset_from is not None:
+        ax2 = fig.add_subplot(2, 1, 2)
+        lat0 = np.asarray(tracks[offset_from][0], dtype=float)
+        lon0 = np.asarray(tracks[offset_from][1], dtype=float)
+        km_per_deg = np.pi * 6371.0 / 180.0
+        for label, (lat, lon) in tracks.items():
+            if label == offset_from:
+                continue
+            dlon = (np.asarray(lon, dtype=float) - lon0 + 180.0) % 360.0 - 180.0
+            east = dlon * km_per_deg * np.cos(np.radians(lat0))
+            north = (np.asarray(lat, dtype=float) - lat0) * km_per_deg
+            (line,) = ax2.plot(east, north, lw=1.0, label=f"{label} - {offset_from}")
+            ax2.plot(east[:1], north[:1], "o", ms=4, color=line.get_color())
+        ax2.plot([0], [0], "ks", ms=5)
+        ax2.set_aspect("equal", adjustable="datalim")
+        ax2.grid(True, color="0.85", lw=0.6)
+        ax2.set_xlabel(f"east of {offset_from} [km]")
+        ax2.set_ylabel(f"north of {offset_from} [km]")
+        ax2.legend(loc="best", fontsize="small")
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, format="png")

@@ -96,10 +96,12 @@ def save_gif(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: int = 2
 
 
 def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "episode.gif", policy=None,
-                   every: int = 20, seed: int = 0, fps: int = 20, **env_kwargs) -> str:
+                   every: int = 20, seed: int = 0, fps: int = 20, track_path: str | os.PathLike | None = None,
+                   **env_kwargs) -> str:
     """Run one episode with ``policy`` (default: the mission-function baseline) and save a GIF.
 
     A frame is kept every ``every`` control steps (20 steps = 2 min at the default interval).
+    With ``track_path``, also write the host's and the subsatellite's ground tracks (PNG).
     """
     import gymnasium as gym
 
@@ -112,18 +114,29 @@ def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "e
         from agents.mission_function import MissionFunctionPolicy
 
         policy = MissionFunctionPolicy(env)
-    obs, _ = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     frames = [env.render()]
+    infos = [info]
     n = 0
     while True:
         action, _ = policy.predict(obs, deterministic=True)
-        obs, _, term, trunc, _ = env.step(action)
+        obs, _, term, trunc, info = env.step(action)
+        infos.append(info)
         n += 1
         if n % every == 0 or term or trunc:
             frames.append(env.render())
         if term or trunc:
             break
     env.close()
+    if track_path is not None:
+        from tether_env.groundtrack_plot import plot_ground_tracks
+
+        tracks = {
+            who: (np.array([i[f"{key}_lat_deg"] for i in infos]), np.array([i[f"{key}_lon_deg"] for i in infos]))
+            for who, key in (("host", "host"), ("subsatellite", "sub"))
+        }
+        plot_ground_tracks(tracks, track_path, title=f"{env_id}: ground tracks over one episode ({infos[-1]['t_min']:.0f} min)",
+                           offset_from="host")
     return save_gif(frames, path, fps=fps)
 
 
@@ -135,8 +148,9 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default="episode.gif", help="GIF path (default: %(default)s)")
     ap.add_argument("--every", type=int, default=20, help="keep a frame every N control steps (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--track", default=None, help="also write the ground tracks to this PNG")
     args = ap.parse_args(argv)
-    print(record_episode(args.env, args.out, every=args.every, seed=args.seed))
+    print(record_episode(args.env, args.out, every=args.every, seed=args.seed, track_path=args.track))
 
 
 if __name__ == "__main__":
