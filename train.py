@@ -51,6 +51,8 @@ SPECIAL_KEYS = {
     "eval_env_kwargs": "env kwargs of the comparison (default: the training env kwargs without 'randomize')",
     "checkpoint_freq": "timesteps between checkpoints",
     "eval_episodes": "default --eval-episodes",
+    "residual_scale": "learn a residual on the mission-function law: T = T_law + scale * 3 Lambda * a (0/absent: plain policy)",
+    "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
 }
 
 
@@ -290,6 +292,31 @@ def make_training_vec_env(env_id: str, n_envs: int, seed: int | None, env_kwargs
     venv = DummyVecEnv([factory for _ in range(n_envs)])
     venv.seed(seed)
     return venv, "DummyVecEnv+Monitor"
+
+
+def ResidualVecEnv(venv, env_id: str, env_kwargs: dict[str, Any], scale: float):
+    """A VecEnvWrapper turning the agent's action into a residual on the mission-function law."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    from agents.learned import ResidualMixer, env_scenario
+    from tether_env.envs.core import make_params
+
+    mixer = ResidualMixer(make_params(env_scenario(env_id), **env_kwargs), scale)
+
+    class _Residual(VecEnvWrapper):
+        def reset(self):
+            self._obs = self.venv.reset()
+            return self._obs
+
+        def step_async(self, actions):
+            self.venv.step_async(mixer.combine(self._obs, actions))
+
+        def step_wait(self):
+            obs, rew, done, infos = self.venv.step_wait()
+            self._obs = obs
+            return obs, rew, done, infos
+
+    return _Residual(venv)
 
 
 def make_callbacks(out: Path, total: int, start: int, ckpt_freq: int, progress: bool, off_policy: bool, state: dict):
@@ -618,6 +645,8 @@ def resolved_config(plan: dict, seed: int, vec_backend: str = "") -> dict[str, A
         "checkpoint_freq": plan["checkpoint_freq"],
         "eval_episodes": plan["eval_episodes"],
         "hyperparams": plan["hyperparams"],
+        **({"action_noise_std": plan["special"]["action_noise_std"]} if plan["special"].get("action_noise_std") else {}),
+        **({"residual_scale": plan["special"]["residual_scale"]} if plan["special"].get("residual_scale") else {}),
         "vec_env": vec_backend,
     }
     if plan["files"] is not None:
@@ -638,6 +667,9 @@ def train_one(plan: dict, seed: int, out: Path, args) -> None:
     venv, backend = make_training_vec_env(env_id, plan["n_envs"], seed, plan["env_kwargs"])
     files = plan["files"]
     norm = plan["normalize"]
+    residual = plan["special"].get("residual_scale")
+    if residual:
+        venv = ResidualVecEnv(venv, env_id, plan["env_kwargs"], float(residual))
     if files is not None and files.vecnormalize is not None:
         venv = VecNormalize.load(str(files.vecnormalize), venv)
         venv.training = True
@@ -657,7 +689,14 @@ def train_one(plan: dict, seed: int, out: Path, args) -> None:
         start = model.num_timesteps
         print(f"[train.py] resuming {files.model} at step {start}", flush=True)
     else:
-        model = cls(plan["policy"], venv, seed=seed, device=args.device, tensorboard_log=tb, verbose=args.verbose, **plan["hyperparams"])
+        hp = dict(plan["hyperparams"])
+        noise = plan["special"].get("action_noise_std")
+        if noise:
+            import numpy as np
+            from stable_baselines3.common.noise import NormalActionNoise
+
+            hp["action_noise"] = NormalActionNoise(np.zeros(1), float(noise) * np.ones(1))
+        model = cls(plan["policy"], venv, seed=seed, device=args.device, tensorboard_log=tb, verbose=args.verbose, **hp)
         start = 0
     state = {"started": False}
     cbs = make_callbacks(out, plan["timesteps"], start, plan["checkpoint_freq"], not args.no_progress, off, state)
@@ -681,7 +720,13 @@ def train_one(plan: dict, seed: int, out: Path, args) -> None:
     print(f"[train.py] {model.num_timesteps} timesteps in {time.time() - t0:.0f} s; model saved to {out / 'model.zip'}", flush=True)
     obs_norm = load_vecnormalize(out / "vecnormalize.pkl") if isinstance(venv, VecNormalize) else None
     venv.close()
-    policy = LearnedPolicy(model, obs_norm, name=algo)
+    mixer = None
+    if residual:
+        from agents.learned import ResidualMixer, env_scenario
+        from tether_env.envs.core import make_params
+
+        mixer = ResidualMixer(make_params(env_scenario(env_id), **plan["eval_env_kwargs"]), float(residual))
+    policy = LearnedPolicy(model, obs_norm, name=algo, residual=mixer)
     run_comparison(policy, algo, env_id, plan["eval_env_kwargs"], plan["eval_episodes"], args.eval_seed, out, not args.no_plots)
 
 
@@ -692,7 +737,7 @@ def evaluate_only(plan: dict, out: Path, args) -> None:
 
     torch.set_num_threads(args.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
-    policy = load_learned_policy(plan["files"].model, algo=plan["algo"])
+    policy = load_learned_policy(plan["files"].model, algo=plan["algo"], env_id=plan["env_id"], env_kwargs=plan["eval_env_kwargs"])
     write_text(out / "config.yaml", yaml.safe_dump(resolved_config(plan, plan["seeds"][0]), sort_keys=False))
     write_text(out / "command.txt", " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]) + "\n")
     ep = plan["files"].model.parent / "episodes.csv"

@@ -103,6 +103,32 @@ def make_eval_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.
 # ---------------------------------------------------------------------------------------------
 # The learned-policy wrapper
 # ---------------------------------------------------------------------------------------------
+class ResidualMixer:
+    """Residual control on top of the mission-function law (``residual_scale`` in a config).
+
+    The env's tension is ``T_hat = T_law(obs) + scale * 3 Lambda * a``, with ``a`` in [-1, 1] the
+    learned action and ``3 Lambda`` the nondimensional tension that holds the tether at rest on
+    the local vertical at its current length (so the correction shrinks with the tether). The
+    result is mapped to the env's action and clipped, like the baseline's.
+    """
+
+    def __init__(self, params: Any, scale: float):
+        from agents.mission_function import MissionFunctionPolicy
+
+        self.base = MissionFunctionPolicy(params)
+        self.params = self.base.params
+        self.scale = float(scale)
+
+    def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray) -> np.ndarray:
+        from tether_env.envs.core import tension_hat_to_action
+
+        obs = np.asarray(raw_obs, dtype=np.float64)
+        a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
+        lam = obs[..., 0] * self.params.lam_ref
+        t_hat = self.base.tension_hat(obs) + self.scale * 3.0 * lam * a
+        return tension_hat_to_action(t_hat, self.params).astype(np.float32)[..., None]
+
+
 class LearnedPolicy:
     """An SB3 model plus (optional) VecNormalize observation statistics, with the baseline's predict().
 
@@ -111,12 +137,15 @@ class LearnedPolicy:
         obs_norm: a VecNormalize object (its ``normalize_obs`` is used; the wrapped venv is not
             needed) or None when the model was trained on raw observations.
         name: label for tables and plots.
+        residual: a :class:`ResidualMixer` when the model was trained as a residual on the
+            mission-function law, else None.
     """
 
-    def __init__(self, model: Any, obs_norm: Any = None, name: str = "learned"):
+    def __init__(self, model: Any, obs_norm: Any = None, name: str = "learned", residual: "ResidualMixer | None" = None):
         self.model = model
         self.obs_norm = obs_norm
         self.name = name
+        self.residual = residual
 
     def predict(
         self,
@@ -132,6 +161,8 @@ class LearnedPolicy:
             batch = self.obs_norm.normalize_obs(batch).astype(np.float32)
         action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
         action = np.asarray(action, dtype=np.float32).reshape(batch.shape[0], -1)
+        if self.residual is not None:
+            action = self.residual.combine(obs if not single else obs[None], action)
         return (action[0] if single else action), state
 
 
@@ -217,13 +248,34 @@ def load_vecnormalize(path: str | os.PathLike):
     return obj
 
 
-def load_learned_policy(path: str | os.PathLike, algo: str | None = None, name: str | None = None) -> LearnedPolicy:
-    """Load a saved model (+ VecNormalize statistics if found beside it) as a :class:`LearnedPolicy`."""
+def load_learned_policy(
+    path: str | os.PathLike,
+    algo: str | None = None,
+    name: str | None = None,
+    env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> LearnedPolicy:
+    """Load a saved model (+ VecNormalize statistics and config found beside it) as a :class:`LearnedPolicy`.
+
+    A model trained as a residual (``residual_scale`` in its ``config.yaml``) needs the env it
+    will run in (``env_id``, ``env_kwargs``; default: the saved config's ``env_id`` and
+    ``eval_env_kwargs``) for the law's gains and tension range.
+    """
+    import yaml
+
     files = find_run_files(path)
-    algo = algo or detect_algo(files.model)
+    cfg = yaml.safe_load(files.config.read_text()) if files.config else {}
+    cfg = cfg or {}
+    algo = algo or cfg.get("algo") or detect_algo(files.model)
     model = algo_class(algo).load(str(files.model), device="cpu")
     norm = load_vecnormalize(files.vecnormalize) if files.vecnormalize else None
-    return LearnedPolicy(model, norm, name=name or algo)
+    residual = None
+    if cfg.get("residual_scale"):
+        eid = env_id or cfg["env_id"]
+        kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
+        params = make_params(env_scenario(eid), **{k: v for k, v in kw.items() if k != "render_mode"})
+        residual = ResidualMixer(params, cfg["residual_scale"])
+    return LearnedPolicy(model, norm, name=name or algo, residual=residual)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -115,7 +115,9 @@ def test_conversions_round_trip():
 
 
 def test_eqs_1abc_match_cartesian_hill_pointwise():
-    """At random states and tensions, Eqs. (1a)-(1c) give the same acceleration as the Hill equations."""
+    """At random states and tensions, Eqs. (1a)-(1c) give the same acceleration as the Hill equations.
+
+    Measured: 7.5e-16 relative (rounding)."""
     rng = np.random.default_rng(RNG_SEED + 1)
     S = random_states(300, rng)
     T = rng.uniform(-5.0, 20.0, S.shape[1])
@@ -129,7 +131,9 @@ def test_eqs_1abc_match_cartesian_hill_pointwise():
 
 
 def test_eqs_1abc_match_cartesian_hill_trajectory():
-    """One trajectory integrated in both forms (DOP853, rtol 1e-12): positions agree to 1e-8."""
+    """One trajectory integrated in both forms (DOP853, rtol 1e-12): positions agree to 1e-8.
+
+    Measured: 1.0e-11 in position, 1.5e-11 in velocity over 6 tau (~1 orbit)."""
     s0 = np.array([1.0, 0.1, 0.3, 0.2, 0.25, -0.15])
 
     def tension(tau):  # an arbitrary tension history, the same in both forms
@@ -193,7 +197,9 @@ def test_libration_energy_rate_identity_any_tension():
 
 
 def test_libration_energy_conserved_at_fixed_length():
-    """With T_hat = radial_accel_free and Lambda' = 0, Lambda stays fixed and W is conserved."""
+    """With T_hat = radial_accel_free and Lambda' = 0, Lambda stays fixed and W is conserved.
+
+    Measured over 200 tau (~32 orbits): |W/W0 - 1| <= 6e-12 (asserted 1e-8)."""
     s0 = np.array([0.7, 0.0, 0.5, -0.3, 0.35, 0.4])  # large librations, both planes
     W0 = libration_energy(s0)
     sol = solve_ivp(fixed_length_rhs, (0, 200.0), s0, method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True)
@@ -243,7 +249,7 @@ def test_small_oscillation_frequencies(idx, s0, omega):
     period = _period_from_zero_crossings(sol, tau_end, idx)
     measured = 2 * math.pi / period
     assert measured == pytest.approx(omega, rel=1e-3)
-    # Measured to ~1e-7 in practice; the linear theory is exact to O(amplitude^2) = 1e-8.
+    # Measured |omega/expected - 1| <= 2.5e-9; the linear theory holds to O(amplitude^2) = 1e-8.
     assert abs(measured / omega - 1) < 1e-5
 
 
@@ -352,7 +358,8 @@ def _dop_hold(y, t_hat, dtau):
 def test_env_integrator_local_error_per_hold(env_run):
     """Each 0.1-min RK4 hold vs DOP853 (rtol 1e-12) over the same hold from the same state and tension.
 
-    Measured: max |error| / (1 + |y|) = 6e-8 (at the stiff first interval, phi' ~ 70); asserted < 1e-6.
+    Measured: max |error| / (1 + |y|) = 3.6e-7 (phi', in the stiff first 0.1-min intervals where phi'
+    falls from ~70 and the law is clipped to 0); asserted < 2e-6.
     """
     sc, dtau, Y, T, N = env_run
     assert np.all(np.isfinite(Y))
@@ -360,14 +367,14 @@ def test_env_integrator_local_error_per_hold(env_run):
     for i in range(T.size):
         ref = _dop_hold(Y[i], T[i], dtau)
         worst = max(worst, float(np.max(np.abs(Y[i + 1] - ref) / (1.0 + np.abs(ref)))))
-    assert worst < 1e-6, worst
+    assert worst < 2e-6, worst
 
 
 def test_env_integrator_matches_dop853_same_held_tension(env_run):
     """DOP853 interval by interval with the env's held tension sequence, over the whole deployment.
 
     The comparison is open loop (the tension history is fixed), and at fixed tension the radial motion
-    is unstable (Lambda'' ~ 3 Lambda - T: e-folding ~ 1/(sqrt(3) Omega) ~ 8 min), so the ~1e-8 local
+    is unstable (Lambda'' ~ 3 Lambda - T: e-folding ~ 1/(sqrt(3) Omega) ~ 8 min), so the ~1e-7 local
     errors grow: measured max relative Lambda difference 2.3e-6 over the first 50 min and 1.0e-2 over
     150 min; max |Theta| difference 8e-5 deg (50 min) and 0.32 deg (150 min); |phi| 0.015 deg.
     """

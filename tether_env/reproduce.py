@@ -382,7 +382,7 @@ def _at(solution: Solution, t_min: float) -> dict[str, float]:
 
 
 #: Settling tolerances tried for "deployment accomplished": (|l - lm| km, |Theta| deg, |phi| deg).
-SETTLING_TOLERANCES = ((2.0, 5.0, 5.0), (2.0, 10.0, 10.0), (5.0, 10.0, 10.0), (1.0, 5.0, 5.0))
+SETTLING_TOLERANCES = ((2.0, 5.0, 5.0), (1.0, 5.0, 5.0), (5.0, 10.0, 10.0), (10.0, 10.0, 10.0), (20.0, 20.0, 20.0))
 #: Primary definition (the first of the list).
 PRIMARY_SETTLING = SETTLING_TOLERANCES[0]
 #: "Post-transient" reference time for M in the deployment, min (after the initial spin-down).
@@ -510,7 +510,8 @@ def plot_case(path: str, traj: Trajectory, clipped: Trajectory | None = None,
         i = int(np.argmax(np.abs(traj.tension_law_hat)))
         ax.annotate(
             f"off scale: law asks T_hat = {traj.tension_law_hat[i]:.3g} at t = {t[i]:g} min",
-            xy=(0.99, 0.95), xycoords="axes fraction", ha="right", va="top", fontsize=8,
+            xy=(0.99, 0.04), xycoords="axes fraction", ha="right", va="bottom", fontsize=8,
+            bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.85),
         )
     ax.set_ylabel(r"$\hat T$ (applied)")
     scale = float(tension_hat_to_N(1.0, mass_kg, sc.length_scale_km, sc.omega_rad_s))
@@ -651,12 +652,18 @@ def write_report(path: str, dep: dict, dep_clip: dict, ret: dict, ret_clip: dict
       f"negative tension (T_hat = {dep['tension0_hat']:.3g}) that flings the tether from 1 km to ~7 km in "
       "3 s; a misread digit or decimal point here (or in l_dot_0, a2, k) would change the whole first "
       "phase, and the retrieval's `Theta_0 = 5.73e-3 deg/min` had to be read as phi_dot_0; (2) the paper's "
-      "integration (1990s fixed-step integration of a stiff start, with Lambda'/Lambda ~ 200 per radian "
-      "initially, may differ from an rtol 1e-10 DOP853 run); (3) the reading of Eq. (10)-(11) and of the "
-      "split Eq. (1b) (the equations used here are checked in `tests/`: Eq. 7 holds to ~1e-6 relative, "
-      "and Eqs. (1a)-(1c) agree with the Cartesian Hill equations); (4) how the paper read its own "
-      "figures (\"about\"). The in-plane angle at the end of retrieval and the Coriolis timing agree, which "
-      "suggests the model is the same and the differences come from the inputs or the time base.\n")
+      "integration (not stated; the deployment starts stiff, Lambda'/Lambda ~ 220 per unit tau). The start "
+      "is an unlikely cause, though: the clipped run, whose first 16 s are entirely different, reaches "
+      f"100 km only {_f(dep_clip['first_reach_lm_min'] - dep['first_reach_lm_min'], 1)} min later than the "
+      "continuous one, so the later evolution is insensitive to how the start goes; "
+      "(3) the reading of Eqs. (10)-(11) and of the split Eq. (1b) (the equations used here are checked in "
+      "`tests/`: they agree with the Cartesian Hill equations to rounding, and Eq. (7) holds along both "
+      "runs to ~1e-13 relative); (4) how the paper read its own figures (\"about\"). The Coriolis timing "
+      "and the in-plane angle at the end of the retrieval agree, so the model is likely the same; the "
+      "durations do not, and not by one factor (deployment ~"
+      f"{_ratio(s[pt], P['deploy_accomplished_min'])}x the paper's 50 min by the primary definition, retrieval "
+      f"{_ratio(ret['t_l_paper_end_min'], P['retrieve_duration_min'])}x its 170 min to 0.365 km), so a wrong time "
+      "unit alone does not explain them.\n")
     a(f"**Clipping the tension at zero.** Along the continuous run the law asks for T_hat < 0 only during "
       f"{neg_dur * 60:.3f} s at the very start (T_hat(0) = {dep['tension0_hat']:.3g}); applying it pushes the "
       f"subsatellite out at up to ~{info['deploy_peak_ldot']:.0f} km/min. With the tension clipped at 0 the law keeps "
@@ -671,6 +678,10 @@ def write_report(path: str, dep: dict, dep_clip: dict, ret: dict, ret_clip: dict
       + "\n")
     with open(path, "w") as fh:
         fh.write("\n".join(L))
+
+
+def _ratio(a, b):
+    return f"{a / b:.2f}" if (a is not None and math.isfinite(a)) else "n/a"
 
 
 def _fmt_intervals(iv: list[tuple[float, float]]) -> str:
