@@ -41,13 +41,14 @@ class HostTrack:
         self.axes_ecef = np.stack([orbit.eci_to_ecef(A, gmst) for A in (X, Y, Z)], axis=1)
         # Per step: the host's Earth-fixed position and orbital-frame axes as 12 floats
         # (r, X, Y, Z); Python lists make the single env's per-step lookups cheap.
-        self._frame_arr = np.concatenate([self.r_ecef, self.axes_ecef.reshape(n, 9)], axis=1)
-        self._frame = [tuple(row) for row in self._frame_arr.tolist()]
+        frame = np.concatenate([self.r_ecef, self.axes_ecef.reshape(n, 9)], axis=1)
+        self._frame = [tuple(row) for row in frame.tolist()]
+        self._frame_t = np.ascontiguousarray(frame.T)  # (12, n): a batch gathers contiguous rows
         self._host = list(zip(self.lat_deg.tolist(), self.lon_deg.tolist(), self.alt_km.tolist()))
 
     def sub_ecef(self, step, l_km, theta_rad, phi_rad) -> np.ndarray:
         """Earth-fixed subsatellite position(s), km; every argument may be an array of the same shape."""
-        return np.stack(_sub_point(np, np.moveaxis(self._frame_arr[step], -1, 0), l_km, theta_rad, phi_rad), axis=-1)
+        return np.stack(_sub_point(np, self._frame_t[:, step], l_km, theta_rad, phi_rad), axis=-1)
 
     def fill_info(self, info: dict, step: int, l_km: float, theta_rad: float, phi_rad: float) -> None:
         """Add host_* and sub_* ground points for one env at control step ``step`` (plain floats)."""
@@ -58,7 +59,7 @@ class HostTrack:
 
     def batch(self, step: np.ndarray, l_km: np.ndarray, theta_rad: np.ndarray, phi_rad: np.ndarray) -> dict:
         """The same six keys for a batch of envs, as arrays."""
-        x, y, z = _sub_point(np, self._frame_arr[step].T, l_km, theta_rad, phi_rad)
+        x, y, z = _sub_point(np, np.take(self._frame_t, step, axis=1), l_km, theta_rad, phi_rad)
         _check_radius(np.min(x * x + y * y + z * z, initial=np.inf))
         lat, lon, alt = orbit._geodetic_xyz(np, x, y, z)
         return {

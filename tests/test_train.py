@@ -1,0 +1,184 @@
+"""End-to-end tests of train.py and agents/learned.py (short runs; the whole file takes well under 90 s)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("torch")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import train  # noqa: E402
+from agents.learned import evaluate_policy, load_learned_policy, scenario_set  # noqa: E402
+from agents.mission_function import MissionFunctionPolicy  # noqa: E402
+from tether_env.envs.core import make_params  # noqa: E402
+
+METRIC_KEYS = [
+    "success_rate",
+    "mission_time_min",
+    "final_mission_function",
+    "final_abs_theta_deg",
+    "final_abs_phi_deg",
+    "final_length_error_km",
+    "peak_tension_N",
+    "return",
+]
+
+
+def _check_comparison(d: Path, algo: str, n_episodes: int) -> dict:
+    comp = json.loads((d / "comparison.json").read_text())
+    assert set(comp["policies"]) == {"mission_function", algo}
+    for pol in comp["policies"].values():
+        for m in METRIC_KEYS:
+            assert f"mean_{m}" in pol and f"std_{m}" in pol
+        assert len(pol["episodes"]) == n_episodes
+        assert pol["episodes"][0]["paper_case"]
+    assert (d / "comparison.md").read_text().count("|") > 10
+    return comp
+
+
+def test_ppo_deploy_command_as_documented(tmp_path):
+    out = tmp_path / "ppo"
+    rc = train.main(
+        ["--algo", "ppo", "--env", "TetherDeploy-v0", "--timesteps", "2048", "--n-envs", "4", "--seed", "0",
+         "--eval-episodes", "2", "--out", str(out), "--no-progress"]
+    )
+    assert rc == 0
+    comp = _check_comparison(out, "ppo", 2)
+    for f in ("model.zip", "vecnormalize.pkl", "config.yaml", "command.txt", "episodes.csv",
+              "learning_curve.png", "time_histories.png", "ground_tracks.png"):
+        assert (out / f).is_file(), f
+    # The baseline completes the paper's deployment.
+    assert comp["policies"]["mission_function"]["episodes"][0]["success"]
+    # Reload and re-evaluate: the saved model reproduces the table exactly.
+    pol = load_learned_policy(out)
+    a1, _ = pol.predict(np.zeros(9, dtype=np.float32))
+    a2, _ = pol.predict(np.zeros((3, 9), dtype=np.float32))
+    assert a1.shape == (1,) and a2.shape == (3, 1)
+    out2 = tmp_path / "ev"
+    assert train.main(["--evaluate", str(out), "--eval-episodes", "2", "--out", str(out2), "--no-progress", "--no-plots"]) == 0
+    comp2 = json.loads((out2 / "comparison.json").read_text())
+    assert comp2["policies"] == comp["policies"]
+
+
+def test_sac_train_save_resume(tmp_path):
+    out = tmp_path / "sac"
+    args = ["--algo", "sac", "--env", "TetherRetrieve-v0", "--env-kwargs", "max_time_min=10", "--n-envs", "2",
+            "--hyperparams", "learning_starts=100", "batch_size=64", "--eval-episodes", "2", "--no-progress", "--no-plots",
+            "--checkpoint-freq", "200"]
+    assert train.main([*args, "--timesteps", "600", "--out", str(out)]) == 0
+    _check_comparison(out, "sac", 2)
+    assert (out / "replay_buffer.pkl").is_file() and (out / "checkpoint" / "model.zip").is_file()
+    summ = json.loads((out / "train_summary.json").read_text())
+    assert summ["num_timesteps"] == 600
+    # Resume: the step count continues, from the saved replay buffer and VecNormalize stats.
+    out2 = tmp_path / "resumed"
+    assert train.main(["--resume", str(out), "--timesteps", "200", "--out", str(out2), "--no-progress", "--no-plots",
+                       "--eval-episodes", "1"]) == 0
+    summ2 = json.loads((out2 / "train_summary.json").read_text())
+    assert summ2["start_timesteps"] == 600 and summ2["num_timesteps"] == 800
+
+
+def test_baseline_evaluation_is_deterministic():
+    env_id, kw = "TetherRetrieve-v0", {"max_time_min": 30}
+    sc = scenario_set(env_id, 3)
+    pol = MissionFunctionPolicy(make_params("retrieve", **kw))
+    r1 = evaluate_policy(pol, env_id, kw, sc)
+    r2 = evaluate_policy(pol, env_id, kw, sc)
+    assert r1["episodes"] == r2["episodes"]
+    assert r1["history"]["l_km"] == r2["history"]["l_km"]
+    # Episode 0 is the paper's case; the others are perturbed.
+    assert r1["history"]["l_km"][0] == pytest.approx(100.0)
+    assert len({e["return"] for e in r1["episodes"]}) == 3
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--algo", "nope"], "invalid choice"),
+        (["--env", "CartPole-v1"], "invalid choice"),
+        (["--env-kwargs", "bogus_key=1"], "bogus_key"),
+        (["--env-kwargs", "max_time_min=-5"], "max_time_min"),
+        (["--env-kwargs", "noequals"], "key=value"),
+        (["--hyperparams", "not_a_param=3"], "unknown hyperparameter"),
+        (["--timesteps", "-1"], "--timesteps"),
+        (["--evaluate", "/nonexistent/model.zip"], "not found"),
+    ],
+)
+def test_bad_flags_fail_before_training(tmp_path, capsys, argv, message):
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as e:
+        train.main([*argv, "--out", str(out), "--no-progress"])
+    assert e.value.code != 0
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bad_config_and_existing_out(tmp_path, capsys):
+    cfg = tmp_path / "bad.yml"
+    cfg.write_text("TetherRetrieve-v0:\n  learning_rat: 0.001\n")
+    with pytest.raises(SystemExit):
+        train.main(["--config", str(cfg), "--out", str(tmp_path / "x")])
+    assert "learning_rat" in capsys.readouterr().err
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "keep.txt").write_text("x")
+    with pytest.raises(SystemExit):
+        train.main(["--out", str(busy)])
+    assert "--force" in capsys.readouterr().err
+    if importlib.util.find_spec("tensorboard") is None:
+        with pytest.raises(SystemExit):
+            train.main(["--tensorboard", str(tmp_path / "tb"), "--out", str(tmp_path / "y")])
+        assert "tensorboard" in capsys.readouterr().err
+
+
+def test_help_lists_flags(capsys):
+    with pytest.raises(SystemExit) as e:
+        train.main(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for flag in ("--algo", "--env", "--env-kwargs", "--timesteps", "--n-envs", "--seed", "--config", "--eval-episodes",
+                 "--out", "--tensorboard", "--resume", "--no-progress", "--evaluate", "--force"):
+        assert flag in text
+
+
+def test_sigint_saves_model_and_comparison(tmp_path):
+    out = tmp_path / "intr"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), "--algo", "ppo", "--env", "TetherRetrieve-v0", "--timesteps", "10000000",
+         "--env-kwargs", "max_time_min=10", "--n-envs", "2", "--eval-episodes", "1", "--out", str(out), "--no-progress",
+         "--no-plots"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT,
+    )
+    lines = []
+    deadline = time.time() + 60
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if "training started" in line:
+                break
+            assert time.time() < deadline, "".join(lines)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, "".join(lines) + rest
+    assert (out / "model.zip").is_file()
+    summ = json.loads((out / "train_summary.json").read_text())
+    assert summ["interrupted"] and 0 < summ["num_timesteps"] < 10000000
+    _check_comparison(out, "ppo", 1)
