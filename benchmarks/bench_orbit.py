@@ -28,6 +28,8 @@ from scipy.integrate import solve_ivp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tether_env.orbit import (  # noqa: E402
+    VALIDATION_CASES,
+    two_body_j2_rhs,
     J2,
     MU_KM3_S2,
     R_EARTH_KM,
@@ -38,28 +40,7 @@ from tether_env.orbit import (  # noqa: E402
 )
 
 DAY = 86400.0
-CASES = [(a, e, inc, 40.0, 60.0, u - 60.0)
-         for inc, a in ((28.5, 6678.0), (51.6, 6778.0), (97.8, 6978.0))
-         for e in (0.001, 0.01)
-         for u in (0.0, 45.0, 90.0, 135.0)]
-CASES += [(6778.0, 0.0, 0.0, 0.0, 0.0, 0.0), (6778.0, 0.001, 90.0, 10.0, 0.0, 30.0),
-          (6878.0, 0.0, 90.0, 200.0, 0.0, 300.0)]
-
-
-def j2_rhs(t, y):
-    s = y.reshape(-1, 6)
-    r = s[:, :3]
-    r2 = np.einsum("ij,ij->i", r, r)
-    rn = np.sqrt(r2)
-    z2 = r[:, 2] ** 2 / r2
-    kep = -MU_KM3_S2 / (rn * r2)
-    fj = -1.5 * J2 * MU_KM3_S2 * R_EARTH_KM ** 2 / (r2 * r2 * rn)
-    out = np.empty_like(s)
-    out[:, :3] = s[:, 3:]
-    out[:, 3] = r[:, 0] * (kep + fj * (1.0 - 5.0 * z2))
-    out[:, 4] = r[:, 1] * (kep + fj * (1.0 - 5.0 * z2))
-    out[:, 5] = r[:, 2] * (kep + fj * (3.0 - 5.0 * z2))
-    return out.ravel()
+CASES = VALIDATION_CASES
 
 
 def accuracy() -> None:
@@ -67,7 +48,7 @@ def accuracy() -> None:
                    for c in CASES])
     t = np.arange(0.0, 3 * DAY + 1.0, 30.0)
     t0 = time.perf_counter()
-    sol = solve_ivp(j2_rhs, (0.0, t[-1]), y0.ravel(), method="DOP853", rtol=1e-12,
+    sol = solve_ivp(two_body_j2_rhs, (0.0, t[-1]), y0.ravel(), method="DOP853", rtol=1e-12,
                     atol=1e-9, t_eval=t)
     ref = sol.y.reshape(len(CASES), 6, -1)
     print(f"reference: DOP853 rtol 1e-12, {len(CASES)} cases x 3 days in "

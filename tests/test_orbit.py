@@ -17,6 +17,8 @@ from scipy.integrate import solve_ivp
 
 from tether_env import orbit
 from tether_env.orbit import (
+    VALIDATION_CASES,
+    two_body_j2_rhs,
     J2,
     MU_KM3_S2,
     R_EARTH_KM,
@@ -42,31 +44,8 @@ DAY3_BOUND_KM = 55.0
 GROWTH_BOUND = 1.6  # day-3 max / day-1 max
 
 # (a_km, e, i_deg, raan_deg, argp_deg, nu_deg); argument of latitude u = argp + nu
-_MAIN = [(a, e, inc, 40.0, 60.0, u - 60.0)
-         for inc, a in ((28.5, 6678.0), (51.6, 6778.0), (97.8, 6978.0))
-         for e in (0.001, 0.01)
-         for u in (0.0, 45.0, 90.0, 135.0)]
-_SPECIAL = [(6778.0, 0.0, 0.0, 0.0, 0.0, 0.0),      # circular equatorial, exactly
-            (6778.0, 0.001, 90.0, 10.0, 0.0, 30.0),  # polar
-            (6878.0, 0.0, 90.0, 200.0, 0.0, 300.0)]  # circular polar, exactly
-CASES = _MAIN + _SPECIAL
+CASES = VALIDATION_CASES
 CASE_IDS = [f"i{c[2]:g}-e{c[1]:g}-u{c[4] + c[5]:g}" for c in CASES]
-
-
-def _j2_rhs(t, y):
-    s = y.reshape(-1, 6)
-    r = s[:, :3]
-    r2 = np.einsum("ij,ij->i", r, r)
-    rn = np.sqrt(r2)
-    z2 = r[:, 2] ** 2 / r2
-    kep = -MU_KM3_S2 / (rn * r2)
-    fj = -1.5 * J2 * MU_KM3_S2 * R_EARTH_KM ** 2 / (r2 * r2 * rn)
-    out = np.empty_like(s)
-    out[:, :3] = s[:, 3:]
-    out[:, 3] = r[:, 0] * (kep + fj * (1.0 - 5.0 * z2))
-    out[:, 4] = r[:, 1] * (kep + fj * (1.0 - 5.0 * z2))
-    out[:, 5] = r[:, 2] * (kep + fj * (3.0 - 5.0 * z2))
-    return out.ravel()
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +54,7 @@ def reference():
     y0 = np.array([np.concatenate(elements_to_cartesian(c[0], c[1], *np.radians(c[2:])))
                    for c in CASES])
     t = np.arange(0.0, 3 * DAY + 1.0, 60.0)
-    sol = solve_ivp(_j2_rhs, (0.0, t[-1]), y0.ravel(), method="DOP853",
+    sol = solve_ivp(two_body_j2_rhs, (0.0, t[-1]), y0.ravel(), method="DOP853",
                     rtol=1e-12, atol=1e-9, t_eval=t)
     assert sol.success
     return t, y0, sol.y.reshape(len(CASES), 6, -1)

@@ -621,3 +621,43 @@ def eci_to_lvlh(r_host_km, v_host_km_s, vec_eci_km) -> np.ndarray:
     X, Y, Z = _lvlh_axes(r_host_km, v_host_km_s)
     d = _vec3("vec_eci_km", vec_eci_km)
     return np.stack([np.einsum("...i,...i->...", d, A) for A in (X, Y, Z)], axis=-1)
+
+
+# ---------------------------------------------------------------------------
+# validation reference (used by tests/test_orbit.py and benchmarks/bench_orbit.py)
+# ---------------------------------------------------------------------------
+
+#: (a_km, e, i_deg, raan_deg, argp_deg, true_anomaly_deg) of the validation orbits: i = 28.5, 51.6,
+#: 97.8 deg; e = 0.001, 0.01; argument of latitude u = argp + nu = 0, 45, 90, 135 deg; then a
+#: circular equatorial, a polar and a circular polar orbit.
+VALIDATION_CASES = [
+    (a, e, inc, 40.0, 60.0, u - 60.0)
+    for inc, a in ((28.5, 6678.0), (51.6, 6778.0), (97.8, 6978.0))
+    for e in (0.001, 0.01)
+    for u in (0.0, 45.0, 90.0, 135.0)
+] + [
+    (6778.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    (6778.0, 0.001, 90.0, 10.0, 0.0, 30.0),
+    (6878.0, 0.0, 90.0, 200.0, 0.0, 300.0),
+]
+
+
+def two_body_j2_rhs(t_s, y, mu: float = MU_KM3_S2, r_earth_km: float = R_EARTH_KM, j2: float = J2):
+    """Two-body + J2 acceleration for scipy's solve_ivp; y stacks K states (x, y, z, vx, vy, vz).
+
+    The numerical reference the propagator is validated against (integrate with DOP853,
+    rtol 1e-12).
+    """
+    s = y.reshape(-1, 6)
+    r = s[:, :3]
+    r2 = np.einsum("ij,ij->i", r, r)
+    rn = np.sqrt(r2)
+    z2 = r[:, 2] ** 2 / r2
+    kep = -mu / (rn * r2)
+    fj = -1.5 * j2 * mu * r_earth_km ** 2 / (r2 * r2 * rn)
+    out = np.empty_like(s)
+    out[:, :3] = s[:, 3:]
+    out[:, 3] = r[:, 0] * (kep + fj * (1.0 - 5.0 * z2))
+    out[:, 4] = r[:, 1] * (kep + fj * (1.0 - 5.0 * z2))
+    out[:, 5] = r[:, 2] * (kep + fj * (3.0 - 5.0 * z2))
+    return out.ravel()
