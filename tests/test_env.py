@@ -129,12 +129,16 @@ def test_reset_options_override_randomize():
         (dict(randomize={"bogus": 1.0}), "unknown randomize key"),
         (dict(randomize={"l_km": -1.0}), "randomize"),
         (dict(epoch="2026-01-01"), "epoch"),
-        (dict(render_mode="ascii"), "render_mode"),
     ],
 )
 def test_bad_kwargs(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make("TetherDeploy-v0", **kwargs)
+
+
+def test_bad_render_mode():
+    with pytest.raises(ValueError, match="render_mode"):
+        TetherEnv(render_mode="ascii")
 
 
 def test_unknown_scenario():
