@@ -184,6 +184,20 @@ def test_info_keys_every_step_and_reward_closed_form():
     assert infos[0]["mission_function"] > 2000.0
 
 
+def test_potential_prefers_mission_state_to_flipped_tether():
+    p = gym.make("TetherRetrieve-v0").unwrapped.params
+    at_mission = (p.lam_m, 0.0, 0.0, 0.0, 0.0, 0.0)
+    flipped = (p.lam_m, 0.0, math.pi, 0.0, 0.0, 0.0)
+    small = (p.lam_m, 0.0, math.radians(3.0), 0.0, 0.0, 0.0)
+    assert core.potential(at_mission, p) == 0.0
+    assert core.potential(flipped, p) < core.potential(small, p) < 0.0
+    # Near Theta = 0, W_r matches the paper's W: M_r/M at 3 deg is 1 to O(Theta^2).
+    m_r = p.m_tol * math.expm1(-core.potential(small, p))
+    assert m_r == pytest.approx(mission.mission_function(small, p.lam_m, p.gains), rel=1e-3)
+    batch = np.array([at_mission, flipped, small]).T
+    np.testing.assert_allclose(core.potential_batch(batch, p), [core.potential(s, p) for s in batch.T], rtol=1e-14)
+
+
 def test_failure_penalty_and_finite_obs():
     # Full tension at l = 1 km reels the tether in until it collapses.
     env = gym.make("TetherDeploy-v0", ldot0_km_per_min=0.0, phidot0_deg_per_min=0.0)

@@ -182,3 +182,26 @@ def test_sigint_saves_model_and_comparison(tmp_path):
     summ = json.loads((out / "train_summary.json").read_text())
     assert summ["interrupted"] and 0 < summ["num_timesteps"] < 10000000
     _check_comparison(out, "ppo", 1)
+
+
+def test_action_maps_and_features():
+    from agents.learned import ResidualMixer
+
+    p = make_params("retrieve")
+    rng = np.random.default_rng(0)
+    import gymnasium as gym
+
+    env = gym.make("TetherRetrieve-v0")
+    obs, _ = env.reset(seed=0)
+    obs = np.stack([obs, obs * 0.9])
+    base, _ = MissionFunctionPolicy(p).predict(obs)
+    res = ResidualMixer(p, 1.0, "residual")
+    np.testing.assert_allclose(res.combine(obs, np.zeros((2, 1))), base, atol=1e-6)
+    eq = ResidualMixer(p, 1.5, "equilibrium", features=True)
+    a = eq.combine(obs, np.zeros((2, 1)))
+    t_n = (a[:, 0] + 1) / 2 * (p.tension_max_N - p.tension_min_N) + p.tension_min_N
+    t_eq = 3 * p.mass_kg * (p.omega_rad_s**2) * obs[:, 0] * max(p.l0_km, p.lm_km) * 1000
+    np.testing.assert_allclose(t_n, t_eq, rtol=1e-4)
+    aug = eq.augment(obs)
+    assert aug.shape == (2, 11) and np.isfinite(aug).all()
+    assert eq.combine(obs[0], rng.uniform(-1, 1, (1,))).shape == (1,)

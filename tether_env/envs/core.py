@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from tether_env.dynamics import DEFAULT_STEP_RATE, _libration_energy
+from tether_env.dynamics import DEFAULT_STEP_RATE
 from tether_env.mission import Gains, get_scenario, orbit_rate_rad_s, physical_to_state
 
 OBS_NAMES = (
@@ -40,8 +40,8 @@ RANDOMIZE_KEYS = (
 TERMINATION_REASONS = ("", "success", "collapse", "overrun", "phi_limit", "non_finite", "time_limit")
 _FAIL_COLLAPSE, _FAIL_OVERRUN, _FAIL_PHI, _FAIL_NONFINITE = 2, 3, 4, 5
 
-#: W is saturated at this level in the reward's potential (the largest value of W's potential
-#: part, 3 sin^2 Theta cos^2 phi + 4 sin^2 phi, is 4), so that the deployment's initial
+#: The reward's libration measure W_r is saturated at this level (the largest value of W's
+#: potential part, 3 sin^2 Theta cos^2 phi + 4 sin^2 phi, is 4), so that the deployment's initial
 #: phi'^2 ~ 5000 does not swamp the signal.
 W_CAP = 4.0
 
@@ -155,11 +155,10 @@ class TaskParams:
         s(self, "lam_min", self.l_min_km / L)
         s(self, "lam_max", self.l_max_km / L)
         s(self, "phi_max_rad", math.radians(self.phi_max_deg))
-        # The reward potential's M_r at the corner of the success box.
-        sa = math.sin(self.tol_angle_rad)
-        g = self.gains
-        m_tol = 0.5 * (g.a1 * self.tol_dlam**2 + g.a2 * self.tol_lam**2 + g.b1 * 7.0 * sa * sa)
-        s(self, "m_tol", m_tol)
+        # The reward's M_r at the corner of the success box.
+        a = self.tol_angle_rad
+        s(self, "m_tol", 1.0)  # placeholder so that _reward_mission can read the params
+        s(self, "m_tol", _reward_mission(math, self.lam_m + self.tol_lam, self.tol_dlam, a, 0.0, a, 0.0, self))
 
     def initial_state(self, perturbation: Mapping[str, float] | None = None):
         """Nondimensional initial state, with optional physical perturbations added."""
@@ -304,13 +303,21 @@ def sample_perturbation(rng: np.random.Generator, ranges: Mapping[str, float]) -
 # ---------------------------------------------------------------------------
 # Cores (xp is math or numpy).
 # ---------------------------------------------------------------------------
-def _potential(xp, lam, dlam, th, dth, ph, dphi, p: TaskParams):
-    # Phi = -ln(1 + M_r / M_tol), M_r = 1/2 [a1 L'^2 + a2 (L - Lm)^2 + b1 W_cap tanh(W / W_cap)].
-    w = _libration_energy(dth, dphi, xp.sin(th), xp.sin(ph), xp.cos(ph))
+def _reward_mission(xp, lam, dlam, th, dth, ph, dphi, p: TaskParams):
+    # M_r = 1/2 [a1 L'^2 + a2 (L - Lm)^2 + b1 W_cap tanh(W_r / W_cap)], where W_r is Eq. (3)'s W with
+    # 3 sin^2 Theta replaced by 6 (1 - cos Theta): equal to second order at Theta = 0, but largest
+    # (not zero) for a flipped tether at Theta = 180 deg, which is not the mission state.
+    c2 = xp.cos(ph) ** 2
+    s_ph = xp.sin(ph)
+    w_r = dth * dth * c2 + dphi * dphi + 6.0 * (1.0 - xp.cos(th)) * c2 + 4.0 * s_ph * s_ph
     g = p.gains
     e = lam - p.lam_m
-    m_r = 0.5 * (g.a1 * dlam * dlam + g.a2 * e * e + g.b1 * W_CAP * xp.tanh(w / W_CAP))
-    return -xp.log1p(m_r / p.m_tol)
+    return 0.5 * (g.a1 * dlam * dlam + g.a2 * e * e + g.b1 * W_CAP * xp.tanh(w_r / W_CAP))
+
+
+def _potential(xp, lam, dlam, th, dth, ph, dphi, p: TaskParams):
+    # Phi = -ln(1 + M_r / M_tol).
+    return -xp.log1p(_reward_mission(xp, lam, dlam, th, dth, ph, dphi, p) / p.m_tol)
 
 
 def potential(state, p: TaskParams) -> float:

@@ -48,7 +48,8 @@ class TetherEnv(gym.Env):
     for ``control_interval_min``. Actions outside [-1, 1] are clipped. A NaN or infinite action,
     or one of the wrong shape, raises ValueError. The default range is [0, 5 x 3 m Omega^2
     max(l0, lm)]: a tether cannot push, and 3 m Omega^2 l is the tension that holds a tether of
-    length l at rest on the local vertical (208 N for the default 100 kg at 100 km).
+    length l at rest on the local vertical (41.6 N for the default 100 kg at 100 km, so the
+    default maximum is 208 N).
 
     ## Observation Space
 
@@ -81,15 +82,18 @@ class TetherEnv(gym.Env):
         r_t = Phi(s_{t+1}) - Phi(s_t) - time_cost_per_min * dt_min
               + success_bonus * [success] - failure_penalty * [failure]
         Phi(s) = -ln(1 + M_r(s) / M_tol)
-        M_r = 1/2 [a1 Lambda'^2 + a2 (Lambda - Lambda_m)^2 + b1 W_cap tanh(W / W_cap)],  W_cap = 4
+        M_r = 1/2 [a1 Lambda'^2 + a2 (Lambda - Lambda_m)^2 + b1 W_cap tanh(W_r / W_cap)],  W_cap = 4
+        W_r = Theta'^2 cos^2 phi + phi'^2 + 6 (1 - cos Theta) cos^2 phi + 4 sin^2 phi
 
-    W is the libration energy of Eq. (3) (``Theta'^2 cos^2 phi + phi'^2 + 3 sin^2 Theta cos^2 phi
-    + 4 sin^2 phi``). M_r equals the paper's M for small libration, but saturates W at the level of
-    a tether lying at 90 deg, so the deployment's initial ``phi'^2 ~ 5000`` (which vanishes by
-    itself as the tether grows) cannot swamp the signal: M_r at the start of the deployment is
-    27.5, where M is 2523. M_tol is M_r at the corner of the success box, so Phi is near 0 inside
-    it. On a failing step the shaping term is dropped (the state may not be finite). The sum over
-    an episode is therefore, in closed form::
+    W_r is the libration energy W of Eq. (3) with its ``3 sin^2 Theta`` replaced by
+    ``6 (1 - cos Theta)``: the two agree to second order at Theta = 0, but W is zero again for a
+    flipped tether (Theta = 180 deg), which is not the mission state, while W_r is largest there.
+    So M_r equals the paper's M for small libration. It saturates W_r at the level of a tether
+    lying at 90 deg, so that the deployment's initial ``phi'^2 ~ 5000`` (which vanishes by itself
+    as the tether grows) cannot swamp the signal: M_r at the start of the deployment is 27.5, where
+    M is 2523. M_tol is M_r at the corner of the success box, so Phi is near 0 inside it. On a
+    failing step the shaping term is dropped (the state may not be finite). The sum over an
+    episode is therefore, in closed form::
 
         R = Phi(s_last) - Phi(s_0) - time_cost_per_min * t_end_min
             + success_bonus * [success] - failure_penalty * [failure]

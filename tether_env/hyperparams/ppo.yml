@@ -1,13 +1,25 @@
 # PPO hyperparameters for train.py, keyed by env id (rl-zoo3 style).
-# Keys besides the SB3 PPO kwargs: n_timesteps, n_envs, policy, normalize (VecNormalize),
-# env_kwargs (training env), eval_env_kwargs (the comparison env; default = env_kwargs without
-# randomize), checkpoint_freq, eval_episodes. n_timesteps is the quick default (a few minutes
-# on 2 CPU cores); the shipped models' commands pass a larger --timesteps.
+# Keys besides the SB3 PPO kwargs:
+#   n_timesteps      default --timesteps (sized so a run takes a few minutes on 2 CPU cores)
+#   n_envs           default --n-envs
+#   policy           MlpPolicy
+#   normalize        VecNormalize: true/false or a dict of VecNormalize kwargs
+#   env_kwargs       training env kwargs (--env-kwargs are merged over these)
+#   eval_env_kwargs  the comparison env, for both policies (default: env_kwargs without randomize)
+#   residual_scale   the policy acts as a residual on the mission-function law:
+#                    T_hat = T_law + residual_scale * 3 Lambda * a
+#   equilibrium_scale  the policy acts in units of the local equilibrium tension:
+#                    T_hat = 3 Lambda (1 + equilibrium_scale * a)
+#   checkpoint_freq, eval_episodes, action_noise_std (off-policy only)
+# residual_scale / equilibrium_scale are part of the policy (agents.learned.ResidualMixer), not of
+# the env: the comparison env is the plain TetherDeploy-v0 / TetherRetrieve-v0.
+
 TetherDeploy-v0:
-  n_timesteps: 200000
+  n_timesteps: 300000
   n_envs: 4
   policy: MlpPolicy
   normalize: true
+  residual_scale: 1.0
   n_steps: 512
   batch_size: 256
   gamma: 0.995
@@ -22,10 +34,12 @@ TetherDeploy-v0:
   eval_env_kwargs: {}
 
 TetherRetrieve-v0:
-  n_timesteps: 300000
+  n_timesteps: 400000
   n_envs: 8
   policy: MlpPolicy
   normalize: true
+  equilibrium_scale: 1.5
+  obs_features: true
   n_steps: 512
   batch_size: 256
   gamma: 0.995
@@ -35,9 +49,11 @@ TetherRetrieve-v0:
   ent_coef: 0.0
   clip_range: 0.2
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
-  # Train with a 0.5-min hold (shorter episodes, easier credit assignment) on randomized starts;
-  # the comparison runs both policies in the default env (0.1-min hold, paper's dynamics).
+  # Training env: a 0.25-min hold (shorter episodes), randomized starts, and a2 = 50 (5x the
+  # paper's length weight, in the training reward only) to push the retrieval along. The
+  # comparison runs both policies in the default env (0.1-min hold, paper's gains).
   env_kwargs:
-    control_interval_min: 0.5
+    control_interval_min: 0.25
+    a2: 50
     randomize: {l_km: 10, theta_deg: 5, phi_deg: 5}
   eval_env_kwargs: {}
