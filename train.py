@@ -52,6 +52,8 @@ SPECIAL_KEYS = {
     "checkpoint_freq": "timesteps between checkpoints",
     "eval_episodes": "default --eval-episodes",
     "residual_scale": "learn a residual on the mission-function law: T = T_law + scale * 3 Lambda * a (0/absent: plain policy)",
+    "equilibrium_scale": "act in units of the local equilibrium tension: T = 3 Lambda (1 + scale * a) (0/absent: plain policy)",
+    "obs_features": "append ln(l/lm)/ln(l_max/l_min) and asinh(Lambda'/Lambda) to the policy's observation",
     "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
 }
 
@@ -108,8 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
         "e.g. max_time_min=20 'randomize={l_km: 5}'. Unknown keys are an error.",
     )
     ap.add_argument(
-        "--eval-env-kwargs", nargs="+", metavar="KEY=VALUE", default=None,
-        help="env kwargs of the comparison env (both policies); default: the training kwargs without 'randomize'",
+        "--eval-env-kwargs", nargs="*", metavar="KEY=VALUE", default=None,
+        help="env kwargs of the comparison env (both policies); default: the training kwargs without 'randomize' "
+        "(or the config's eval_env_kwargs when --env-kwargs is not given). Give the flag with no values for the "
+        "env's defaults.",
     )
     ap.add_argument("--timesteps", type=int, default=None, help="training timesteps per seed (default: config n_timesteps)")
     ap.add_argument("--n-envs", type=int, default=None, help="parallel training envs (default: config n_envs)")
@@ -245,6 +249,9 @@ def _atomic(path: Path, write) -> None:
     os.close(fd)
     try:
         write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -294,19 +301,26 @@ def make_training_vec_env(env_id: str, n_envs: int, seed: int | None, env_kwargs
     return venv, "DummyVecEnv+Monitor"
 
 
-def ResidualVecEnv(venv, env_id: str, env_kwargs: dict[str, Any], scale: float):
-    """A VecEnvWrapper turning the agent's action into a residual on the mission-function law."""
+def ResidualVecEnv(venv, mixer):
+    """A VecEnvWrapper applying the policy's action map (agents.learned.ResidualMixer) inside training."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    from agents.learned import ResidualMixer, env_scenario
-    from tether_env.envs.core import make_params
+    import numpy as np
+    from gymnasium import spaces
 
-    mixer = ResidualMixer(make_params(env_scenario(env_id), **env_kwargs), scale)
+    obs_space = venv.observation_space
+    if mixer.features:
+        k = mixer.N_FEATURES
+        obs_space = spaces.Box(
+            np.concatenate([obs_space.low, np.full(k, -np.inf, np.float32)]),
+            np.concatenate([obs_space.high, np.full(k, np.inf, np.float32)]),
+            dtype=np.float32,
+        )
 
     class _Residual(VecEnvWrapper):
         def reset(self):
             self._obs = self.venv.reset()
-            return self._obs
+            return mixer.augment(self._obs)
 
         def step_async(self, actions):
             self.venv.step_async(mixer.combine(self._obs, actions))
@@ -314,9 +328,12 @@ def ResidualVecEnv(venv, env_id: str, env_kwargs: dict[str, Any], scale: float):
         def step_wait(self):
             obs, rew, done, infos = self.venv.step_wait()
             self._obs = obs
-            return obs, rew, done, infos
+            for info in infos:
+                if "terminal_observation" in info:
+                    info["terminal_observation"] = mixer.augment(info["terminal_observation"])
+            return mixer.augment(obs), rew, done, infos
 
-    return _Residual(venv)
+    return _Residual(venv, observation_space=obs_space)
 
 
 def make_callbacks(out: Path, total: int, start: int, ckpt_freq: int, progress: bool, off_policy: bool, state: dict):
@@ -432,11 +449,10 @@ def make_plots(results: dict, comp: dict, out: Path, env_id: str) -> None:
     # Learning curve.
     ep_csv = out / "episodes.csv"
     if ep_csv.exists():
-        data = np.genfromtxt(ep_csv, delimiter=",", names=True)
-        data = np.atleast_1d(data)
+        data = np.loadtxt(ep_csv, delimiter=",", skiprows=1, ndmin=2)
         fig, ax = plt.subplots(figsize=(7, 4))
         if data.size:
-            ts, r = data["timesteps"], data["return"]
+            ts, r = data[:, 0], data[:, 1]
             order = np.argsort(ts)
             ts, r = ts[order], r[order]
             ax.plot(ts, r, ".", ms=2, alpha=0.3, label="training episodes")
@@ -468,7 +484,8 @@ def make_plots(results: dict, comp: dict, out: Path, env_id: str) -> None:
     fig.savefig(out / "time_histories.png", dpi=110)
     plt.close(fig)
     # Ground tracks.
-    tracks = {"host": (results[names[0]]["history"]["host_lat_deg"], results[names[0]]["history"]["host_lon_deg"])}
+    longest = max(names, key=lambda n: len(results[n]["history"]["t_min"]))
+    tracks = {"host": (results[longest]["history"]["host_lat_deg"], results[longest]["history"]["host_lon_deg"])}
     for n in names:
         h = results[n]["history"]
         tracks[f"subsatellite ({n})"] = (h["sub_lat_deg"], h["sub_lon_deg"])
@@ -555,7 +572,7 @@ def prepare(args) -> dict[str, Any]:
         except ImportError:
             raise UsageError("--tensorboard needs the tensorboard package (pip install tensorboard)") from None
     cli_env_kw = parse_kv(args.env_kwargs, "--env-kwargs")
-    cli_eval_kw = parse_kv(args.eval_env_kwargs, "--eval-env-kwargs") if args.eval_env_kwargs else None
+    cli_eval_kw = parse_kv(args.eval_env_kwargs, "--eval-env-kwargs") if args.eval_env_kwargs is not None else None
     overrides = parse_kv(args.hyperparams, "--hyperparams")
 
     if saved and args.config is None and not overrides:
@@ -646,7 +663,7 @@ def resolved_config(plan: dict, seed: int, vec_backend: str = "") -> dict[str, A
         "eval_episodes": plan["eval_episodes"],
         "hyperparams": plan["hyperparams"],
         **({"action_noise_std": plan["special"]["action_noise_std"]} if plan["special"].get("action_noise_std") else {}),
-        **({"residual_scale": plan["special"]["residual_scale"]} if plan["special"].get("residual_scale") else {}),
+        **{k: plan["special"][k] for k in ("residual_scale", "equilibrium_scale", "obs_features") if plan["special"].get(k)},
         "vec_env": vec_backend,
     }
     if plan["files"] is not None:
@@ -667,9 +684,12 @@ def train_one(plan: dict, seed: int, out: Path, args) -> None:
     venv, backend = make_training_vec_env(env_id, plan["n_envs"], seed, plan["env_kwargs"])
     files = plan["files"]
     norm = plan["normalize"]
-    residual = plan["special"].get("residual_scale")
-    if residual:
-        venv = ResidualVecEnv(venv, env_id, plan["env_kwargs"], float(residual))
+    from agents.learned import ResidualMixer, env_scenario
+    from tether_env.envs.core import make_params
+
+    residual = ResidualMixer.from_config(make_params(env_scenario(env_id), **plan["env_kwargs"]), plan["special"])
+    if residual is not None:
+        venv = ResidualVecEnv(venv, residual)
     if files is not None and files.vecnormalize is not None:
         venv = VecNormalize.load(str(files.vecnormalize), venv)
         venv.training = True
@@ -720,12 +740,7 @@ def train_one(plan: dict, seed: int, out: Path, args) -> None:
     print(f"[train.py] {model.num_timesteps} timesteps in {time.time() - t0:.0f} s; model saved to {out / 'model.zip'}", flush=True)
     obs_norm = load_vecnormalize(out / "vecnormalize.pkl") if isinstance(venv, VecNormalize) else None
     venv.close()
-    mixer = None
-    if residual:
-        from agents.learned import ResidualMixer, env_scenario
-        from tether_env.envs.core import make_params
-
-        mixer = ResidualMixer(make_params(env_scenario(env_id), **plan["eval_env_kwargs"]), float(residual))
+    mixer = ResidualMixer.from_config(make_params(env_scenario(env_id), **plan["eval_env_kwargs"]), plan["special"])
     policy = LearnedPolicy(model, obs_norm, name=algo, residual=mixer)
     run_comparison(policy, algo, env_id, plan["eval_env_kwargs"], plan["eval_episodes"], args.eval_seed, out, not args.no_plots)
 

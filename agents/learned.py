@@ -104,29 +104,68 @@ def make_eval_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.
 # The learned-policy wrapper
 # ---------------------------------------------------------------------------------------------
 class ResidualMixer:
-    """Residual control on top of the mission-function law (``residual_scale`` in a config).
+    """Maps a learned action in [-1, 1] to the env's tension action, for policies trained that way.
 
-    The env's tension is ``T_hat = T_law(obs) + scale * 3 Lambda * a``, with ``a`` in [-1, 1] the
-    learned action and ``3 Lambda`` the nondimensional tension that holds the tether at rest on
-    the local vertical at its current length (so the correction shrinks with the tether). The
-    result is mapped to the env's action and clipped, like the baseline's.
+    ``mode="residual"`` (config key ``residual_scale``): residual control on the mission-function
+    law, ``T_hat = T_law(obs) + scale * 3 Lambda * a``.
+    ``mode="equilibrium"`` (config key ``equilibrium_scale``): tension in units of the local
+    radial-equilibrium tension, ``T_hat = 3 Lambda (1 + scale * a)``, so the policy's
+    resolution shrinks with the tether (at 1 km that tension is 2 N of a 1040 N range).
+
+    ``3 Lambda`` is the nondimensional tension that holds the tether at rest on the local vertical
+    at its current length. The result is mapped to the env's action and clipped, like the
+    baseline's. The env itself is unchanged: this is part of the policy.
     """
 
-    def __init__(self, params: Any, scale: float):
+    def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False):
         from agents.mission_function import MissionFunctionPolicy
 
+        if mode not in ("residual", "equilibrium", "plain"):
+            raise ValueError(f"mode must be 'residual' or 'equilibrium', got {mode!r}")
         self.base = MissionFunctionPolicy(params)
         self.params = self.base.params
         self.scale = float(scale)
+        self.mode = mode
+        self.features = bool(features)
+
+    #: Extra observation features appended when ``features`` (config key ``obs_features``).
+    N_FEATURES = 2
+
+    def augment(self, raw_obs: np.ndarray) -> np.ndarray:
+        """``obs`` plus ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)`` (when ``features``)."""
+        obs = np.asarray(raw_obs, dtype=np.float32)
+        if not self.features:
+            return obs
+        p = self.params
+        lam = np.maximum(obs[..., 0].astype(np.float64) * p.lam_ref, 1e-9)
+        f1 = np.log(lam / p.lam_m) / math.log(max(p.l0_km, p.lm_km) / min(p.l0_km, p.lm_km))
+        f2 = np.arcsinh(np.clip(obs[..., 2].astype(np.float64) / lam, -1e6, 1e6))
+        return np.concatenate([obs, np.stack([f1, f2], axis=-1).astype(np.float32)], axis=-1)
 
     def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray) -> np.ndarray:
         from tether_env.envs.core import tension_hat_to_action
 
         obs = np.asarray(raw_obs, dtype=np.float64)
         a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
-        lam = obs[..., 0] * self.params.lam_ref
-        t_hat = self.base.tension_hat(obs) + self.scale * 3.0 * lam * a
+        t_eq = 3.0 * obs[..., 0] * self.params.lam_ref
+        if self.mode == "plain":
+            return a.astype(np.float32)[..., None]
+        if self.mode == "residual":
+            t_hat = self.base.tension_hat(obs) + self.scale * t_eq * a
+        else:
+            t_hat = t_eq * (1.0 + self.scale * a)
         return tension_hat_to_action(t_hat, self.params).astype(np.float32)[..., None]
+
+    @classmethod
+    def from_config(cls, params: Any, cfg: dict) -> "ResidualMixer | None":
+        feats = bool(cfg.get("obs_features"))
+        if cfg.get("residual_scale"):
+            return cls(params, cfg["residual_scale"], "residual", feats)
+        if cfg.get("equilibrium_scale"):
+            return cls(params, cfg["equilibrium_scale"], "equilibrium", feats)
+        if feats:
+            return cls(params, 0.0, "plain", feats)
+        return None
 
 
 class LearnedPolicy:
@@ -157,6 +196,8 @@ class LearnedPolicy:
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
+        if self.residual is not None:
+            batch = self.residual.augment(batch)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
             batch = self.obs_norm.normalize_obs(batch).astype(np.float32)
         action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
@@ -270,11 +311,11 @@ def load_learned_policy(
     model = algo_class(algo).load(str(files.model), device="cpu")
     norm = load_vecnormalize(files.vecnormalize) if files.vecnormalize else None
     residual = None
-    if cfg.get("residual_scale"):
+    if cfg.get("residual_scale") or cfg.get("equilibrium_scale") or cfg.get("obs_features"):
         eid = env_id or cfg["env_id"]
         kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
         params = make_params(env_scenario(eid), **{k: v for k, v in kw.items() if k != "render_mode"})
-        residual = ResidualMixer(params, cfg["residual_scale"])
+        residual = ResidualMixer.from_config(params, cfg)
     return LearnedPolicy(model, norm, name=name or algo, residual=residual)
 
 
