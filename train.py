@@ -53,6 +53,7 @@ SPECIAL_KEYS = {
     "eval_episodes": "default --eval-episodes",
     "residual_scale": "learn a residual on the mission-function law: T = T_law + scale * 3 Lambda * a (0/absent: plain policy)",
     "equilibrium_scale": "act in units of the local equilibrium tension: T = 3 Lambda (1 + scale * a) (0/absent: plain policy)",
+    "residual_base": "the law under residual_scale: mission_function (default) or length_rate",
     "obs_features": "append ln(l/lm)/ln(l_max/l_min) and asinh(Lambda'/Lambda) to the policy's observation",
     "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
 }
@@ -405,16 +406,20 @@ def make_callbacks(out: Path, total: int, start: int, ckpt_freq: int, progress: 
 # ---------------------------------------------------------------------------------------------
 def run_comparison(policy, algo: str, env_id: str, eval_kwargs: dict[str, Any], n_episodes: int, eval_seed: int, out: Path, plots: bool) -> dict:
     from agents.learned import EVAL_RANDOMIZE, comparison_markdown, env_scenario, evaluate_policy, scenario_set, summarize
-    from agents.mission_function import MissionFunctionPolicy
     from agents.learned import make_eval_env
+    from agents.length_rate import LengthRatePolicy
+    from agents.mission_function import MissionFunctionPolicy
 
     scenarios = scenario_set(env_id, n_episodes, seed=eval_seed)
     probe = make_eval_env(env_id, eval_kwargs)
     baseline = MissionFunctionPolicy(probe)
+    reference = LengthRatePolicy(probe)
     probe.close()
     results = {
         "mission_function": evaluate_policy(baseline, env_id, eval_kwargs, scenarios),
         algo: evaluate_policy(policy, env_id, eval_kwargs, scenarios),
+        # A classical reference beside the baseline (agents/length_rate.py).
+        "length_rate": evaluate_policy(reference, env_id, eval_kwargs, scenarios),
     }
     comp = {
         "env_id": env_id,
@@ -449,7 +454,8 @@ def make_plots(results: dict, comp: dict, out: Path, env_id: str) -> None:
     # Learning curve.
     ep_csv = out / "episodes.csv"
     if ep_csv.exists():
-        data = np.loadtxt(ep_csv, delimiter=",", skiprows=1, ndmin=2)
+        rows = ep_csv.read_text().splitlines()[1:]
+        data = np.loadtxt(rows, delimiter=",", ndmin=2) if rows else np.empty((0, 2))
         fig, ax = plt.subplots(figsize=(7, 4))
         if data.size:
             ts, r = data[:, 0], data[:, 1]
@@ -663,7 +669,7 @@ def resolved_config(plan: dict, seed: int, vec_backend: str = "") -> dict[str, A
         "eval_episodes": plan["eval_episodes"],
         "hyperparams": plan["hyperparams"],
         **({"action_noise_std": plan["special"]["action_noise_std"]} if plan["special"].get("action_noise_std") else {}),
-        **{k: plan["special"][k] for k in ("residual_scale", "equilibrium_scale", "obs_features") if plan["special"].get(k)},
+        **{k: plan["special"][k] for k in ("residual_scale", "residual_base", "equilibrium_scale", "obs_features") if plan["special"].get(k)},
         "vec_env": vec_backend,
     }
     if plan["files"] is not None:

@@ -106,8 +106,9 @@ def make_eval_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.
 class ResidualMixer:
     """Maps a learned action in [-1, 1] to the env's tension action, for policies trained that way.
 
-    ``mode="residual"`` (config key ``residual_scale``): residual control on the mission-function
-    law, ``T_hat = T_law(obs) + scale * 3 Lambda * a``.
+    ``mode="residual"`` (config key ``residual_scale``): residual control on a base law (config key
+    ``residual_base``: the mission-function law, default, or :class:`agents.length_rate.LengthRatePolicy`),
+    ``T_hat = T_base(obs) + scale * 3 Lambda * a``.
     ``mode="equilibrium"`` (config key ``equilibrium_scale``): tension in units of the local
     radial-equilibrium tension, ``T_hat = 3 Lambda (1 + scale * a)``, so the policy's
     resolution shrinks with the tether (at 1 km that tension is 2 N of a 1040 N range).
@@ -117,12 +118,19 @@ class ResidualMixer:
     baseline's. The env itself is unchanged: this is part of the policy.
     """
 
-    def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False):
+    #: Base laws a residual policy can be trained on (config key ``residual_base``).
+    BASES = ("mission_function", "length_rate")
+
+    def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False,
+                 base: str = "mission_function"):
+        from agents.length_rate import LengthRatePolicy
         from agents.mission_function import MissionFunctionPolicy
 
         if mode not in ("residual", "equilibrium", "plain"):
             raise ValueError(f"mode must be 'residual' or 'equilibrium', got {mode!r}")
-        self.base = MissionFunctionPolicy(params)
+        if base not in self.BASES:
+            raise ValueError(f"residual_base must be one of {self.BASES}, got {base!r}")
+        self.base = MissionFunctionPolicy(params) if base == "mission_function" else LengthRatePolicy(params)
         self.params = self.base.params
         self.scale = float(scale)
         self.mode = mode
@@ -160,7 +168,7 @@ class ResidualMixer:
     def from_config(cls, params: Any, cfg: dict) -> "ResidualMixer | None":
         feats = bool(cfg.get("obs_features"))
         if cfg.get("residual_scale"):
-            return cls(params, cfg["residual_scale"], "residual", feats)
+            return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base", "mission_function"))
         if cfg.get("equilibrium_scale"):
             return cls(params, cfg["equilibrium_scale"], "equilibrium", feats)
         if feats:

@@ -274,6 +274,10 @@ def test_policy_batch_and_wrapped_env():
     assert env.action_space.contains(a1)
     with pytest.raises(ValueError, match="observation"):
         pol.predict(np.zeros(4))
+    with pytest.raises(ValueError, match="observation"):
+        pol.predict(np.zeros(9, np.float32))  # l = 0 is no tether state: no NaN action
+    with pytest.raises(ValueError, match="finite"):
+        pol.predict(np.full(9, np.nan, np.float32))
     with pytest.raises(ValueError, match="tether"):
         MissionFunctionPolicy(gym.make("Pendulum-v1"))
 

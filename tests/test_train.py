@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -39,7 +40,7 @@ METRIC_KEYS = [
 
 def _check_comparison(d: Path, algo: str, n_episodes: int) -> dict:
     comp = json.loads((d / "comparison.json").read_text())
-    assert set(comp["policies"]) == {"mission_function", algo}
+    assert set(comp["policies"]) == {"mission_function", algo, "length_rate"}
     for pol in comp["policies"].values():
         for m in METRIC_KEYS:
             assert f"mean_{m}" in pol and f"std_{m}" in pol
@@ -64,8 +65,9 @@ def test_ppo_deploy_command_as_documented(tmp_path):
     assert comp["policies"]["mission_function"]["episodes"][0]["success"]
     # Reload and re-evaluate: the saved model reproduces the table exactly.
     pol = load_learned_policy(out)
-    a1, _ = pol.predict(np.zeros(9, dtype=np.float32))
-    a2, _ = pol.predict(np.zeros((3, 9), dtype=np.float32))
+    obs0, _ = gym.make("TetherDeploy-v0").reset(seed=0)
+    a1, _ = pol.predict(obs0)
+    a2, _ = pol.predict(np.stack([obs0] * 3))
     assert a1.shape == (1,) and a2.shape == (3, 1)
     out2 = tmp_path / "ev"
     assert train.main(["--evaluate", str(out), "--eval-episodes", "2", "--out", str(out2), "--no-progress", "--no-plots"]) == 0

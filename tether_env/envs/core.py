@@ -410,7 +410,11 @@ def state_from_obs(obs, p: TaskParams) -> np.ndarray:
     o = np.asarray(obs, dtype=np.float64)
     if o.shape[-1] != OBS_DIM:
         raise ValueError(f"observation must have last dimension {OBS_DIM}, got shape {o.shape}")
+    if not np.isfinite(o).all():
+        raise ValueError("observation must be finite")
     o = np.moveaxis(o, -1, 0)
+    if (o[0] <= 0).any():
+        raise ValueError(f"observation[0] = l / max(l0, lm) must be > 0 (a tether length), got {o[0].min()}")
     return np.stack([o[0] * p.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])])
 
 
