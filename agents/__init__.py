@@ -1,5 +1,7 @@
-"""Policies for tether-env: the mission-function baseline and helpers for learned policies."""
+"""Policies for tether-env: the mission-function baseline, a classical reference, and helpers for
+learned (SB3) policies in :mod:`agents.learned`."""
 
+from agents.length_rate import LengthRatePolicy
 from agents.mission_function import MissionFunctionPolicy, find_task_params
 
-__all__ = ["MissionFunctionPolicy", "find_task_params"]
+__all__ = ["LengthRatePolicy", "MissionFunctionPolicy", "find_task_params"]
