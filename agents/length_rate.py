@@ -7,13 +7,13 @@ from typing import Any
 
 import numpy as np
 
-from agents.mission_function import find_task_params
-from tether_env.envs.core import OBS_DIM, state_from_obs, tension_hat_to_action
+from agents.mission_function import TensionLawPolicy, find_task_params
+from tether_env.envs.core import state_from_obs
 
 __all__ = ["LengthRatePolicy"]
 
 
-class LengthRatePolicy:
+class LengthRatePolicy(TensionLawPolicy):
     """Exponential length-rate law, a classical (Rupp-type) tension law for comparison.
 
     ``T_hat = 3 Lambda + k_d (Lambda' - Lambda'_ref)``, with the reference rate
@@ -48,11 +48,3 @@ class LengthRatePolicy:
         frac = np.clip(np.log(p.lam_m / lam) / self.log_taper, -1.0, 1.0)
         dlam_ref = self.rate_per_rad * lam * frac
         return 3.0 * lam + self.k_d * (dlam - dlam_ref)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """SB3-style ``predict``: ``(action, state)``, float32 actions of shape ``(1,)`` or ``(N, 1)``."""
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
-            raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
-        a = tension_hat_to_action(self.tension_hat(obs), self.params)
-        return a.astype(np.float32)[..., None], state

@@ -9,7 +9,7 @@ import numpy as np
 from tether_env.envs.core import OBS_DIM, TaskParams, state_from_obs, tension_hat_to_action
 from tether_env.mission import tension_law_batch
 
-__all__ = ["MissionFunctionPolicy", "find_task_params"]
+__all__ = ["MissionFunctionPolicy", "TensionLawPolicy", "find_task_params"]
 
 
 def find_task_params(env: Any) -> TaskParams:
@@ -31,7 +31,34 @@ def find_task_params(env: Any) -> TaskParams:
     raise ValueError(f"cannot find tether task parameters on {env!r}; pass a tether_env environment")
 
 
-class MissionFunctionPolicy:
+class TensionLawPolicy:
+    """A policy from a tension law: subclasses give ``tension_hat(obs)``; this maps it to actions.
+
+    The nondimensional tension is mapped affinely onto the env's action range and clipped to
+    [-1, 1], i.e. to ``[tension_min_N, tension_max_N]``.
+    """
+
+    params: TaskParams
+
+    def tension_hat(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """SB3-style ``predict``: ``(action, state)``; actions are float32, shape ``(1,)`` or ``(N, 1)``."""
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
+            raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
+        a = tension_hat_to_action(self.tension_hat(obs), self.params)
+        return a.astype(np.float32)[..., None], state
+
+
+class MissionFunctionPolicy(TensionLawPolicy):
     """Eqs. (5)-(6) applied to the state recovered from the observation, as an action.
 
     The tension ``T_hat`` of the law is mapped affinely onto the env's action range and clipped to
@@ -51,17 +78,3 @@ class MissionFunctionPolicy:
         p = self.params
         state = state_from_obs(obs, p)
         return tension_law_batch(state.reshape(6, -1), p.lam_m, p.gains).reshape(state.shape[1:])
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]:
-        """SB3-style ``predict``: ``(action, state)``; actions are float32, shape ``(1,)`` or ``(N, 1)``."""
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
-            raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
-        a = tension_hat_to_action(self.tension_hat(obs), self.params)
-        return a.astype(np.float32)[..., None], state
