@@ -135,6 +135,31 @@ def bench_vector(quick):
     return rows, n_steps
 
 
+def vector_rate_random(n=1024, n_warmup=300, n_steps=300, repeats=2):
+    """TetherVectorEnv under uniform random actions, after a warm-up that desynchronizes the envs.
+
+    Random tensions make tethers tumble and fail at random times, so every step mixes stiff and
+    slow states and the per-env RK4 substep counts differ (up to ~6): the batch then pays numpy's
+    per-call overhead once per substep of its slowest env. A worst case, like early RL training.
+    """
+    rates, subs = [], []
+    for r in range(repeats):
+        env = gym.make_vec(ENV_ID, num_envs=n)
+        env.reset(seed=r)
+        rng = np.random.default_rng(r)
+        for _ in range(n_warmup):
+            env.step(rng.uniform(-1, 1, (n, 1)).astype(np.float32))
+        batch = env.batch
+        subs.append(float(dynamics.substep_count_batch(batch.state, batch.params.dtau, batch.params.step_rate).max()))
+        acts = rng.uniform(-1, 1, (n_steps, n, 1)).astype(np.float32)
+        t0 = time.perf_counter()
+        for a in acts:
+            env.step(a)
+        rates.append(n_steps * n / (time.perf_counter() - t0))
+        env.close()
+    return median(rates), max(subs)
+
+
 def vector_breakdown(n=1024, n_steps=642):
     """Share of TetherVectorEnv.step's time in the integrator and in the info, at N envs."""
     from tether_env.envs import tether_vector as tv
@@ -425,6 +450,12 @@ def main(argv=None):
         speedup = f"{r['tether_vector'] / sync:.1f}x" if sync else "-"
         emit(f"| {n} | {fmt_rate(r['tether_vector'])} | {fmt_rate(sync)} | {speedup} | "
              f"{fmt_rate(r['cartpole_vector'])} | {r['tether_vector'] / r['cartpole_vector']:.2f} |")
+
+    rnd_rate, rnd_sub = vector_rate_random(repeats=1 if quick else 2)
+    emit(f"\nDesynchronized worst case, N = 1024, uniform random actions after 300 warm-up steps: "
+         f"{fmt_rate(rnd_rate)} env-steps/s (the slowest env needed {rnd_sub:.0f} RK4 substeps; the batch "
+         "loops once per substep of its slowest env, at numpy's per-call cost, on the envs still stepping). "
+         "The rows above start all envs together with one fixed action, so their episodes stay in step.")
 
     bd = vector_breakdown()
     emit(f"\nAt N = 1024 (one instrumented run): {bd['us_per_step']:.0f} us per step, of which the RK4 integrator "
