@@ -157,7 +157,6 @@ class TaskParams:
         s(self, "phi_max_rad", math.radians(self.phi_max_deg))
         # The reward's M_r at the corner of the success box.
         a = self.tol_angle_rad
-        s(self, "m_tol", 1.0)  # placeholder so that _reward_mission can read the params
         s(self, "m_tol", _reward_mission(math, self.lam_m + self.tol_lam, self.tol_dlam, a, 0.0, a, 0.0, self))
 
     def initial_state(self, perturbation: Mapping[str, float] | None = None):
