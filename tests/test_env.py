@@ -316,3 +316,18 @@ def test_render_rgb_array():
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     assert frame.std() > 0
     env.close()
+
+
+def test_render_human_headless(monkeypatch):
+    """'human' draws into a pyplot window; on a headless machine (Agg) it must still run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    env = gym.make("TetherDeploy-v0", render_mode="human")
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Agg cannot show a window
+        for _ in range(3):
+            env.step(np.zeros(1, np.float32))
+        assert env.render() is None
+    env.close()
