@@ -12,7 +12,7 @@ from gymnasium import spaces
 from tether_env import dynamics
 from tether_env.envs import core
 from tether_env.envs.core import OBS_DIM, TERMINATION_REASONS, TaskParams, make_params
-from tether_env.mission import mission_function
+from tether_env.mission import mission_function, state_to_physical
 
 __all__ = ["TetherEnv"]
 
@@ -258,24 +258,22 @@ class TetherEnv(gym.Env):
 
     def _info(self, state, step: int, success: bool, reason: str) -> dict[str, Any]:
         p = self.params
-        lam, dlam, th, dth, ph, dphi = state
-        r2d = 180.0 / math.pi
-        w = p.omega_rad_s * 60.0
-        l_km = lam * p.length_scale_km
+        th = state[2]
+        l_km, ldot, _, thdot, phi_deg, phidot = state_to_physical(state, p.length_scale_km, p.omega_rad_s)
         info = {
             "t_min": step * p.control_interval_min,
             "l_km": l_km,
-            "ldot_km_per_min": dlam * p.length_scale_km * w,
-            "theta_deg": math.remainder(th, 2.0 * math.pi) * r2d,
-            "thetadot_deg_per_min": dth * w * r2d,
-            "phi_deg": ph * r2d,
-            "phidot_deg_per_min": dphi * w * r2d,
+            "ldot_km_per_min": ldot,
+            "theta_deg": math.degrees(math.remainder(th, 2.0 * math.pi)),
+            "thetadot_deg_per_min": thdot,
+            "phi_deg": phi_deg,
+            "phidot_deg_per_min": phidot,
             "tension_N": self._tension_N,
             "mission_function": mission_function(state, p.lam_m, p.gains),
             "is_success": success,
             "termination_reason": reason,
         }
-        self._ground().fill_info(info, step, l_km, th, ph)
+        self._ground().fill_info(info, step, l_km, th, state[4])
         return info
 
     # -- rendering ---------------------------------------------------------------------------

@@ -29,7 +29,7 @@ from gymnasium.vector.utils import batch_space
 from tether_env import dynamics
 from tether_env.envs import core
 from tether_env.envs.core import TERMINATION_REASONS, TaskParams, make_params
-from tether_env.mission import mission_function_batch
+from tether_env.mission import mission_function_batch, state_to_physical
 
 __all__ = ["TetherBatch", "TetherVectorEnv", "INFO_KEYS"]
 
@@ -211,20 +211,20 @@ class TetherBatch:
         """TetherEnv's info keys as arrays over envs ``idx`` (all if None); reasons as an object array."""
         p = self.params
         sel = slice(None) if idx is None else idx
-        lam, dlam, th, dth, ph, dphi = self.state[:, sel]
+        state = self.state[:, sel]
+        th, ph = state[2], state[4]
         steps = self.steps[sel]
-        w = p.omega_rad_s * 60.0
-        l_km = lam * p.length_scale_km
+        l_km, ldot, _, thdot, phi_deg, phidot = state_to_physical(state, p.length_scale_km, p.omega_rad_s)
         info = {
             "t_min": steps * p.control_interval_min,
             "l_km": l_km,
-            "ldot_km_per_min": dlam * p.length_scale_km * w,
+            "ldot_km_per_min": ldot,
             "theta_deg": _remainder_2pi(th) * _R2D,
-            "thetadot_deg_per_min": dth * w * _R2D,
-            "phi_deg": ph * _R2D,
-            "phidot_deg_per_min": dphi * w * _R2D,
+            "thetadot_deg_per_min": thdot,
+            "phi_deg": phi_deg,
+            "phidot_deg_per_min": phidot,
             "tension_N": self.tension_N[sel].copy(),
-            "mission_function": mission_function_batch(self.state[:, sel], p.lam_m, p.gains),
+            "mission_function": mission_function_batch(state, p.lam_m, p.gains),
             "is_success": self.success[sel].copy(),
             "termination_reason": _REASONS[self.reason[sel]],
         }
