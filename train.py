@@ -19,12 +19,9 @@ import argparse
 import ast
 import inspect
 import json
-import math
-import os
 import shlex
 import signal
 import sys
-import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
@@ -35,6 +32,8 @@ import yaml
 ROOT = Path(__file__).resolve().parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from tether_env.atomic import atomic_write, write_text_atomic  # noqa: E402
 
 ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
 ALGO_NAMES = ("ppo", "sac", "td3", "a2c", "ddpg")
@@ -243,39 +242,19 @@ def _yaml_safe(obj: Any) -> Any:
 # ---------------------------------------------------------------------------------------------
 # Files: atomic writes
 # ---------------------------------------------------------------------------------------------
-def _atomic(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` for a temp file in ``path``'s dir, then os.replace it onto ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def write_text(path: Path, text: str) -> None:
-    def w(tmp):
-        with open(tmp, "w") as f:
-            f.write(text)
-
-    _atomic(path, w)
+    write_text_atomic(path, text)
 
 
 def save_run(model, venv, dir_: Path, with_buffer: bool) -> None:
     """model.zip, vecnormalize.pkl (if any), replay_buffer.pkl (if asked) -- each atomically."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    _atomic(dir_ / "model.zip", lambda t: model.save(t))
+    atomic_write(dir_ / "model.zip", lambda t: model.save(t))
     if isinstance(venv, VecNormalize):
-        _atomic(dir_ / "vecnormalize.pkl", lambda t: venv.save(t))
+        atomic_write(dir_ / "vecnormalize.pkl", lambda t: venv.save(t))
     if with_buffer and getattr(model, "replay_buffer", None) is not None:
-        _atomic(dir_ / "replay_buffer.pkl", lambda t: model.save_replay_buffer(t))
+        atomic_write(dir_ / "replay_buffer.pkl", lambda t: model.save_replay_buffer(t))
 
 
 # ---------------------------------------------------------------------------------------------

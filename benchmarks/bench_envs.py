@@ -33,7 +33,6 @@ import platform
 import pstats
 import statistics
 import sys
-import tempfile
 import time
 import timeit
 from datetime import datetime, timezone
@@ -49,6 +48,7 @@ import gymnasium as gym  # noqa: E402
 import tether_env  # noqa: E402,F401
 from agents import MissionFunctionPolicy  # noqa: E402
 from tether_env import dynamics  # noqa: E402
+from tether_env.atomic import write_text_atomic  # noqa: E402
 
 ENV_ID = "TetherDeploy-v0"
 ACTION = 0.0  # fixed action of the speed loops: half the tension range
@@ -401,15 +401,7 @@ def machine():
 
 
 def write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, text)
 
 
 def main(argv=None):

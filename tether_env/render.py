@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -82,17 +81,11 @@ def save_gif(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: int = 2
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     if not images:
         raise ValueError("save_gif needs at least one frame")
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=".gif", dir=d)
-    os.close(fd)
-    try:
-        images[0].save(tmp, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    from tether_env.atomic import atomic_write
+
+    atomic_write(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                                                  duration=int(1000 / fps), loop=0))
+    return os.fspath(path)
 
 
 def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "episode.gif", policy=None,

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import math
 import os
 import sys
@@ -33,6 +34,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from tether_env.atomic import atomic_write, write_text_atomic
 from tether_env.dynamics import rhs
 from tether_env.mission import (
     Scenario,
@@ -243,12 +245,12 @@ def simulate_continuous(
 def write_csv(path: str, traj: Trajectory) -> None:
     """Write the :data:`CSV_COLUMNS` of a trajectory (times to 0.001 min, values to 10 digits)."""
     cols = traj.columns()
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(CSV_COLUMNS)
-        for i in range(traj.t_min.size):
-            row = [f"{cols['t_min'][i]:.3f}"] + [f"{cols[c][i]:.10g}" for c in CSV_COLUMNS[1:]]
-            w.writerow(row)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(CSV_COLUMNS)
+    for i in range(traj.t_min.size):
+        w.writerow([f"{cols['t_min'][i]:.3f}"] + [f"{cols[c][i]:.10g}" for c in CSV_COLUMNS[1:]])
+    write_text_atomic(path, buf.getvalue(), newline="")
 
 
 def read_csv(path: str) -> dict[str, np.ndarray]:
@@ -527,7 +529,7 @@ def plot_case(path: str, traj: Trajectory, clipped: Trajectory | None = None,
         a.grid(True, lw=0.3)
     g = sc.gains
     fig.suptitle(title or f"{sc.name}: a1={g.a1:g}, a2={g.a2:g}, b1={g.b1:g}, k={g.k:g}")
-    fig.savefig(path, dpi=110)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
 
 
@@ -676,8 +678,7 @@ def write_report(path: str, dep: dict, dep_clip: dict, ret: dict, ret_clip: dict
          if not ret["negative_tension"] else
          f"The retrieval law asks for negative tension on {_fmt_intervals(ret['negative_tension'])}.")
       + "\n")
-    with open(path, "w") as fh:
-        fh.write("\n".join(L))
+    write_text_atomic(path, "\n".join(L))
 
 
 def _ratio(a, b):
