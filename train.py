@@ -318,7 +318,6 @@ def ResidualVecEnv(venv, mixer):
 
 def make_callbacks(out: Path, total: int, start: int, ckpt_freq: int, progress: bool, off_policy: bool, state: dict):
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecNormalize
 
     class EpisodeLog(BaseCallback):
         """Appends every finished training episode to episodes.csv (timesteps, return, length, success)."""
@@ -333,11 +332,14 @@ def make_callbacks(out: Path, total: int, start: int, ckpt_freq: int, progress: 
             print(f"[train.py] training started at step {self.model.num_timesteps}", flush=True)
 
         def _on_step(self):
+            wrote = False
             for info in self.locals.get("infos", []):
                 ep = info.get("episode")
                 if ep is not None:
                     self.f.write(f"{self.num_timesteps},{ep['r']:.6g},{ep['l']},{int(bool(info.get('is_success', False)))}\n")
-            self.f.flush()
+                    wrote = True
+            if wrote:  # a line per finished episode survives a kill; no flush on the other steps
+                self.f.flush()
             return True
 
         def _on_training_end(self):
@@ -376,7 +378,6 @@ def make_callbacks(out: Path, total: int, start: int, ckpt_freq: int, progress: 
     cbs = [EpisodeLog(), Checkpoint()]
     if progress:
         cbs.append(Progress())
-    del VecNormalize
     return cbs
 
 
