@@ -127,7 +127,7 @@ class ResidualMixer:
         from agents.mission_function import MissionFunctionPolicy
 
         if mode not in ("residual", "equilibrium", "plain"):
-            raise ValueError(f"mode must be 'residual' or 'equilibrium', got {mode!r}")
+            raise ValueError(f"mode must be 'residual', 'equilibrium' or 'plain', got {mode!r}")
         if base not in self.BASES:
             raise ValueError(f"residual_base must be one of {self.BASES}, got {base!r}")
         self.base = MissionFunctionPolicy(params) if base == "mission_function" else LengthRatePolicy(params)
