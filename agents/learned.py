@@ -1,24 +1,26 @@
-"""Learned policies for tether-env: loading, a predict() wrapper, and the comparison with the baseline.
+"""Learned (Stable-Baselines3) policies for tether-env: the policy wrapper, its action map and loading.
 
-* :func:`load_learned_policy` loads a Stable-Baselines3 model (``.zip``) together with the
-  VecNormalize statistics saved next to it, as a :class:`LearnedPolicy` whose ``predict`` has
-  the same signature as :class:`agents.MissionFunctionPolicy` (single observations or batches).
-* :func:`scenario_set` is the fixed, seeded evaluation set: the paper's exact case first, then
-  initial states perturbed uniformly within :data:`EVAL_RANDOMIZE` (documented ranges).
-* :func:`evaluate_policy` runs a policy over that set (all episodes stepped together, so a torch
-  policy sees one batch per step) and returns per-episode metrics and the paper-case history;
-  :func:`summarize` turns those into the comparison metrics (mean, std, per-episode values).
+* :class:`LearnedPolicy` wraps an SB3 model (plus its observation statistics and action map)
+  with the same ``predict`` as :class:`agents.MissionFunctionPolicy` (single observations or
+  batches).
+* :class:`ResidualMixer` is the action map of a policy trained as a residual on a law, or in units
+  of the local equilibrium tension; it is part of the policy, not of the env.
+* :class:`ObsNormalizer` holds VecNormalize's observation statistics, stored as ``.npz`` (a data
+  format, never a pickle).
+* :func:`load_learned_policy` loads a saved run (run dir, checkpoint dir or ``.zip``).
+
+Training, evaluation and reports are in :mod:`agents.harness`; this module only reads a run.
+SB3's ``model.zip`` itself contains pickled objects (cloudpickle): load models only from trusted
+sources.
 """
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
-import pickle
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,23 +28,23 @@ import gymnasium as gym
 import numpy as np
 
 import tether_env  # noqa: F401  (registers the env ids)
-from tether_env.envs.core import RANDOMIZE_KEYS, make_params
+from tether_env.envs.core import make_params
 
 __all__ = [
     "ALGOS",
-    "EVAL_RANDOMIZE",
-    "METRICS",
     "LearnedPolicy",
-    "evaluate_policy",
+    "ObsNormalizer",
+    "ResidualMixer",
+    "RunFiles",
+    "algo_class",
+    "detect_algo",
+    "env_scenario",
     "find_run_files",
     "load_learned_policy",
-    "make_eval_env",
-    "scenario_set",
-    "summarize",
-    "comparison_markdown",
+    "load_model",
 ]
 
-#: Algorithms train.py knows, by name, as ``(module, class)``.
+#: Algorithms the harness knows, by name, as ``(module, class)``.
 ALGOS = {
     "ppo": ("stable_baselines3", "PPO"),
     "sac": ("stable_baselines3", "SAC"),
@@ -51,40 +53,10 @@ ALGOS = {
     "ddpg": ("stable_baselines3", "DDPG"),
 }
 
-#: Half-widths of the uniform perturbations of the randomized evaluation episodes (all but the
-#: first, which is the paper's exact case). Deployment keeps ldot0 (15.6 km/min) and phidot0
-#: (286 deg/min) near the paper's values; retrieval starts near rest at 100 km.
-EVAL_RANDOMIZE: dict[str, dict[str, float]] = {
-    "deploy": {
-        "l_km": 0.1,  # +-10 % of l0 = 1 km
-        "ldot_km_per_min": 0.3,  # +-2 % of 15.6 km/min
-        "theta_deg": 5.0,
-        "thetadot_deg_per_min": 0.5,
-        "phi_deg": 5.0,
-        "phidot_deg_per_min": 5.0,  # +-1.7 % of 286 deg/min
-    },
-    "retrieve": {
-        "l_km": 10.0,  # +-10 % of l0 = 100 km
-        "ldot_km_per_min": 0.05,
-        "theta_deg": 5.0,
-        "thetadot_deg_per_min": 0.5,
-        "phi_deg": 5.0,
-        "phidot_deg_per_min": 0.5,
-    },
-}
-
-#: Metric name -> per-episode key. Each appears in comparison.json as ``mean_<name>`` and
-#: ``std_<name>`` (population std over the episodes).
-METRICS = (
-    "success_rate",
-    "mission_time_min",
-    "final_mission_function",
-    "final_abs_theta_deg",
-    "final_abs_phi_deg",
-    "final_length_error_km",
-    "peak_tension_N",
-    "return",
-)
+#: The file name of the observation statistics in a run dir (see :class:`ObsNormalizer`).
+NORMALIZER_FILE = "vecnormalize.npz"
+#: The pickle the project wrote before; refused on load (convert it once, see :func:`find_run_files`).
+LEGACY_NORMALIZER_FILE = "vecnormalize.pkl"
 
 
 def env_scenario(env_id: str) -> str:
@@ -93,15 +65,8 @@ def env_scenario(env_id: str) -> str:
     return spec.kwargs.get("scenario", "deploy")
 
 
-def make_eval_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> gym.Env:
-    """``gym.make`` with the TimeLimit matched to the env's own ``max_time_min / control_interval_min``."""
-    kw = dict(env_kwargs or {})
-    p = make_params(env_scenario(env_id), **{k: v for k, v in kw.items() if k != "render_mode"})
-    return gym.make(env_id, max_episode_steps=p.max_steps, **kw)
-
-
 # ---------------------------------------------------------------------------------------------
-# The learned-policy wrapper
+# The action map
 # ---------------------------------------------------------------------------------------------
 class ResidualMixer:
     """Maps a learned action in [-1, 1] to the env's tension action, for policies trained that way.
@@ -112,22 +77,27 @@ class ResidualMixer:
     ``mode="equilibrium"`` (config key ``equilibrium_scale``): tension in units of the local
     radial-equilibrium tension, ``T_hat = 3 Lambda (1 + scale * a)``, so the policy's
     resolution shrinks with the tether (at 1 km that tension is 2 N of a 1040 N range).
+    ``mode="plain"``: the learned action is the env action (used with ``features`` only).
 
     ``3 Lambda`` is the nondimensional tension that holds the tether at rest on the local vertical
     at its current length. The result is mapped to the env's action and clipped, like the
-    baseline's. The env itself is unchanged: this is part of the policy.
+    baseline's. Only observation entries 0 (``l_over_lref``) and 2 (``dLambda``) are read, so
+    observations with more entries work too.
     """
 
     #: Base laws a residual policy can be trained on (config key ``residual_base``).
     BASES = ("mission_function", "length_rate")
+    MODES = ("residual", "equilibrium", "plain")
+    #: Extra observation features appended when ``features`` (config key ``obs_features``).
+    N_FEATURES = 2
 
     def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False,
                  base: str = "mission_function"):
         from agents.length_rate import LengthRatePolicy
         from agents.mission_function import MissionFunctionPolicy
 
-        if mode not in ("residual", "equilibrium", "plain"):
-            raise ValueError(f"mode must be 'residual', 'equilibrium' or 'plain', got {mode!r}")
+        if mode not in self.MODES:
+            raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
         if base not in self.BASES:
             raise ValueError(f"residual_base must be one of {self.BASES}, got {base!r}")
         self.base = MissionFunctionPolicy(params) if base == "mission_function" else LengthRatePolicy(params)
@@ -135,9 +105,6 @@ class ResidualMixer:
         self.scale = float(scale)
         self.mode = mode
         self.features = bool(features)
-
-    #: Extra observation features appended when ``features`` (config key ``obs_features``).
-    N_FEATURES = 2
 
     def augment(self, raw_obs: np.ndarray) -> np.ndarray:
         """``obs`` plus ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)`` (when ``features``)."""
@@ -151,6 +118,7 @@ class ResidualMixer:
         return np.concatenate([obs, np.stack([f1, f2], axis=-1).astype(np.float32)], axis=-1)
 
     def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray) -> np.ndarray:
+        """The env action ``(..., 1)`` for the learned action at observation ``raw_obs``."""
         from tether_env.envs.core import tension_hat_to_action
 
         obs = np.asarray(raw_obs, dtype=np.float64)
@@ -166,9 +134,10 @@ class ResidualMixer:
 
     @classmethod
     def from_config(cls, params: Any, cfg: dict) -> "ResidualMixer | None":
+        """The mixer a config's action-map keys ask for, or None for a plain policy."""
         feats = bool(cfg.get("obs_features"))
         if cfg.get("residual_scale"):
-            return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base", "mission_function"))
+            return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base") or "mission_function")
         if cfg.get("equilibrium_scale"):
             return cls(params, cfg["equilibrium_scale"], "equilibrium", feats)
         if feats:
@@ -176,23 +145,125 @@ class ResidualMixer:
         return None
 
 
+# ---------------------------------------------------------------------------------------------
+# Observation statistics (VecNormalize) as data
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class ObsNormalizer:
+    """VecNormalize's statistics, for ``normalize_obs`` without a venv and for resuming training.
+
+    Stored as ``.npz`` (:meth:`save` / :meth:`load`, ``allow_pickle=False``). ``normalize_obs``
+    is SB3's formula: ``clip((obs - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)`` as float32.
+    """
+
+    obs_mean: np.ndarray
+    obs_var: np.ndarray
+    obs_count: float
+    ret_mean: float = 0.0
+    ret_var: float = 1.0
+    ret_count: float = 1e-4
+    clip_obs: float = 10.0
+    clip_reward: float = 10.0
+    gamma: float = 0.99
+    epsilon: float = 1e-8
+    norm_obs: bool = True
+    norm_reward: bool = True
+
+    FORMAT = "tether-env-vecnormalize-1"
+
+    @classmethod
+    def from_vecnormalize(cls, vn: Any) -> "ObsNormalizer":
+        """The statistics of a ``stable_baselines3`` VecNormalize (Box observations)."""
+        return cls(
+            obs_mean=np.array(vn.obs_rms.mean, dtype=np.float64), obs_var=np.array(vn.obs_rms.var, dtype=np.float64),
+            obs_count=float(vn.obs_rms.count), ret_mean=float(np.asarray(vn.ret_rms.mean)),
+            ret_var=float(np.asarray(vn.ret_rms.var)), ret_count=float(vn.ret_rms.count),
+            clip_obs=float(vn.clip_obs), clip_reward=float(vn.clip_reward), gamma=float(vn.gamma),
+            epsilon=float(vn.epsilon), norm_obs=bool(vn.norm_obs), norm_reward=bool(vn.norm_reward),
+        )
+
+    def apply_to(self, vn: Any) -> None:
+        """Copy the statistics into a freshly made VecNormalize (to resume training)."""
+        if tuple(vn.obs_rms.mean.shape) != self.obs_mean.shape:
+            raise ValueError(
+                f"saved observation statistics have shape {self.obs_mean.shape}, the env's observation "
+                f"{tuple(vn.obs_rms.mean.shape)}"
+            )
+        vn.obs_rms.mean = self.obs_mean.copy()
+        vn.obs_rms.var = self.obs_var.copy()
+        vn.obs_rms.count = self.obs_count
+        vn.ret_rms.mean = np.float64(self.ret_mean)
+        vn.ret_rms.var = np.float64(self.ret_var)
+        vn.ret_rms.count = self.ret_count
+        vn.clip_obs, vn.clip_reward, vn.gamma, vn.epsilon = self.clip_obs, self.clip_reward, self.gamma, self.epsilon
+        vn.norm_obs, vn.norm_reward = self.norm_obs, self.norm_reward
+
+    def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
+        if not self.norm_obs:
+            return np.asarray(obs)
+        return np.clip((obs - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon), -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write ``path`` (``.npz``; numpy adds the suffix if it is missing, so pass it)."""
+        with open(path, "wb") as f:
+            np.savez(
+                f, format=np.array(self.FORMAT), obs_mean=self.obs_mean, obs_var=self.obs_var,
+                **{k: np.array(getattr(self, k)) for k in (
+                    "obs_count", "ret_mean", "ret_var", "ret_count", "clip_obs", "clip_reward", "gamma", "epsilon",
+                    "norm_obs", "norm_reward")},
+            )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "ObsNormalizer":
+        """Read a file written by :meth:`save`; ValueError naming the file if it is not one."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["format"]) != cls.FORMAT:
+                    raise ValueError(f"format {str(z['format'])!r}, expected {cls.FORMAT!r}")
+                d = {k: z[k] for k in z.files if k != "format"}
+            mean, var = np.asarray(d.pop("obs_mean"), np.float64), np.asarray(d.pop("obs_var"), np.float64)
+            scalars = {k: float(v) for k, v in d.items() if k not in ("norm_obs", "norm_reward")}
+            out = cls(obs_mean=mean, obs_var=var, norm_obs=bool(d["norm_obs"]), norm_reward=bool(d["norm_reward"]), **scalars)
+        except Exception as e:  # noqa: BLE001 - any malformed file becomes one clear error
+            raise ValueError(f"{path} is not a valid observation-statistics file ({NORMALIZER_FILE}): {e}") from None
+        if mean.ndim != 1 or var.shape != mean.shape or not (np.isfinite(mean).all() and np.isfinite(var).all()) or (var < 0).any():
+            raise ValueError(f"{path}: obs_mean/obs_var must be finite 1-D arrays of one shape with var >= 0")
+        return out
+
+    @classmethod
+    def from_trusted_pickle(cls, path: str | os.PathLike) -> "ObsNormalizer":
+        """Convert a ``vecnormalize.pkl`` written by ``VecNormalize.save``. This unpickles the
+        file, which can run code: use it only on files you made yourself."""
+        import pickle
+
+        with open(path, "rb") as f:
+            return cls.from_vecnormalize(pickle.load(f))  # noqa: S301 - explicit, trusted-only conversion
+
+
+# ---------------------------------------------------------------------------------------------
+# The learned-policy wrapper
+# ---------------------------------------------------------------------------------------------
 class LearnedPolicy:
-    """An SB3 model plus (optional) VecNormalize observation statistics, with the baseline's predict().
+    """An SB3 model plus (optional) observation statistics and action map, with the baseline's predict().
 
     Args:
         model: a loaded SB3 algorithm (anything with ``predict``).
-        obs_norm: a VecNormalize object (its ``normalize_obs`` is used; the wrapped venv is not
-            needed) or None when the model was trained on raw observations.
+        obs_norm: an :class:`ObsNormalizer` (or anything with ``normalize_obs``, e.g. a
+            VecNormalize) or None when the model was trained on raw observations.
         name: label for tables and plots.
-        residual: a :class:`ResidualMixer` when the model was trained as a residual on the
-            mission-function law, else None.
+        residual: the policy's :class:`ResidualMixer`, or None.
+        obs_dim: the number of env observation entries the model was trained on; a longer
+            observation (an env that appends entries) is cut to its first ``obs_dim``. None: use
+            the observation as given.
     """
 
-    def __init__(self, model: Any, obs_norm: Any = None, name: str = "learned", residual: "ResidualMixer | None" = None):
+    def __init__(self, model: Any, obs_norm: Any = None, name: str = "learned",
+                 residual: "ResidualMixer | None" = None, obs_dim: int | None = None):
         self.model = model
         self.obs_norm = obs_norm
         self.name = name
         self.residual = residual
+        self.obs_dim = obs_dim
 
     def predict(
         self,
@@ -204,6 +275,11 @@ class LearnedPolicy:
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
+        if self.obs_dim is not None:
+            if batch.shape[-1] < self.obs_dim:
+                raise ValueError(f"observation has {batch.shape[-1]} entries; this policy needs at least {self.obs_dim}")
+            batch = batch[..., : self.obs_dim]
+        raw = batch
         if self.residual is not None:
             batch = self.residual.augment(batch)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
@@ -211,11 +287,15 @@ class LearnedPolicy:
         action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
         action = np.asarray(action, dtype=np.float32).reshape(batch.shape[0], -1)
         if self.residual is not None:
-            action = self.residual.combine(obs if not single else obs[None], action)
+            action = self.residual.combine(raw, action)
         return (action[0] if single else action), state
 
 
+# ---------------------------------------------------------------------------------------------
+# Algorithms and saved runs
+# ---------------------------------------------------------------------------------------------
 def algo_class(name: str):
+    """The SB3 class of an algorithm name in :data:`ALGOS`."""
     import importlib
 
     if name not in ALGOS:
@@ -224,11 +304,24 @@ def algo_class(name: str):
     return getattr(importlib.import_module(mod), cls)
 
 
+def _model_data(model_zip: str | os.PathLike) -> dict:
+    """The JSON ``data`` entry of an SB3 zip; ValueError naming the file for anything else."""
+    try:
+        with zipfile.ZipFile(model_zip) as zf:
+            raw = zf.read("data")
+        data = json.loads(raw.decode())
+    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError, OSError, EOFError) as e:
+        raise ValueError(f"{model_zip} is not a Stable-Baselines3 model zip: {type(e).__name__}: {e}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{model_zip} is not a Stable-Baselines3 model zip: its 'data' entry is not a JSON object")
+    return data
+
+
 def detect_algo(model_zip: str | os.PathLike) -> str:
     """The algorithm of a saved SB3 ``.zip`` (from its stored policy class module)."""
-    with zipfile.ZipFile(model_zip) as zf:
-        data = json.loads(zf.read("data").decode())
-    module = str(data.get("policy_class", {}).get("__module__", ""))
+    data = _model_data(model_zip)
+    pc = data.get("policy_class")
+    module = str(pc.get("__module__", "")) if isinstance(pc, dict) else ""
     for name in ("sac", "td3", "ddpg"):
         if f".{name}." in module:
             return "ddpg" if name == "td3" and data.get("policy_delay") == 1 and data.get("target_policy_noise") == 0.0 else name
@@ -239,6 +332,16 @@ def detect_algo(model_zip: str | os.PathLike) -> str:
     raise ValueError(f"cannot tell the algorithm of {model_zip} (policy module {module!r}); pass --algo")
 
 
+def load_model(model_zip: str | os.PathLike, algo: str, **kwargs: Any):
+    """``algo_class(algo).load(model_zip, **kwargs)``; a corrupt file raises ValueError naming it."""
+    cls = algo_class(algo)
+    _model_data(model_zip)  # a clear error for a zip that is not a model at all
+    try:
+        return cls.load(str(model_zip), **kwargs)
+    except Exception as e:  # noqa: BLE001 - SB3/torch raise many types for a damaged zip
+        raise ValueError(f"cannot load {algo} model {model_zip}: {type(e).__name__}: {e}") from None
+
+
 @dataclass
 class RunFiles:
     """Where a saved run's pieces are; any but ``model`` may be None."""
@@ -247,25 +350,35 @@ class RunFiles:
     vecnormalize: Path | None = None
     replay_buffer: Path | None = None
     config: Path | None = None
+    #: A ``vecnormalize.pkl`` found where no ``.npz`` is (refused on load; convert it).
+    legacy_vecnormalize: Path | None = None
+
+
+def _visible(p: Path) -> bool:
+    # Atomic-write temp files and temp checkpoint dirs start with "." and are never a run's pieces.
+    return not p.name.startswith(".")
 
 
 def find_run_files(path: str | os.PathLike) -> RunFiles:
     """Locate a model zip and its companions from a run directory, a checkpoint directory or a ``.zip``.
 
-    Companions are looked for next to the zip as ``vecnormalize.pkl`` / ``replay_buffer.pkl`` /
-    ``config.yaml`` or as ``<stem>_vecnormalize.pkl`` / ``<stem>_replay_buffer.pkl`` /
-    ``<stem>_config.yaml``; a checkpoint directory's ``../config.yaml`` is used too.
+    In a directory: ``model.zip``, else ``checkpoint/model.zip`` (or ``.checkpoint.old/``), else the single visible
+    ``*.zip`` (hidden files, such as atomic-write temp files, are ignored). Companions are looked
+    for next to the zip as ``vecnormalize.npz`` / ``replay_buffer.pkl`` / ``config.yaml`` or as
+    ``<stem>_vecnormalize.npz`` etc.; a checkpoint directory's ``../config.yaml`` is used too.
     """
     p = Path(path)
     if p.is_dir():
-        for cand in (p / "model.zip", p / "checkpoint" / "model.zip"):
+        # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
+        for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip"):
             if cand.is_file():
                 p = cand
                 break
         else:
-            zips = sorted(p.glob("*.zip"))
+            zips = sorted(z for z in p.glob("*.zip") if _visible(z) and z.is_file())
             if len(zips) != 1:
-                raise FileNotFoundError(f"no model.zip (or single .zip) in {path}")
+                found = ", ".join(z.name for z in zips) or "none"
+                raise FileNotFoundError(f"no model.zip (or single .zip) in {path}; .zip files found: {found}")
             p = zips[0]
     elif not p.is_file():
         if p.with_suffix(".zip").is_file():
@@ -281,20 +394,49 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
                 return c
         return None
 
+    npz = first(f"{stem}_{NORMALIZER_FILE}", NORMALIZER_FILE)
     return RunFiles(
         model=p,
-        vecnormalize=first(f"{stem}_vecnormalize.pkl", "vecnormalize.pkl"),
+        vecnormalize=npz,
         replay_buffer=first(f"{stem}_replay_buffer.pkl", "replay_buffer.pkl"),
         config=first(f"{stem}_config.yaml", "config.yaml", "../config.yaml"),
+        legacy_vecnormalize=None if npz else first(f"{stem}_{LEGACY_NORMALIZER_FILE}", LEGACY_NORMALIZER_FILE),
     )
 
 
-def load_vecnormalize(path: str | os.PathLike):
-    """A VecNormalize saved by ``VecNormalize.save`` (without its venv), for ``normalize_obs``."""
-    with open(path, "rb") as f:
-        obj = pickle.load(f)
-    obj.training = False
-    return obj
+def refuse_legacy_pickle(files: RunFiles) -> None:
+    """ValueError with the conversion command when a run has only the old pickled statistics."""
+    if files.vecnormalize is None and files.legacy_vecnormalize is not None:
+        raise ValueError(
+            f"{files.legacy_vecnormalize} is a pickle, which is not loaded (unpickling can run code). If you "
+            f"made it yourself, convert it once with: python -m agents.harness.rundir --convert-pickle "
+            f"{files.legacy_vecnormalize}"
+        )
+
+
+def read_config(path: Path | None) -> dict[str, Any]:
+    """A saved ``config.yaml`` as a dict ({} for None); ValueError naming the file if it is not a mapping."""
+    if path is None:
+        return {}
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (yaml.YAMLError, OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot read {path}: {e}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must be a mapping of config keys, got {type(data).__name__}")
+    return data
+
+
+def model_obs_dim(model: Any, residual: "ResidualMixer | None") -> int | None:
+    """The env observation entries a model was trained on (its input less the mixer's features)."""
+    shape = getattr(getattr(model, "observation_space", None), "shape", None)
+    if not shape:
+        return None
+    return int(shape[0]) - (ResidualMixer.N_FEATURES if residual is not None and residual.features else 0)
 
 
 def load_learned_policy(
@@ -303,195 +445,28 @@ def load_learned_policy(
     name: str | None = None,
     env_id: str | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    device: str = "cpu",
 ) -> LearnedPolicy:
-    """Load a saved model (+ VecNormalize statistics and config found beside it) as a :class:`LearnedPolicy`.
+    """Load a saved model (+ observation statistics and config found beside it) as a :class:`LearnedPolicy`.
 
-    A model trained as a residual (``residual_scale`` in its ``config.yaml``) needs the env it
-    will run in (``env_id``, ``env_kwargs``; default: the saved config's ``env_id`` and
-    ``eval_env_kwargs``) for the law's gains and tension range.
+    A model with an action map (``residual_scale``, ``equilibrium_scale`` or ``obs_features`` in
+    its ``config.yaml``) needs the env it will run in (``env_id``, ``env_kwargs``; default: the
+    saved config's ``env_id`` and ``eval_env_kwargs``) for the law's gains and tension range.
+    Bad or corrupt files raise ValueError naming the file.
     """
-    import yaml
-
     files = find_run_files(path)
-    cfg = yaml.safe_load(files.config.read_text()) if files.config else {}
-    cfg = cfg or {}
+    refuse_legacy_pickle(files)
+    cfg = read_config(files.config)
     algo = algo or cfg.get("algo") or detect_algo(files.model)
-    model = algo_class(algo).load(str(files.model), device="cpu")
-    norm = load_vecnormalize(files.vecnormalize) if files.vecnormalize else None
+    model = load_model(files.model, algo, device=device)
+    norm = ObsNormalizer.load(files.vecnormalize) if files.vecnormalize else None
     residual = None
     if cfg.get("residual_scale") or cfg.get("equilibrium_scale") or cfg.get("obs_features"):
-        eid = env_id or cfg["env_id"]
+        eid = env_id or cfg.get("env_id")
+        if eid is None:
+            raise ValueError(f"{files.config} has an action map but no env_id; pass env_id")
         kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
         params = make_params(env_scenario(eid), **{k: v for k, v in kw.items() if k != "render_mode"})
         residual = ResidualMixer.from_config(params, cfg)
-    return LearnedPolicy(model, norm, name=name or algo, residual=residual)
-
-
-# ---------------------------------------------------------------------------------------------
-# The evaluation set and the evaluation
-# ---------------------------------------------------------------------------------------------
-def scenario_set(env_id: str, n_episodes: int, seed: int = 12345, ranges: dict[str, float] | None = None) -> list[dict]:
-    """The fixed evaluation scenarios: ``[{"seed": s, "options": {"randomize": widths}}, ...]``.
-
-    Episode 0 is the paper's exact case (all widths 0); episodes 1.. are randomized within
-    ``ranges`` (default :data:`EVAL_RANDOMIZE` of the env's scenario), reset with seed
-    ``seed + i``. Every randomize key is given explicitly, so a training-time ``randomize`` in
-    the env kwargs does not leak into the evaluation.
-    """
-    if n_episodes < 1:
-        raise ValueError(f"need at least one evaluation episode, got {n_episodes}")
-    widths = dict(ranges if ranges is not None else EVAL_RANDOMIZE[env_scenario(env_id)])
-    zero = {k: 0.0 for k in RANDOMIZE_KEYS}
-    out = [{"seed": seed, "options": {"randomize": dict(zero)}}]
-    for i in range(1, n_episodes):
-        out.append({"seed": seed + i, "options": {"randomize": {**zero, **widths}}})
-    return out
-
-
-HISTORY_KEYS = (
-    "t_min",
-    "l_km",
-    "theta_deg",
-    "phi_deg",
-    "tension_N",
-    "mission_function",
-    "host_lat_deg",
-    "host_lon_deg",
-    "sub_lat_deg",
-    "sub_lon_deg",
-)
-
-
-def _finite_or_none(x: float) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def evaluate_policy(
-    policy: Any,
-    env_id: str,
-    env_kwargs: dict[str, Any] | None,
-    scenarios: list[dict],
-    record_history: bool = True,
-) -> dict[str, Any]:
-    """Run ``policy`` (deterministic) once per scenario; all episodes are stepped in lockstep.
-
-    Returns ``{"episodes": [per-episode dict, ...], "history": {key: list} for episode 0}``.
-    Per episode: ``success``, ``termination_reason``, ``t_end_min``, ``mission_time_min`` (the
-    time of success; for an episode that does not succeed -- failure or time limit -- the
-    env's ``max_time_min``, i.e. counted as censored at the limit), ``final_mission_function``
-    (the paper's M at the last state), ``final_abs_theta_deg``, ``final_abs_phi_deg``,
-    ``final_length_error_km`` (``|l - lm|``), ``peak_tension_N``, ``return`` (undiscounted).
-    """
-    kw = {k: v for k, v in (env_kwargs or {}).items() if k != "render_mode"}
-    envs = [make_eval_env(env_id, kw) for _ in scenarios]
-    p = envs[0].unwrapped.params
-    n = len(envs)
-    obs = np.zeros((n, envs[0].observation_space.shape[0]), dtype=np.float32)
-    infos: list[dict] = [{} for _ in range(n)]
-    for i, (env, sc) in enumerate(zip(envs, scenarios)):
-        obs[i], infos[i] = env.reset(seed=sc["seed"], options=sc.get("options"))
-    ret = np.zeros(n)
-    peak = np.zeros(n)
-    done = np.zeros(n, dtype=bool)
-    hist: dict[str, list] = {k: [infos[0][k]] for k in HISTORY_KEYS} if record_history else {}
-    while not done.all():
-        idx = np.flatnonzero(~done)
-        act, _ = policy.predict(obs[idx], deterministic=True)
-        act = np.asarray(act, dtype=np.float32).reshape(len(idx), -1)
-        for j, i in enumerate(idx):
-            o, r, term, trunc, info = envs[i].step(act[j])
-            obs[i] = o
-            ret[i] += r
-            peak[i] = max(peak[i], info["tension_N"])
-            infos[i] = info
-            if i == 0 and record_history:
-                for k in HISTORY_KEYS:
-                    hist[k].append(info[k])
-            if term or trunc:
-                done[i] = True
-    episodes = []
-    for i, info in enumerate(infos):
-        success = bool(info["is_success"])
-        episodes.append(
-            {
-                "seed": scenarios[i]["seed"],
-                "paper_case": i == 0,
-                "success": success,
-                "termination_reason": info["termination_reason"],
-                "t_end_min": float(info["t_min"]),
-                "mission_time_min": float(info["t_min"]) if success else float(p.max_time_min),
-                "final_mission_function": _finite_or_none(info["mission_function"]),
-                "final_abs_theta_deg": _finite_or_none(abs(info["theta_deg"])),
-                "final_abs_phi_deg": _finite_or_none(abs(info["phi_deg"])),
-                "final_length_error_km": _finite_or_none(abs(info["l_km"] - p.lm_km)),
-                "peak_tension_N": float(peak[i]),
-                "return": float(ret[i]),
-            }
-        )
-    for env in envs:
-        env.close()
-    return {"episodes": episodes, "history": hist}
-
-
-def summarize(episodes: list[dict]) -> dict[str, Any]:
-    """Mean and std of every metric in :data:`METRICS` over the episodes, plus the episodes."""
-    out: dict[str, Any] = {"n_episodes": len(episodes)}
-    for m in METRICS:
-        if m == "success_rate":
-            vals = [1.0 if e["success"] else 0.0 for e in episodes]
-        else:
-            vals = [e[m] for e in episodes if e[m] is not None]
-        arr = np.asarray(vals, dtype=float)
-        out[f"mean_{m}"] = float(arr.mean()) if arr.size else None
-        out[f"std_{m}"] = float(arr.std()) if arr.size else None
-    succ = [e["mission_time_min"] for e in episodes if e["success"]]
-    out["mean_mission_time_successes_min"] = float(np.mean(succ)) if succ else None
-    out["episodes"] = episodes
-    return out
-
-
-_LABELS = {
-    "success_rate": ("success rate", "{:.2f}"),
-    "mission_time_min": ("mission time [min]", "{:.1f}"),
-    "final_mission_function": ("final M", "{:.3g}"),
-    "final_abs_theta_deg": ("final abs Theta [deg]", "{:.2f}"),
-    "final_abs_phi_deg": ("final abs phi [deg]", "{:.2f}"),
-    "final_length_error_km": ("final abs(l - lm) [km]", "{:.3g}"),
-    "peak_tension_N": ("peak tension [N]", "{:.1f}"),
-    "return": ("return", "{:.2f}"),
-}
-
-
-def comparison_markdown(comp: dict[str, Any]) -> str:
-    """``comparison.json`` as a Markdown table (mean +- std, one column per policy)."""
-    names = list(comp["policies"])
-    lines = [
-        f"# Comparison on {comp['env_id']}",
-        "",
-        f"env kwargs: `{comp.get('env_kwargs', {})}`; {comp['n_episodes']} episodes: the paper's exact case "
-        f"+ {comp['n_episodes'] - 1} randomized (half-widths `{comp.get('randomize', {})}`, seeds "
-        f"{comp.get('seed', '')}..), deterministic policies.",
-        "",
-        "| metric | " + " | ".join(names) + " |",
-        "|---|" + "---|" * len(names),
-    ]
-    for m in METRICS:
-        label, fmt = _LABELS[m]
-        cells = []
-        for n in names:
-            pol = comp["policies"][n]
-            mu, sd = pol[f"mean_{m}"], pol[f"std_{m}"]
-            cells.append("n/a" if mu is None else f"{fmt.format(mu)} ± {fmt.format(sd)}")
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    cells = []
-    for n in names:
-        e0 = comp["policies"][n]["episodes"][0]
-        cells.append(f"{e0['termination_reason']} at {e0['t_end_min']:.1f} min, R={e0['return']:.2f}")
-    lines.append("| paper case | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "Mission time is the time of success; an episode that fails or hits the time limit counts "
-        "as max_time_min. Final values are at the episode's last state.",
-    ]
-    return "\n".join(lines) + "\n"
+    obs_dim = cfg.get("obs_dim") or model_obs_dim(model, residual)
+    return LearnedPolicy(model, norm, name=name or algo, residual=residual, obs_dim=obs_dim)

@@ -27,7 +27,7 @@ try:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 except ImportError as e:  # pragma: no cover - exercised only without SB3
     raise ImportError(
-        "tether_env.sb3 needs stable-baselines3; install it with `pip install tether-env[train]`"
+        "tether_env.sb3 needs stable-baselines3; from a clone, install the training extra: pip install -e '.[train]'"
     ) from e
 
 from gymnasium import spaces

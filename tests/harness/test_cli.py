@@ -1,4 +1,4 @@
-"""End-to-end tests of train.py and agents/learned.py (short runs; the whole file takes well under 90 s)."""
+"""End-to-end tests of the train.py CLI (agents.harness.cli) with short runs."""
 
 from __future__ import annotations
 
@@ -18,13 +18,13 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from agents.harness import cli as train
+from agents.harness.evaluation import run_scenarios, scenario_set
+from agents.learned import load_learned_policy
+from agents.mission_function import MissionFunctionPolicy
+from tether_env.envs.core import make_params
 
-import train  # noqa: E402
-from agents.learned import evaluate_policy, load_learned_policy, scenario_set  # noqa: E402
-from agents.mission_function import MissionFunctionPolicy  # noqa: E402
-from tether_env.envs.core import make_params  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 METRIC_KEYS = [
     "success_rate",
@@ -58,7 +58,7 @@ def test_ppo_deploy_command_as_documented(tmp_path):
     )
     assert rc == 0
     comp = _check_comparison(out, "ppo", 2)
-    for f in ("model.zip", "vecnormalize.pkl", "config.yaml", "command.txt", "episodes.csv",
+    for f in ("model.zip", "vecnormalize.npz", "config.yaml", "command.txt", "episodes.csv",
               "learning_curve.png", "time_histories.png", "ground_tracks.png"):
         assert (out / f).is_file(), f
     # The baseline completes the paper's deployment.
@@ -97,13 +97,13 @@ def test_baseline_evaluation_is_deterministic():
     env_id, kw = "TetherRetrieve-v0", {"max_time_min": 30}
     sc = scenario_set(env_id, 3)
     pol = MissionFunctionPolicy(make_params("retrieve", **kw))
-    r1 = evaluate_policy(pol, env_id, kw, sc)
-    r2 = evaluate_policy(pol, env_id, kw, sc)
-    assert r1["episodes"] == r2["episodes"]
-    assert r1["history"]["l_km"] == r2["history"]["l_km"]
+    r1 = run_scenarios(pol, env_id, kw, sc)
+    r2 = run_scenarios(pol, env_id, kw, sc)
+    assert r1.episodes == r2.episodes
+    assert r1.history["l_km"] == r2.history["l_km"]
     # Episode 0 is the paper's case; the others are perturbed.
-    assert r1["history"]["l_km"][0] == pytest.approx(100.0)
-    assert len({e["return"] for e in r1["episodes"]}) == 3
+    assert r1.history["l_km"][0] == pytest.approx(100.0)
+    assert len({e["return"] for e in r1.episodes}) == 3
 
 
 @pytest.mark.parametrize(

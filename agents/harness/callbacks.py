@@ -1,0 +1,125 @@
+"""Training callbacks: the episode log, periodic checkpoints and the progress bar."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from agents.harness.rundir import save_checkpoint
+
+__all__ = ["Checkpoint", "EpisodeLog", "Progress", "expected_final_timesteps"]
+
+
+class EpisodeLog(BaseCallback):
+    """Appends every finished training episode to ``episodes.csv`` (timesteps, return, length, success)."""
+
+    def __init__(self, out: Path, on_start: Callable[[int], None] | None = None):
+        super().__init__()
+        self.path = Path(out) / "episodes.csv"
+        self.on_start = on_start
+        self.f = None
+
+    def _on_training_start(self) -> None:
+        new = not self.path.exists()
+        self.f = open(self.path, "a")
+        if new:
+            self.f.write("timesteps,return,length,success\n")
+            self.f.flush()
+        if self.on_start is not None:
+            self.on_start(self.model.num_timesteps)
+
+    def _on_step(self) -> bool:
+        wrote = False
+        for info in self.locals.get("infos", []):
+            ep = info.get("episode")
+            if ep is not None:
+                self.f.write(f"{self.num_timesteps},{ep['r']:.6g},{ep['l']},{int(bool(info.get('is_success', False)))}\n")
+                wrote = True
+        if wrote:  # a line per finished episode survives a kill; no flush on the other steps
+            self.f.flush()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.f is not None:
+            self.f.close()
+            self.f = None
+
+
+class Checkpoint(BaseCallback):
+    """Every ``freq`` timesteps: ``checkpoint/`` (model, statistics, buffer, step.txt) as one unit."""
+
+    def __init__(self, out: Path, freq: int, with_buffer: bool):
+        super().__init__()
+        self.out, self.freq, self.with_buffer = Path(out), int(freq), with_buffer
+        self.last = 0
+
+    def _on_training_start(self) -> None:
+        self.last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self.last >= self.freq:
+            self.last = self.num_timesteps
+            save_checkpoint(self.model, self.model.get_env(), self.out, self.with_buffer, self.num_timesteps)
+        return True
+
+
+def expected_final_timesteps(model, total: int) -> int:
+    """The ``num_timesteps`` SB3's ``learn`` will stop at for ``total`` new ones from ``model.num_timesteps``.
+
+    On-policy algorithms collect whole rollouts of ``n_steps * n_envs``; off-policy ones whole
+    ``train_freq`` chunks of ``n_envs`` (steps), so the run can end a little past ``total``. For
+    ``train_freq`` in episodes the end is not known in advance: ``total`` is returned.
+    """
+    n_envs = model.n_envs
+    if hasattr(model, "n_steps") and hasattr(model, "rollout_buffer"):
+        chunk = model.n_steps * n_envs
+    else:
+        tf = getattr(model, "train_freq", None)
+        unit = getattr(getattr(tf, "unit", None), "value", "step")
+        if unit != "step":
+            return total
+        chunk = int(getattr(tf, "frequency", 1)) * n_envs
+    return int(math.ceil(total / chunk) * chunk) if total > 0 else 0
+
+
+class Progress(BaseCallback):
+    """A tqdm bar over the timesteps this ``learn`` call will run (never past its total)."""
+
+    def __init__(self, timesteps: int):
+        super().__init__()
+        self.timesteps = int(timesteps)
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.n0 = self.num_timesteps
+        total = expected_final_timesteps(self.model, self.timesteps)
+        self.bar = tqdm(total=total, initial=0, unit="step", dynamic_ncols=True, desc="train")
+
+    def _update(self) -> None:
+        done = self.num_timesteps - self.n0
+        if done > self.bar.total:  # an episode-unit train_freq can run past the estimate
+            self.bar.total = done
+        self.bar.n = done
+
+    def _on_step(self) -> bool:
+        self._update()
+        if self.n_calls % 50 == 0:
+            self.bar.refresh()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self._update()
+            self.bar.close()
+            self.bar = None

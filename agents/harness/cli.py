@@ -1,0 +1,276 @@
+"""``train.py`` / ``tether-train``: argparse -> :class:`RunConfig` -> :class:`Experiment`.
+
+    python train.py                                   # quick default: PPO on TetherRetrieve-v0
+    python train.py --algo sac --env TetherRetrieve-v0 --timesteps 300000 --seed 0 1 2
+    python train.py --evaluate models/ppo_TetherRetrieve-v0   # re-make a shipped model's comparison
+    python train.py --evaluate models/ppo_TetherDeploy-v0 --eval-env-kwargs l0_km=2 lm_km=15
+    python train.py --resume runs/<run> --timesteps 100000
+
+Nothing heavy (PyYAML, torch, Stable-Baselines3) is imported before the flags are parsed, so
+``--help`` works without the ``train`` extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["build_parser", "main", "resolve"]
+
+ROOT = Path(__file__).resolve().parents[2]
+ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
+ALGO_NAMES = ("ppo", "sac", "td3", "a2c", "ddpg")
+INSTALL_HINT = 'pip install -e ".[train]"  (from a clone of tether-env)'
+
+
+def _int_ge(lo: int):
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {v}")
+        return v
+
+    conv.__name__ = f"integer >= {lo}"
+    return conv
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The flags (no heavy imports)."""
+    ap = argparse.ArgumentParser(
+        prog="train.py",
+        description="Train a Stable-Baselines3 policy on TetherDeploy-v0 / TetherRetrieve-v0 and compare it with "
+        "the mission-function baseline on a fixed, seeded scenario set.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=(
+            "Hyperparameters come from tether_env/hyperparams/<algo>.yml (rl-zoo3 style, keyed by env id);\n"
+            "--config replaces that file, --hyperparams overrides single keys. With --resume/--evaluate the run's\n"
+            "saved config.yaml is the base instead. The comparison evaluates the trained policy (deterministic),\n"
+            "MissionFunctionPolicy and LengthRatePolicy in the same env on the paper's exact case plus seeded\n"
+            "randomized initial states (agents/harness/evaluation.py: EVAL_RANDOMIZE).\n"
+            "Outputs (in --out): model.zip, vecnormalize.npz, replay_buffer.pkl (off-policy), config.yaml,\n"
+            "command.txt, episodes.csv, train_summary.json, checkpoint/, comparison.json/.md and figures."
+        ),
+    )
+    ap.add_argument("--algo", choices=ALGO_NAMES, default=None, help="RL algorithm (default ppo; with --evaluate/--resume: the saved run's)")
+    ap.add_argument("--env", choices=ENV_IDS, default=None, help="environment id (default TetherRetrieve-v0; with --evaluate/--resume: the saved run's)")
+    ap.add_argument(
+        "--env-kwargs", nargs="+", metavar="KEY=VALUE", default=None,
+        help="env constructor kwargs for training and evaluation, values as Python/YAML literals, "
+        "e.g. max_time_min=20 'randomize={l_km: 5}'. Unknown keys and empty values are an error.",
+    )
+    ap.add_argument(
+        "--eval-env-kwargs", nargs="*", metavar="KEY=VALUE", default=None,
+        help="env kwargs of the comparison env (all policies), e.g. l0_km=2 lm_km=15 for another mission; default: "
+        "the training kwargs without 'randomize' (or the config's eval_env_kwargs when --env-kwargs is not given). "
+        "Give the flag with no values for the env's defaults.",
+    )
+    ap.add_argument("--timesteps", type=_int_ge(0), default=None, help="training timesteps per seed; with --resume: additional ones (default: config n_timesteps)")
+    ap.add_argument("--n-envs", type=_int_ge(1), default=None, help="parallel training envs (default: config n_envs)")
+    ap.add_argument("--seed", type=_int_ge(0), nargs="+", default=[0], help="training seed(s) >= 0; one run per seed, in --out/seed<S> when several (default 0)")
+    ap.add_argument("--config", type=Path, default=None, help="hyperparameter YAML keyed by env id (default: the shipped tether_env/hyperparams/<algo>.yml)")
+    ap.add_argument("--hyperparams", nargs="+", metavar="KEY=VALUE", default=None, help="override single hyperparameters, e.g. learning_rate=1e-4 'policy_kwargs=dict(net_arch=[64,64])'")
+    ap.add_argument("--eval-episodes", type=_int_ge(1), default=None, help="comparison episodes: the paper's case + N-1 randomized (default: config eval_episodes or 10)")
+    ap.add_argument("--eval-seed", type=_int_ge(0), default=None, help="base seed of the evaluation scenario set (default 12345)")
+    ap.add_argument("--out", type=Path, default=None, help="output dir (default runs/<algo>_<env>_seed<S>_<YYYYmmdd-HHMMSS>); with several seeds, one subdir per seed")
+    ap.add_argument("--force", action="store_true", help="allow writing into an existing non-empty --out")
+    ap.add_argument("--tensorboard", type=Path, default=None, help="tensorboard log dir (needs the tensorboard package)")
+    ap.add_argument("--resume", type=Path, default=None, help="continue training from a run dir, checkpoint dir or model .zip (replay buffer, observation statistics and step count carry over)")
+    ap.add_argument("--evaluate", type=Path, default=None, help="evaluate a saved model (run dir or .zip) without training and write the comparison")
+    ap.add_argument("--checkpoint-freq", type=_int_ge(1), default=None, help="timesteps between atomic checkpoints (default: config checkpoint_freq or 50000)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar (on by default, via tqdm)")
+    ap.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
+    ap.add_argument("--torch-threads", type=_int_ge(1), default=1, help="torch.set_num_threads (default 1)")
+    ap.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    ap.add_argument("--verbose", type=_int_ge(0), default=0, help="SB3 verbosity (0, 1, 2)")
+    return ap
+
+
+@dataclass
+class Plan:
+    """What :func:`main` runs: one config and out dir per seed."""
+
+    mode: str  # "train", "resume" or "evaluate"
+    configs: list = field(default_factory=list)
+    outs: list[Path] = field(default_factory=list)
+    files: Any = None
+    saved: Any = None
+
+
+def _check_out_dir(path: Path, force: bool) -> None:
+    from agents.harness.config import UsageError
+
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--out {path} exists and is not a directory")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise UsageError(f"--out {path} exists and is not empty; pick another dir or pass --force to write into it")
+
+
+def _check_env_kwargs(env_id: str, kw: dict[str, Any], what: str) -> None:
+    """Construct the env once (and reset it) so unknown or bad kwargs fail before training."""
+    from agents.harness.config import UsageError
+    from agents.harness.evaluation import make_eval_env
+
+    try:
+        env = make_eval_env(env_id, kw)
+        env.reset(seed=0)
+        env.close()
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"{what} for {env_id}: {e}") from None
+
+
+def resolve(args: argparse.Namespace) -> Plan:
+    """Resolve and validate everything (UsageError); nothing is trained or written here."""
+    from agents.harness import config as C
+    from agents.harness.rundir import default_out
+    from agents.learned import detect_algo, find_run_files
+
+    UsageError = C.UsageError
+    if args.evaluate and args.resume:
+        raise UsageError("--evaluate and --resume are exclusive")
+    mode = "evaluate" if args.evaluate else ("resume" if args.resume else "train")
+    files, saved = None, None
+    src = args.evaluate or args.resume
+    if src is not None:
+        try:
+            files = find_run_files(src)
+        except FileNotFoundError as e:
+            raise UsageError(str(e)) from None
+        if files.config is not None:
+            saved = C.RunConfig.from_yaml(files.config)
+        algo = saved.algo if saved else detect_algo(files.model)
+        if args.algo is not None and args.algo != algo:
+            raise UsageError(f"--{mode}: {files.model} is a {algo} model; --algo {args.algo} cannot apply")
+        env_id = args.env or (saved.env_id if saved else "TetherRetrieve-v0")
+        if saved is not None and env_id != saved.env_id:
+            raise UsageError(f"--{mode}: the run was trained on {saved.env_id}; --env {env_id} would switch the task")
+        if len(args.seed) > 1:
+            raise UsageError("--evaluate/--resume take a single --seed")
+    else:
+        algo = args.algo or "ppo"
+        env_id = args.env or "TetherRetrieve-v0"
+    if args.tensorboard is not None and mode != "evaluate":
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise UsageError("--tensorboard needs the tensorboard package (pip install tensorboard)") from None
+
+    cli_env_kw = C.parse_kv(args.env_kwargs, "--env-kwargs")
+    cli_eval_kw = C.parse_kv(args.eval_env_kwargs, "--eval-env-kwargs") if args.eval_env_kwargs is not None else None
+    overrides = C.parse_kv(args.hyperparams, "--hyperparams")
+    runtime = dict(device=args.device, torch_threads=args.torch_threads, verbose=args.verbose,
+                   progress=not args.no_progress, plots=not args.no_plots,
+                   tensorboard_log=str(args.tensorboard) if args.tensorboard else None)
+
+    # The base: the saved run's config (resume/evaluate) -- the saved one wins over the shipped file --
+    # else the zoo file; --config's entries then apply over a saved base like --hyperparams.
+    if saved is not None:
+        base = saved.replace(**runtime)
+        if args.config is not None:
+            base = C.apply_overrides(base, C.load_zoo_config(algo, env_id, args.config))
+    else:
+        base = C.from_zoo(algo, env_id, C.load_zoo_config(algo, env_id, args.config), **runtime)
+    cfg = C.apply_overrides(base, overrides)
+
+    env_kwargs = {**cfg.env_kwargs, **cli_env_kw}
+    if cli_eval_kw is not None:
+        eval_kwargs = cli_eval_kw
+    elif cli_env_kw:
+        eval_kwargs = {k: v for k, v in env_kwargs.items() if k != "randomize"}
+    else:
+        eval_kwargs = cfg.eval_env_kwargs
+    changes: dict[str, Any] = dict(env_kwargs=env_kwargs, eval_env_kwargs=eval_kwargs)
+    for flag, fld in (("timesteps", "timesteps"), ("n_envs", "n_envs"), ("eval_episodes", "eval_episodes"),
+                      ("checkpoint_freq", "checkpoint_freq"), ("eval_seed", "eval_seed")):
+        if getattr(args, flag) is not None:
+            changes[fld] = getattr(args, flag)
+    if mode != "train" or args.seed != [0] or saved is None:
+        changes["seed"] = args.seed[0]
+    cfg = cfg.replace(**changes)
+    if mode != "evaluate":
+        _check_env_kwargs(env_id, env_kwargs, "--env-kwargs / config env_kwargs")
+    _check_env_kwargs(env_id, eval_kwargs, "--eval-env-kwargs / config eval_env_kwargs")
+    if mode == "resume" and saved is not None:
+        C.resume_changes(saved, cfg)  # refuse early what cannot be honoured
+
+    seeds = list(dict.fromkeys(args.seed))
+    plan = Plan(mode=mode, files=files, saved=saved)
+    for s in seeds:
+        if args.out is None:
+            out = default_out(ROOT, cfg.algo if mode != "evaluate" else f"eval_{cfg.algo}", env_id, s)
+        elif len(seeds) == 1:
+            out = args.out
+        else:
+            out = args.out / f"seed{s}"
+        _check_out_dir(out, args.force)
+        plan.configs.append(cfg.replace(seed=s))
+        plan.outs.append(out)
+    return plan
+
+
+def _evaluate(plan: Plan, cfg, out: Path) -> None:
+    import yaml
+
+    from agents.harness.experiment import Experiment
+    from agents.harness.rundir import write_command, write_text
+    from agents.learned import load_learned_policy
+
+    policy = load_learned_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
+                                 device=cfg.device)
+    out.mkdir(parents=True, exist_ok=True)
+    d = cfg.to_dict()
+    d["evaluated"] = str(plan.files.model)
+    write_text(out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
+    write_command(out)
+    ep = plan.files.model.parent / "episodes.csv"
+    if ep.is_file() and ep.resolve() != (out / "episodes.csv").resolve():
+        write_text(out / "episodes.csv", ep.read_text())
+    Experiment(cfg, out).evaluate(policy)
+
+
+def _train(plan: Plan, cfg, out: Path) -> None:
+    from agents.harness.experiment import Experiment
+
+    exp = Experiment(cfg, out, resume_from=plan.files if plan.mode == "resume" else None, saved_cfg=plan.saved)
+    try:
+        exp.train()
+        exp.evaluate()
+    finally:
+        exp.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv``, resolve the run(s), train/evaluate; usage errors exit 2 with the message."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+        import yaml  # noqa: F401
+    except ImportError as e:
+        parser.exit(2, f"train.py: error: {e.name or e} is missing; install the training extra: {INSTALL_HINT}\n")
+    from agents.harness.config import UsageError
+
+    try:
+        plan = resolve(args)
+    except (UsageError, ValueError) as e:
+        parser.error(str(e))
+    for cfg, out in zip(plan.configs, plan.outs):
+        print(f"[train.py] {plan.mode} {cfg.algo} on {cfg.env_id} seed {cfg.seed} -> {out}", flush=True)
+        try:
+            if plan.mode == "evaluate":
+                _evaluate(plan, cfg, out)
+            else:
+                _train(plan, cfg, out)
+        except UsageError as e:
+            parser.error(str(e))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

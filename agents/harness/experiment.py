@@ -1,0 +1,288 @@
+"""One run: set up the envs and the model, learn, save, resume, evaluate (rl-zoo's ExperimentManager role).
+
+    exp = Experiment(cfg, out_dir)          # cfg: agents.harness.config.RunConfig
+    summary = exp.train()                   # learn + save (SIGINT/SIGTERM/crash: save first)
+    comparison = exp.evaluate()             # comparison.json/.md + figures
+
+``Experiment(cfg, out, resume_from=find_run_files(run))`` continues a saved run (the step count,
+the replay buffer and the observation statistics carry over; ``resume_changes`` are applied).
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from agents.harness.config import RunConfig, UsageError, resume_changes, torch_policy_kwargs
+from agents.harness.evaluation import eval_randomize, make_eval_env, run_scenarios, scenario_set
+from agents.harness.report import build_comparison, write_comparison
+from agents.harness.rundir import save_run, write_command, write_text
+from agents.learned import (
+    LearnedPolicy, ObsNormalizer, ResidualMixer, RunFiles, algo_class, env_scenario, load_model,
+    refuse_legacy_pickle,
+)
+from tether_env.envs.core import make_params
+
+__all__ = ["Experiment", "Interrupted", "make_training_vec_env"]
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM during training (handled as Ctrl-C: save, then evaluate)."""
+
+
+def make_training_vec_env(env_id: str, n_envs: int, seed: int | None, env_kwargs: Mapping[str, Any]):
+    """``tether_env.sb3.make_vec_env`` (the batched SB3 VecEnv); its import errors surface."""
+    from tether_env.sb3 import make_vec_env
+
+    kw = dict(env_kwargs)
+    param = inspect.signature(make_vec_env).parameters.get("env_kwargs")
+    if param is not None and param.kind is not inspect.Parameter.VAR_KEYWORD:  # SB3-style env_kwargs=
+        return make_vec_env(env_id, n_envs, seed=seed, env_kwargs=kw)
+    return make_vec_env(env_id, n_envs, seed=seed, **kw)
+
+
+def _log(msg: str) -> None:
+    print(f"[train.py] {msg}", flush=True)
+
+
+class Experiment:
+    """A training/evaluation run of ``cfg`` writing into ``out``.
+
+    Args:
+        cfg: the run's configuration.
+        out: the run directory (created).
+        resume_from: a saved run to continue (its files); ``cfg`` must only change what a resumed
+            model can take (:func:`agents.harness.config.resume_changes`).
+        saved_cfg: the resumed run's saved config (default: read from ``resume_from.config``).
+    """
+
+    def __init__(self, cfg: RunConfig, out: Path | str, resume_from: RunFiles | None = None,
+                 saved_cfg: RunConfig | None = None):
+        self.cfg = cfg
+        self.out = Path(out)
+        self.resume_from = resume_from
+        self.resume_kwargs: dict[str, Any] = {}
+        if resume_from is not None:
+            refuse_legacy_pickle(resume_from)
+            if saved_cfg is None and resume_from.config is not None:
+                saved_cfg = RunConfig.from_yaml(resume_from.config)
+            if saved_cfg is not None:
+                self.resume_kwargs = resume_changes(saved_cfg, cfg)
+                if saved_cfg.normalize and resume_from.vecnormalize is None:
+                    raise UsageError(f"--resume {resume_from.model}: the run normalizes observations but "
+                                     f"{resume_from.model.parent} has no vecnormalize.npz")
+        self.model = None
+        self.venv = None
+        self.backend = ""
+        self.summary: dict[str, Any] = {}
+
+    # -- setup ---------------------------------------------------------------------------------
+    def mixer(self, env_kwargs: Mapping[str, Any]) -> ResidualMixer | None:
+        """The policy's action map for an env with ``env_kwargs``."""
+        kw = {k: v for k, v in env_kwargs.items() if k != "render_mode"}
+        return ResidualMixer.from_config(make_params(env_scenario(self.cfg.env_id), **kw), self.cfg.action_map.as_flat())
+
+    def setup(self) -> None:
+        """Make the training VecEnv (action map, VecNormalize) and the model (new or resumed)."""
+        import torch
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        cfg = self.cfg
+        torch.set_num_threads(cfg.torch_threads)
+        venv = make_training_vec_env(cfg.env_id, cfg.n_envs, cfg.seed, cfg.env_kwargs)
+        self.backend = type(venv).__module__ + "." + type(venv).__name__
+        self.obs_dim = int(venv.observation_space.shape[0])
+        mixer = self.mixer(cfg.env_kwargs)
+        if mixer is not None:
+            from agents.harness.wrappers import ResidualVecEnv
+
+            venv = ResidualVecEnv(venv, mixer)
+        files = self.resume_from
+        if cfg.normalize:
+            nkw = dict(cfg.normalize) if isinstance(cfg.normalize, dict) else {}
+            nkw.setdefault("gamma", cfg.hyperparams.get("gamma", 0.99))
+            venv = VecNormalize(venv, **nkw)
+            if files is not None and files.vecnormalize is not None:
+                ObsNormalizer.load(files.vecnormalize).apply_to(venv)
+                venv.training = True
+        self.venv = venv
+        tb = cfg.tensorboard_log
+        if files is not None:
+            self.model = load_model(files.model, cfg.algo, env=venv, device=cfg.device, tensorboard_log=tb,
+                                    verbose=cfg.verbose, **self.resume_kwargs)
+            if cfg.off_policy and files.replay_buffer is not None:
+                self.model.load_replay_buffer(str(files.replay_buffer))
+            _log(f"resuming {files.model} at step {self.model.num_timesteps}"
+                 + (f" with {self.resume_kwargs}" if self.resume_kwargs else ""))
+        else:
+            hp = dict(cfg.hyperparams)
+            if "policy_kwargs" in hp:
+                hp["policy_kwargs"] = torch_policy_kwargs(hp["policy_kwargs"])
+            if cfg.action_noise_std:
+                from stable_baselines3.common.noise import NormalActionNoise
+
+                hp["action_noise"] = NormalActionNoise(np.zeros(1), cfg.action_noise_std * np.ones(1))
+            try:
+                self.model = algo_class(cfg.algo)(cfg.policy, venv, seed=cfg.seed, device=cfg.device,
+                                                  tensorboard_log=tb, verbose=cfg.verbose, **hp)
+            except (ValueError, AssertionError, TypeError) as e:
+                venv.close()
+                raise UsageError(f"{cfg.algo} rejects these hyperparameters: {e}") from None
+
+    # -- train ---------------------------------------------------------------------------------
+    def write_config(self) -> None:
+        d = self.cfg.to_dict()
+        d["obs_dim"] = getattr(self, "obs_dim", None)
+        d["vec_env"] = self.backend
+        if self.resume_from is not None:
+            d["resumed_from"] = str(self.resume_from.model)
+        import yaml
+
+        write_text(self.out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
+
+    def callbacks(self) -> list:
+        from agents.harness.callbacks import Checkpoint, EpisodeLog, Progress
+
+        cbs = [EpisodeLog(self.out, on_start=lambda n: _log(f"training started at step {n}")),
+               Checkpoint(self.out, self.cfg.checkpoint_freq, self.cfg.off_policy)]
+        if self.cfg.progress:
+            cbs.append(Progress(self.cfg.timesteps))
+        return cbs
+
+    def train(self, extra_callbacks: list | None = None) -> dict[str, Any]:
+        """Learn ``cfg.timesteps`` (more) steps and save; returns the train summary.
+
+        SIGINT and SIGTERM stop learning and the model is saved (then ``evaluate`` can follow); an
+        exception inside ``learn`` saves the model too, then propagates. ``extra_callbacks`` (SB3
+        callbacks) run after the harness's own.
+        """
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.model is None:
+            self.setup()
+        cfg, model = self.cfg, self.model
+        self.write_config()
+        write_command(self.out)
+        start = int(model.num_timesteps)
+        cbs = self.callbacks() + list(extra_callbacks or [])
+        t0 = time.time()
+        interrupted, error = False, None
+
+        def on_term(signum, frame):
+            raise Interrupted()
+
+        old_term = signal.signal(signal.SIGTERM, on_term) if _main_thread() else None
+        try:
+            model.learn(cfg.timesteps, callback=cbs, reset_num_timesteps=self.resume_from is None,
+                        tb_log_name=f"{cfg.algo}_{cfg.env_id}_seed{cfg.seed}")
+        except KeyboardInterrupt as e:
+            interrupted = True
+            _log(f"{'SIGTERM' if isinstance(e, Interrupted) else 'interrupted'} at step {model.num_timesteps}; "
+                 "saving and evaluating what was trained")
+        except Exception as e:  # noqa: BLE001 - save the work, then let it propagate
+            error = e
+            _log(f"error at step {model.num_timesteps}: {type(e).__name__}: {e}; saving the model")
+        finally:
+            for cb in cbs:  # close files and bars that learn() did not reach the end of
+                close = getattr(cb, "close", None)
+                if close is not None:
+                    close()
+        # Defer further SIGINT/SIGTERM while the final model is written.
+        old = _block_signals()
+        try:
+            save_run(model, self.venv, self.out, cfg.off_policy)
+            self.summary = {
+                "num_timesteps": int(model.num_timesteps), "start_timesteps": start, "interrupted": interrupted,
+                "wall_time_s": round(time.time() - t0, 1), "vec_env": self.backend,
+            }
+            if error is not None:
+                self.summary["error"] = f"{type(error).__name__}: {error}"
+            write_text(self.out / "train_summary.json", json.dumps(self.summary, indent=2))
+        finally:
+            _restore_signals(old)
+            if old_term is not None:
+                signal.signal(signal.SIGTERM, old_term)
+        _log(f"{model.num_timesteps} timesteps in {time.time() - t0:.0f} s; model saved to {self.out / 'model.zip'}")
+        if error is not None:
+            raise error
+        return self.summary
+
+    def learned_policy(self, env_kwargs: Mapping[str, Any] | None = None) -> LearnedPolicy:
+        """The trained model as a policy for an env with ``env_kwargs`` (default: the comparison's)."""
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        kw = self.cfg.eval_env_kwargs if env_kwargs is None else env_kwargs
+        norm = ObsNormalizer.from_vecnormalize(self.venv) if isinstance(self.venv, VecNormalize) else None
+        return LearnedPolicy(self.model, norm, name=self.cfg.algo, residual=self.mixer(kw), obs_dim=getattr(self, "obs_dim", None))
+
+    def close(self) -> None:
+        if self.venv is not None:
+            self.venv.close()
+
+    # -- evaluate ------------------------------------------------------------------------------
+    def evaluate(self, policy: Any = None, n_episodes: int | None = None, seed: int | None = None,
+                 env_kwargs: Mapping[str, Any] | None = None, write: bool = True, plots: bool | None = None,
+                 name: str | None = None) -> dict[str, Any]:
+        """Compare ``policy`` (default: the trained model) with the mission-function law and the
+        length-rate reference on the scenario set; returns the comparison (``comparison.json``'s
+        content: per policy ``success_rate``, ``mean_mission_time_min`` [min], ...).
+
+        ``write``: write comparison.json/.md (and the figures if ``plots``, default ``cfg.plots``).
+        """
+        from agents.length_rate import LengthRatePolicy
+        from agents.mission_function import MissionFunctionPolicy
+
+        cfg = self.cfg
+        kw = dict(cfg.eval_env_kwargs if env_kwargs is None else env_kwargs)
+        n = cfg.eval_episodes if n_episodes is None else n_episodes
+        s = cfg.eval_seed if seed is None else seed
+        if policy is None:
+            policy = self.learned_policy(kw)
+        name = name or getattr(policy, "name", cfg.algo)
+        scenarios = scenario_set(cfg.env_id, n, seed=s, env_kwargs=kw)
+        probe = make_eval_env(cfg.env_id, kw)
+        baseline, reference = MissionFunctionPolicy(probe), LengthRatePolicy(probe)
+        probe.close()
+        results = {
+            "mission_function": run_scenarios(baseline, cfg.env_id, kw, scenarios),
+            name: run_scenarios(policy, cfg.env_id, kw, scenarios),
+            # A classical reference beside the baseline (agents/length_rate.py).
+            "length_rate": run_scenarios(reference, cfg.env_id, kw, scenarios),
+        }
+        comp = build_comparison(cfg.env_id, kw, n, s, eval_randomize(cfg.env_id, kw),
+                                {k: r.episodes for k, r in results.items()})
+        if write:
+            self.out.mkdir(parents=True, exist_ok=True)
+            print(write_comparison(self.out, comp), flush=True)
+            if cfg.plots if plots is None else plots:
+                from agents.harness.plots import make_plots
+
+                try:
+                    make_plots(results, comp, self.out, cfg.env_id, name)
+                except Exception as e:  # noqa: BLE001 - a figure must not lose the comparison
+                    print(f"[train.py] warning: plotting failed: {e!r}", file=sys.stderr)
+        return comp
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _block_signals():
+    if not _main_thread():
+        return None
+    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _restore_signals(old) -> None:
+    if old:
+        for s, h in old.items():
+            signal.signal(s, h)
