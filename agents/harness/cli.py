@@ -220,8 +220,13 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
     from agents.harness.rundir import write_command, write_text
     from agents.learned import load_learned_policy
 
-    policy = load_learned_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
-                                 device=cfg.device)
+    from agents.harness.config import UsageError
+
+    try:
+        policy = load_learned_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
+                                     device=cfg.device)
+    except ValueError as e:  # a corrupt or foreign file: the user's input
+        raise UsageError(f"--evaluate: {e}") from None
     out.mkdir(parents=True, exist_ok=True)
     d = cfg.to_dict()
     d["evaluated"] = str(plan.files.model)

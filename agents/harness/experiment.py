@@ -70,7 +70,10 @@ class Experiment:
         self.resume_from = resume_from
         self.resume_kwargs: dict[str, Any] = {}
         if resume_from is not None:
-            refuse_legacy_pickle(resume_from)
+            try:
+                refuse_legacy_pickle(resume_from)
+            except ValueError as e:
+                raise UsageError(f"--resume: {e}") from None
             if saved_cfg is None and resume_from.config is not None:
                 saved_cfg = RunConfig.from_yaml(resume_from.config)
             if saved_cfg is not None:
@@ -110,13 +113,21 @@ class Experiment:
             nkw.setdefault("gamma", cfg.hyperparams.get("gamma", 0.99))
             venv = VecNormalize(venv, **nkw)
             if files is not None and files.vecnormalize is not None:
-                ObsNormalizer.load(files.vecnormalize).apply_to(venv)
+                try:
+                    ObsNormalizer.load(files.vecnormalize).apply_to(venv)
+                except ValueError as e:
+                    venv.close()
+                    raise UsageError(f"--resume: {e}") from None
                 venv.training = True
         self.venv = venv
         tb = cfg.tensorboard_log
         if files is not None:
-            self.model = load_model(files.model, cfg.algo, env=venv, device=cfg.device, tensorboard_log=tb,
-                                    verbose=cfg.verbose, **self.resume_kwargs)
+            try:
+                self.model = load_model(files.model, cfg.algo, env=venv, device=cfg.device, tensorboard_log=tb,
+                                        verbose=cfg.verbose, **self.resume_kwargs)
+            except ValueError as e:
+                venv.close()
+                raise UsageError(f"--resume: {e}") from None
             if cfg.off_policy and files.replay_buffer is not None:
                 self.model.load_replay_buffer(str(files.replay_buffer))
             _log(f"resuming {files.model} at step {self.model.num_timesteps}"
