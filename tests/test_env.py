@@ -57,8 +57,9 @@ def test_sb3_check_env(env_id):
 def test_make_forms_and_registration():
     env = gym.make("tether_env:TetherDeploy-v0")
     assert isinstance(env.unwrapped, TetherEnv)
-    assert env.spec.max_episode_steps == 2000
-    assert gym.spec("TetherRetrieve-v0").max_episode_steps == 3000
+    # No registered step limit: the env truncates itself at max_time_min (see test_episode_length_*).
+    assert env.spec.max_episode_steps is None and env.unwrapped.params.max_steps == 2000
+    assert gym.spec("TetherRetrieve-v0").max_episode_steps is None
     assert env.unwrapped.params.scenario == "deploy"
     assert gym.make("TetherRetrieve-v0").unwrapped.params.scenario == "retrieve"
     assert env.action_space == gym.spaces.Box(-1, 1, (1,), np.float32)
@@ -214,7 +215,8 @@ def test_failure_penalty_and_finite_obs():
         if term or trunc:
             break
     assert term and info["termination_reason"] == "collapse" and not info["is_success"]
-    closed = core.potential(prev, p) - core.potential(s0, p) - p.time_cost_per_min * info["t_min"] - p.failure_penalty
+    # Phi of the terminal (failed) state is 0: R = -Phi(s0) - c t - failure_penalty.
+    closed = -core.potential(s0, p) - p.time_cost_per_min * info["t_min"] - p.failure_penalty
     assert total == pytest.approx(closed, rel=1e-9, abs=1e-9)
 
 
@@ -274,10 +276,10 @@ def test_policy_batch_and_wrapped_env():
     assert env.action_space.contains(a1)
     with pytest.raises(ValueError, match="observation"):
         pol.predict(np.zeros(4))
-    with pytest.raises(ValueError, match="observation"):
-        pol.predict(np.zeros(9, np.float32))  # l = 0 is no tether state: no NaN action
+    with pytest.raises(ValueError, match="l0_km and lm_km must differ"):
+        pol.predict(np.zeros(core.OBS_DIM, np.float32))  # ln l0 = ln lm = 0 is no mission: no NaN action
     with pytest.raises(ValueError, match="finite"):
-        pol.predict(np.full(9, np.nan, np.float32))
+        pol.predict(np.full(core.OBS_DIM, np.nan, np.float32))
     with pytest.raises(ValueError, match="tether"):
         MissionFunctionPolicy(gym.make("Pendulum-v1"))
 

@@ -84,17 +84,18 @@ def test_matches_dummy_vec_env_failures_and_time_limit():
 def test_vec_env_api():
     ad = make_vec_env("TetherRetrieve-v0", 3, seed=0)
     assert isinstance(ad, VecEnv) and isinstance(ad, TetherSB3VecEnv) and ad.num_envs == 3
-    assert ad.max_episode_steps == 3000 and ad.params.scenario == "retrieve"
+    assert ad.max_episode_steps is None and ad.params.scenario == "retrieve"
     assert ad.get_attr("tether_params")[0] is ad.params
     assert find_task_params(ad) is ad.params
     assert ad.get_attr("render_mode") == [None] * 3
     assert ad.has_attr("tether_params") and not ad.has_attr("no_such_thing")
     assert ad.env_is_wrapped(Monitor) == [True] * 3
-    assert ad.env_is_wrapped(gym.wrappers.TimeLimit, indices=[0]) == [True]
+    assert ad.env_is_wrapped(gym.wrappers.TimeLimit, indices=[0]) == [False]  # no registered step limit
+    assert make_vec_env("TetherRetrieve-v0", 1, max_episode_steps=5).env_is_wrapped(gym.wrappers.TimeLimit) == [True]
     assert ad.env_is_wrapped(gym.wrappers.RecordEpisodeStatistics) == [False] * 3
     assert ad.seed(10) == [10, 11, 12]
     obs = ad.reset()
-    assert obs.shape == (3, 9) and obs.dtype == np.float32
+    assert obs.shape == (3, 11) and obs.dtype == np.float32
     assert set(ad.reset_infos[0]) == set(INFO_KEYS)
     rngs = ad.get_attr("np_random")
     assert all(isinstance(r, np.random.Generator) for r in rngs) and len({id(r) for r in rngs}) == 3
@@ -102,7 +103,7 @@ def test_vec_env_api():
     with pytest.raises(ValueError, match="frozen"):
         ad.set_attr("mass_kg", 5.0)
     [(o, info)] = ad.env_method("reset", indices=[2])
-    assert o.shape == (9,) and info["t_min"] == 0.0
+    assert o.shape == (11,) and info["t_min"] == 0.0
     assert ad.env_method("get_wrapper_attr", "tether_params", indices=0) == [ad.params]
     with pytest.raises(ValueError, match="env_method"):
         ad.env_method("no_such_method")

@@ -62,8 +62,8 @@ def test_make_vec_returns_vector_env():
     env = gym.make_vec("TetherDeploy-v0", num_envs=3)
     assert isinstance(env, TetherVectorEnv)
     assert env.num_envs == 3 and env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
-    assert env.max_episode_steps == 2000 and env.params.scenario == "deploy"
-    assert env.observation_space.shape == (3, 9) and env.action_space.shape == (3, 1)
+    assert env.max_episode_steps is None and env.params.scenario == "deploy"
+    assert env.observation_space.shape == (3, 11) and env.action_space.shape == (3, 1)
     assert env.single_observation_space == gym.make("TetherDeploy-v0").observation_space
     assert env.spec.id == "TetherDeploy-v0"
     assert find_task_params(env) is env.tether_params

@@ -7,18 +7,19 @@ from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
-# max_episode_steps = max_time_min / control_interval_min at the defaults (0.1 min).
+# No max_episode_steps: the env truncates itself at max_time_min (ceil(max_time_min /
+# control_interval_min) steps), so the episode length follows those kwargs through gymnasium.make,
+# gymnasium.make_vec and tether_env.sb3.make_vec_env. An explicit max_episode_steps still applies.
 _ENVS = {
-    "TetherDeploy-v0": ("deploy", 2000),
-    "TetherRetrieve-v0": ("retrieve", 3000),
+    "TetherDeploy-v0": "deploy",
+    "TetherRetrieve-v0": "retrieve",
 }
 
-for _id, (_scenario, _steps) in _ENVS.items():
+for _id, _scenario in _ENVS.items():
     if _id not in registry:
         register(
             id=_id,
             entry_point="tether_env.envs.tether:TetherEnv",
             vector_entry_point="tether_env.envs.tether_vector:TetherVectorEnv",
-            max_episode_steps=_steps,
             kwargs={"scenario": _scenario},
         )

@@ -87,7 +87,8 @@ class TetherSB3VecEnv(VecEnv):
         b = self.batch
         idx = list(range(n))
         b.seed_envs(idx, self._seeds)
-        b.reset_envs(np.arange(n), [self._ranges(opt) for opt in self._options])
+        b.reset_envs(np.arange(n), [self._ranges(opt) for opt in self._options],
+                     [(opt or {}).get("mission") for opt in self._options])
         self._reset_seeds()
         self._reset_options()
         self._ep_return[:] = 0.0
@@ -144,6 +145,8 @@ class TetherSB3VecEnv(VecEnv):
         idx = list(self._get_indices(indices))
         if attr_name in ("tether_params", "params"):
             return [self.params] * len(idx)
+        if attr_name == "mission_params":
+            return [self.batch.mission_list[i] for i in idx]
         if attr_name == "render_mode":
             return [self._env_render_mode] * len(idx)
         if attr_name == "np_random":
@@ -214,19 +217,24 @@ class TetherSB3VecEnv(VecEnv):
         b = self.batch
         if seed is not None:
             b.seed_envs(idx, [int(seed)] * len(idx))
-        b.reset_envs(idx, self._ranges(options))
+        b.reset_envs(idx, self._ranges(options), (options or {}).get("mission"))
         self._ep_return[idx] = 0.0
         self._ep_len[idx] = 0
         infos = self._info_dicts(b.info_arrays(np.asarray(idx, dtype=np.int64)))
         return [(b.obs[i].copy(), info) for i, info in zip(idx, infos)]
 
     def _frames(self, idx) -> list[np.ndarray]:
-        if self._renderer is None:
-            from tether_env.render import TetherRenderer
+        from tether_env.render import TetherRenderer
 
-            self._renderer = TetherRenderer(self.params, human=False)
         b, dt = self.batch, self.params.control_interval_min
-        return [np.array(self._renderer.draw(tuple(b.state[:, i]), b.steps[i] * dt, b.tension_N[i])) for i in idx]
+        frames = []
+        for i in idx:
+            if self._renderer is None or self._renderer.params is not b.mission_list[i]:
+                if self._renderer is not None:
+                    self._renderer.close()
+                self._renderer = TetherRenderer(b.mission_list[i], human=False)
+            frames.append(np.array(self._renderer.draw(tuple(b.state[:, i]), b.steps[i] * dt, b.tension_N[i])))
+        return frames
 
     @staticmethod
     def _info_dicts(arrays: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -261,6 +269,7 @@ def make_vec_env(env_id: str, n_envs: int = 1, seed: int | None = None, **env_kw
             "stable_baselines3.common.env_util.make_vec_env for other envs"
         )
     kwargs = {**spec.kwargs, **env_kwargs}
+    # The registration sets no step limit (the env truncates at max_time_min); an explicit one applies.
     kwargs.setdefault("max_episode_steps", spec.max_episode_steps)
     venv = TetherSB3VecEnv(num_envs=n_envs, **kwargs)
     if seed is not None:

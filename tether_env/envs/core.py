@@ -10,7 +10,8 @@ batched one on ``(6, N)`` states; the formulas live in ``_*`` cores that take th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from typing import Any, Mapping
 
@@ -29,6 +30,8 @@ OBS_NAMES = (
     "phi_rad",
     "asinh_dphi",  # asinh(phi')
     "time_fraction",  # t / max_time
+    "ln_l0_km",  # ln(l0 / 1 km): the episode's mission
+    "ln_lm_km",  # ln(lm / 1 km)
 )
 OBS_DIM = len(OBS_NAMES)
 
@@ -118,6 +121,11 @@ class TaskParams:
     raan_deg: float
     arg_lat0_deg: float
     epoch: datetime
+    #: Log-uniform mission ranges drawn at reset (None: the fixed ``l0_km`` / ``lm_km``).
+    l0_range_km: tuple[float, float] | None = None
+    lm_range_km: tuple[float, float] | None = None
+    #: The mission-dependent values given explicitly (fixed for every mission), of MISSION_KEYS.
+    fixed_keys: frozenset = frozenset()
     # Derived, nondimensional.
     length_scale_km: float = field(init=False)
     lam_m: float = field(init=False)
@@ -135,9 +143,15 @@ class TaskParams:
     lam_max: float = field(init=False)
     phi_max_rad: float = field(init=False)
     m_tol: float = field(init=False)
+    ln_l0_km: float = field(init=False)
+    ln_lm_km: float = field(init=False)
+    _missions: OrderedDict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         s = object.__setattr__
+        s(self, "_missions", OrderedDict())
+        s(self, "ln_l0_km", math.log(self.l0_km))
+        s(self, "ln_lm_km", math.log(self.lm_km))
         L = abs(self.l0_km - self.lm_km)
         s(self, "length_scale_km", L)
         s(self, "lam_m", self.lm_km / L)
@@ -158,6 +172,16 @@ class TaskParams:
         # The reward's M_r at the corner of the success box.
         a = self.tol_angle_rad
         s(self, "m_tol", _reward_mission(math, self.lam_m + self.tol_lam, self.tol_dlam, a, 0.0, a, 0.0, self))
+
+    @property
+    def has_mission_range(self) -> bool:
+        """True if reset draws the mission (``l0_range_km`` or ``lm_range_km`` is set)."""
+        return self.l0_range_km is not None or self.lm_range_km is not None
+
+    @property
+    def deploying(self) -> bool:
+        """True if the tether pays out (l0 < lm)."""
+        return self.l0_km < self.lm_km
 
     def initial_state(self, perturbation: Mapping[str, float] | None = None):
         """Nondimensional initial state, with optional physical perturbations added."""
@@ -189,7 +213,7 @@ def make_params(
     tension_min_N: float = 0.0,
     tension_max_N: float | None = None,
     length_tol_km: float | None = None,
-    ldot_tol_km_per_min: float = 0.1,
+    ldot_tol_km_per_min: float | None = None,
     angle_tol_deg: float = 5.0,
     hold_min: float = 5.0,
     l_min_km: float | None = None,
@@ -204,9 +228,20 @@ def make_params(
     raan_deg: float = 0.0,
     arg_lat0_deg: float = 0.0,
     epoch: datetime | None = None,
+    l0_range_km: tuple[float, float] | None = None,
+    lm_range_km: tuple[float, float] | None = None,
 ) -> TaskParams:
-    """Resolve keyword arguments against the paper scenario and validate them (ValueError)."""
+    """Resolve keyword arguments against the paper scenario and validate them (ValueError).
+
+    The mission-dependent values (MISSION_KEYS) left None follow the mission by the rule of
+    :func:`mission_defaults`; given ones are fixed for every mission. With ``l0_range_km`` or
+    ``lm_range_km`` the result is the family of missions whose every corner mission is checked
+    (:func:`params_for_mission`); its own ``l0_km`` / ``lm_km`` are the nominal mission.
+    """
     sc = get_scenario(scenario)
+    given = {"length_tol_km": length_tol_km, "ldot_tol_km_per_min": ldot_tol_km_per_min, "l_min_km": l_min_km,
+             "l_max_km": l_max_km, "tension_max_N": tension_max_N}
+    fixed_keys = frozenset(k for k, v in given.items() if v is not None)
 
     def pick(v, default):
         return default if v is None else v
@@ -239,13 +274,12 @@ def make_params(
     if dt > t_max:
         raise ValueError(f"control_interval_min ({dt}) must not exceed max_time_min ({t_max})")
     t_lo = _nonneg("tension_min_N", tension_min_N)
-    # Default ceiling: 5x the radial-equilibrium tension 3 m Omega^2 l at the longer length.
-    t_hi_default = 5.0 * 3.0 * mass * omega**2 * max(l0, lm) * 1000.0
-    t_hi = _positive("tension_max_N", pick(tension_max_N, t_hi_default))
+    rule = mission_defaults(l0, lm, mass, omega)
+    t_hi = _positive("tension_max_N", pick(tension_max_N, rule["tension_max_N"]))
     if t_hi <= t_lo:
         raise ValueError(f"tension_max_N ({t_hi}) must exceed tension_min_N ({t_lo})")
-    l_min = _positive("l_min_km", pick(l_min_km, 0.1 * min(l0, lm)))
-    l_max = _positive("l_max_km", pick(l_max_km, 1.5 * max(l0, lm)))
+    l_min = _positive("l_min_km", pick(l_min_km, rule["l_min_km"]))
+    l_max = _positive("l_max_km", pick(l_max_km, rule["l_max_km"]))
     if not (l_min < min(l0, lm) and l_max > max(l0, lm)):
         raise ValueError(
             f"need l_min_km < min(l0_km, lm_km) and l_max_km > max(l0_km, lm_km); got l_min_km={l_min}, "
@@ -261,12 +295,12 @@ def make_params(
         epoch = DEFAULT_EPOCH
     if not isinstance(epoch, datetime):
         raise ValueError(f"epoch must be a datetime (UTC), got {epoch!r}")
-    return TaskParams(
+    p = TaskParams(
         scenario=sc.name, l0_km=l0, lm_km=lm, init_physical=init, gains=gains, mass_kg=mass, r0_km=r0,
         omega_rad_s=omega, control_interval_min=dt, max_time_min=t_max,
         tension_min_N=t_lo, tension_max_N=t_hi,
-        length_tol_km=_positive("length_tol_km", pick(length_tol_km, 2.0 if sc.name == "deploy" else 0.5)),
-        ldot_tol_km_per_min=_positive("ldot_tol_km_per_min", ldot_tol_km_per_min),
+        length_tol_km=_positive("length_tol_km", pick(length_tol_km, rule["length_tol_km"])),
+        ldot_tol_km_per_min=_positive("ldot_tol_km_per_min", pick(ldot_tol_km_per_min, rule["ldot_tol_km_per_min"])),
         angle_tol_deg=_positive("angle_tol_deg", angle_tol_deg),
         hold_min=_nonneg("hold_min", hold_min),
         l_min_km=l_min, l_max_km=l_max, phi_max_deg=phi_max,
@@ -279,18 +313,314 @@ def make_params(
         raan_deg=_finite("raan_deg", raan_deg),
         arg_lat0_deg=_finite("arg_lat0_deg", arg_lat0_deg),
         epoch=epoch,
+        l0_range_km=_length_range("l0_range_km", l0_range_km),
+        lm_range_km=_length_range("lm_range_km", lm_range_km),
+        fixed_keys=fixed_keys,
     )
+    _check_family(p)
+    return p
+
+
+# ---------------------------------------------------------------------------
+# Missions: a family of (l0_km, lm_km) and the values that follow them.
+# ---------------------------------------------------------------------------
+#: TaskParams fields that follow the mission (:func:`mission_defaults`) unless given explicitly.
+MISSION_KEYS = ("length_tol_km", "ldot_tol_km_per_min", "l_min_km", "l_max_km", "tension_max_N")
+
+#: The success box at the paper's mission lengths, (lm_km, length_tol_km, ldot_tol_km_per_min),
+#: deploying (True) and retrieving (False); both tolerances scale with lm from there.
+_BOX_AT_PAPER = {True: (100.0, 2.0, 0.1), False: (1.0, 0.5, 0.1)}
+
+#: Mission lengths the observation's ln(l / 1 km) entries can carry, km.
+MISSION_LENGTH_LIMITS_KM = (1e-3, 1e5)
+
+#: Bounds of the observation Box (OBS_NAMES order): loose but finite.
+OBS_HIGH = np.array(
+    [100.0, 100.0, 1e3, 1.0, 1.0, 50.0, 10.0, 50.0, 1.0,
+     math.log(MISSION_LENGTH_LIMITS_KM[1]), math.log(MISSION_LENGTH_LIMITS_KM[1])], dtype=np.float32)
+OBS_LOW = -OBS_HIGH
+OBS_LOW[0] = OBS_LOW[8] = 0.0
+OBS_LOW[9] = OBS_LOW[10] = math.log(MISSION_LENGTH_LIMITS_KM[0])
+
+#: TaskParams fields that differ between the missions of one family (arrays in a MissionBatch).
+MISSION_FIELDS = (
+    "l0_km", "lm_km", "ln_l0_km", "ln_lm_km", *MISSION_KEYS, "length_scale_km", "lam_m", "lam_ref",
+    "newton_per_hat", "tension_min_hat", "tension_max_hat", "tol_lam", "tol_dlam", "lam_min", "lam_max", "m_tol",
+)
+
+_MISSION_CACHE_SIZE = 1024
+
+
+def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: float) -> dict[str, float]:
+    """The rule by which the success box, the failure limits and the tension range follow a mission.
+
+    Deploying (l0 < lm): ``length_tol_km = 2 lm / 100``, ``ldot_tol_km_per_min = 0.1 lm / 100``;
+    retrieving: ``length_tol_km = 0.5 lm / 1``, ``ldot_tol_km_per_min = 0.1 lm / 1`` (the paper's
+    box, 2 km and 0.1 km/min at lm = 100 km, 0.5 km and 0.1 km/min at lm = 1 km, scaled with lm).
+    ``l_min_km = 0.1 min(l0, lm)``, ``l_max_km = 1.5 max(l0, lm)``, and ``tension_max_N`` = 5 x the
+    radial-equilibrium tension ``3 m Omega^2 max(l0, lm)`` (km -> m). Lengths in km, rates in km/min.
+    """
+    lm_ref, tol_l, tol_v = _BOX_AT_PAPER[l0_km < lm_km]
+    scale = lm_km / lm_ref
+    return {
+        "length_tol_km": tol_l * scale,
+        "ldot_tol_km_per_min": tol_v * scale,
+        "l_min_km": 0.1 * min(l0_km, lm_km),
+        "l_max_km": 1.5 * max(l0_km, lm_km),
+        "tension_max_N": 5.0 * 3.0 * mass_kg * omega_rad_s**2 * max(l0_km, lm_km) * 1000.0,
+    }
+
+
+def _length_range(name: str, value: Any) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (lo, hi) of lengths in km, or None; got {value!r}") from None
+    lo, hi = _positive(f"{name}[0]", lo), _positive(f"{name}[1]", hi)
+    if lo > hi:
+        raise ValueError(f"{name} must have lo <= hi, got {value!r}")
+    return (lo, hi)
+
+
+def _mission_where(l0_km: float, lm_km: float) -> str:
+    return f"(mission l0_km={l0_km:g}, lm_km={lm_km:g})"
+
+
+def params_for_mission(p: TaskParams, l0_km: float, lm_km: float) -> TaskParams:
+    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 1024 missions).
+
+    The MISSION_KEYS follow the mission by :func:`mission_defaults` unless ``p`` fixes them
+    (``p.fixed_keys``); everything else is ``p``'s. The initial rates are ``p``'s. The result has no
+    mission range. ``p``'s own mission gives ``p`` itself. ValueError if the mission is invalid: lengths
+    outside MISSION_LENGTH_LIMITS_KM or equal, limits not around both lengths, tension range empty, or
+    limits that would let a non-failing state leave the observation bounds.
+    """
+    l0, lm = float(l0_km), float(lm_km)
+    if l0 == p.l0_km and lm == p.lm_km and not p.has_mission_range:
+        return p
+    cache = p._missions
+    key = (l0, lm)
+    mp = cache.get(key)
+    if mp is not None:
+        cache.move_to_end(key)
+        return mp
+    mp = _build_mission(p, l0, lm)
+    cache[key] = mp
+    if len(cache) > _MISSION_CACHE_SIZE:
+        cache.popitem(last=False)
+    return mp
+
+
+def _build_mission(p: TaskParams, l0: float, lm: float) -> TaskParams:
+    lo_lim, hi_lim = MISSION_LENGTH_LIMITS_KM
+    for name, v in (("l0_km", l0), ("lm_km", lm)):
+        if not (math.isfinite(v) and lo_lim <= v <= hi_lim):
+            raise ValueError(f"{name} must be in [{lo_lim:g}, {hi_lim:g}] km (the observation carries ln l), got {v!r}")
+    if l0 == lm:
+        raise ValueError(f"l0_km and lm_km must differ (Lambda = l/|l0 - lm|), both are {l0}")
+    rule = mission_defaults(l0, lm, p.mass_kg, p.omega_rad_s)
+    vals = {k: (getattr(p, k) if k in p.fixed_keys else rule[k]) for k in MISSION_KEYS}
+    mp = replace(p, l0_km=l0, lm_km=lm, init_physical=(l0, *p.init_physical[1:]), l0_range_km=None,
+                 lm_range_km=None, **vals)
+    _check_mission(mp)
+    return mp
+
+
+def _check_mission(mp: TaskParams) -> None:
+    """The mission's own checks (no start widths): limits, tension range, observation bounds."""
+    where = _mission_where(mp.l0_km, mp.lm_km)
+    lo, hi = min(mp.l0_km, mp.lm_km), max(mp.l0_km, mp.lm_km)
+    if not (mp.l_min_km < lo and mp.l_max_km > hi):
+        raise ValueError(f"need l_min_km < min(l0_km, lm_km) and l_max_km > max(l0_km, lm_km); got "
+                         f"l_min_km={mp.l_min_km:g}, l_max_km={mp.l_max_km:g} {where}")
+    if mp.tension_max_N <= mp.tension_min_N:
+        raise ValueError(f"tension_max_N ({mp.tension_max_N:g}) must exceed tension_min_N ({mp.tension_min_N:g}) {where}")
+    # Every non-failing state has l_min < l < l_max: keep obs[0] and obs[1] inside their bounds.
+    if mp.l_max_km / hi > OBS_HIGH[0]:
+        raise ValueError(f"l_max_km = {mp.l_max_km:g} is more than {OBS_HIGH[0]:g} x max(l0_km, lm_km) {where}: "
+                         f"the observation l / max(l0, lm) is bounded by {OBS_HIGH[0]:g}")
+    L = mp.length_scale_km
+    for lim_name, lim in (("l_min_km", mp.l_min_km), ("l_max_km", mp.l_max_km)):
+        e = (lim - mp.lm_km) / L
+        if abs(e) > OBS_HIGH[1]:
+            raise ValueError(
+                f"{lim_name} = {lim:g} gives (l - lm)/|l0 - lm| = {e:.4g} {where}, beyond the observation bound "
+                f"{OBS_HIGH[1]:g}: |l0 - lm| = {L:g} km is too small against the limits; move l0_km and lm_km apart"
+            )
+
+
+def check_start(mp: TaskParams, widths: Mapping[str, float], name: str = "randomize") -> None:
+    """ValueError if a start drawn with these half-widths could fail at once or leave the observation
+    bounds: ``l0 -/+ w_l`` at or beyond ``l_min_km`` / ``l_max_km``, ``|phi0| + w_phi >= phi_max_deg``,
+    or an initial rate whose observation entry exceeds its bound (``|Lambda'| <= 1e3``,
+    ``asinh|Theta'|``, ``asinh|phi'| <= 50``). ``name`` labels the widths in the message."""
+    where = _mission_where(mp.l0_km, mp.lm_km)
+    l0, ldot0, _, thd0, ph0, phd0 = mp.init_physical
+    w = {k: widths.get(k, 0.0) for k in RANDOMIZE_KEYS}
+    if l0 - w["l_km"] <= mp.l_min_km:
+        raise ValueError(f"{name}['l_km'] = {w['l_km']:g} can start the tether at l = {l0 - w['l_km']:g} km, at or "
+                         f"below l_min_km = {mp.l_min_km:g} km {where}; it must be < {l0 - mp.l_min_km:g} km")
+    if l0 + w["l_km"] >= mp.l_max_km:
+        raise ValueError(f"{name}['l_km'] = {w['l_km']:g} can start the tether at l = {l0 + w['l_km']:g} km, at or "
+                         f"beyond l_max_km = {mp.l_max_km:g} km {where}; it must be < {mp.l_max_km - l0:g} km")
+    if abs(ph0) + w["phi_deg"] >= mp.phi_max_deg:
+        raise ValueError(f"{name}['phi_deg'] = {w['phi_deg']:g} can start at |phi| = {abs(ph0) + w['phi_deg']:g} deg, "
+                         f"at or beyond phi_max_deg = {mp.phi_max_deg:g} {where}; it must be < "
+                         f"{mp.phi_max_deg - abs(ph0):g} deg")
+    w_min = mp.omega_rad_s * 60.0  # rad/min
+    d2r = math.pi / 180.0
+    dlam = (abs(ldot0) + w["ldot_km_per_min"]) / (mp.length_scale_km * w_min)
+    if not dlam <= OBS_HIGH[2]:
+        raise ValueError(
+            f"ldot0_km_per_min = {ldot0:g} with {name}['ldot_km_per_min'] = {w['ldot_km_per_min']:g} gives "
+            f"|Lambda'| = |l_dot| / (|l0 - lm| Omega) up to {dlam:.4g} at reset {where}, Omega = {w_min:.4g} rad/min "
+            f"(r0_km = {mp.r0_km:g}), beyond the observation bound {OBS_HIGH[2]:g}"
+        )
+    for key, rate0, j in (("thetadot_deg_per_min", thd0, 5), ("phidot_deg_per_min", phd0, 7)):
+        v = math.asinh((abs(rate0) + w[key]) * d2r / w_min)
+        if not v <= OBS_HIGH[j]:
+            raise ValueError(
+                f"{key.replace('_deg_per_min', '0_deg_per_min')} = {rate0:g} with {name}[{key!r}] = {w[key]:g} gives asinh(rate / Omega) = "
+                f"{v:.4g} at reset {where}, Omega = {w_min:.4g} rad/min (r0_km = {mp.r0_km:g}), beyond the "
+                f"observation bound {OBS_HIGH[j]:g}"
+            )
+
+
+def _mission_corners(p: TaskParams) -> list[tuple[float, float]]:
+    l0s = p.l0_range_km if p.l0_range_km is not None else (p.l0_km,)
+    lms = p.lm_range_km if p.lm_range_km is not None else (p.lm_km,)
+    return [(a, b) for a in dict.fromkeys(l0s) for b in dict.fromkeys(lms)]
+
+
+def _check_family(p: TaskParams) -> None:
+    """Check every mission the family can draw. The checks are monotone in l0 and in lm over a range
+    that keeps the direction (linear or linear-fractional), so the corner missions decide."""
+    if p.has_mission_range:
+        l0r = p.l0_range_km or (p.l0_km, p.l0_km)
+        lmr = p.lm_range_km or (p.lm_km, p.lm_km)
+        if not (l0r[1] < lmr[0] or l0r[0] > lmr[1]):
+            raise ValueError(f"the l0 range {l0r} and the lm range {lmr} (km) must not overlap: every mission must "
+                             "have l0_km != lm_km and one direction (deploying or retrieving)")
+        missions = [params_for_mission(p, a, b) for a, b in _mission_corners(p)]
+    else:
+        _check_mission(p)
+        missions = [p]
+    for mp in missions:
+        check_start(mp, p.randomize)
+
+
+def draw_mission(rng: np.random.Generator, p: TaskParams) -> tuple[float, float]:
+    """``(l0_km, lm_km)`` of one episode. Without a range, the fixed lengths and no draw. With one,
+    exactly two draws ``u = rng.random(2)`` (even if only one length has a range), then
+    ``l0 = lo exp(u[0] ln(hi/lo))`` over ``l0_range_km`` and likewise ``lm`` with ``u[1]``."""
+    if not p.has_mission_range:
+        return p.l0_km, p.lm_km
+    u = rng.random(2)
+    out = []
+    for rng_km, fixed, ui in ((p.l0_range_km, p.l0_km, u[0]), (p.lm_range_km, p.lm_km, u[1])):
+        if rng_km is None:
+            out.append(fixed)
+        else:
+            lo, hi = rng_km
+            out.append(min(max(lo * math.exp(float(ui) * math.log(hi / lo)), lo), hi))
+    return out[0], out[1]
+
+
+def resolve_mission(rng: np.random.Generator, p: TaskParams, mission: Mapping[str, float] | None = None) -> TaskParams:
+    """The TaskParams of the next episode: :func:`draw_mission`, then ``mission`` (a reset option
+    ``{"l0_km": x, "lm_km": y}``, either key optional) overrides the drawn lengths."""
+    l0, lm = draw_mission(rng, p)
+    if mission is not None:
+        if not isinstance(mission, Mapping) or not set(mission) <= {"l0_km", "lm_km"}:
+            raise ValueError(f"options['mission'] must be a dict with keys 'l0_km' and/or 'lm_km', got {mission!r}")
+        l0 = _positive("options['mission']['l0_km']", mission.get("l0_km", l0))
+        lm = _positive("options['mission']['lm_km']", mission.get("lm_km", lm))
+    return params_for_mission(p, l0, lm)
+
+
+class MissionBatch:
+    """The TaskParams of N missions of one family, duck-typed for the ``_batch`` functions: each of
+    MISSION_FIELDS is an ``(N,)`` float64 array (or ``(...)`` for observation rows), every other
+    attribute is the family's (``gains``, ``dtau``, ``phi_max_rad``, ...)."""
+
+    def __init__(self, family: TaskParams, missions: list[TaskParams]):
+        self.family = family
+        for k in MISSION_FIELDS:
+            setattr(self, k, np.array([getattr(m, k) for m in missions], dtype=np.float64))
+
+    def __getattr__(self, name: str):
+        if name == "family":  # not yet set (copy/unpickle)
+            raise AttributeError(name)
+        return getattr(self.family, name)
+
+    @property
+    def deploying(self) -> np.ndarray:
+        return self.l0_km < self.lm_km
+
+    def set(self, i: int, mp: TaskParams) -> None:
+        """Make row ``i`` mission ``mp``."""
+        for k in MISSION_FIELDS:
+            getattr(self, k)[i] = getattr(mp, k)
+
+    def take(self, idx) -> "MissionBatch":
+        """The rows ``idx``."""
+        new = object.__new__(MissionBatch)
+        new.family = self.family
+        for k in MISSION_FIELDS:
+            setattr(new, k, getattr(self, k)[idx])
+        return new
+
+    def reshape(self, shape) -> "MissionBatch":
+        new = object.__new__(MissionBatch)
+        new.family = self.family
+        for k in MISSION_FIELDS:
+            setattr(new, k, getattr(self, k).reshape(shape))
+        return new
+
+
+def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
+    """The mission parameters of each observation row, from its ``ln_l0_km`` / ``ln_lm_km`` entries.
+
+    ``obs``: ``(OBS_DIM,)`` or ``(..., OBS_DIM)``; ``p``: the family (:func:`find_task_params` of
+    the env). Rows whose entries are the float32 of the family's own mission get ``p``'s exact
+    lengths (so the paper's case is decoded exactly); other rows get ``exp`` of the float32 entries
+    (relative error ~3e-7) through :func:`params_for_mission`. Returns ``p`` (or the row's
+    TaskParams) when all rows share one mission, else a :class:`MissionBatch` with arrays of shape
+    ``obs.shape[:-1]``. ValueError if an entry is not a valid mission.
+    """
+    o = np.asarray(obs)
+    if o.shape[-1] != OBS_DIM:
+        raise ValueError(f"observation must have last dimension {OBS_DIM}, got shape {o.shape}")
+    ln = o[..., OBS_DIM - 2:].astype(np.float32).reshape(-1, 2)
+    if not np.isfinite(ln).all():
+        raise ValueError("observation's mission entries ln_l0_km, ln_lm_km must be finite")
+    uniq, inv = np.unique(ln, axis=0, return_inverse=True)
+    fam = np.array([p.ln_l0_km, p.ln_lm_km], dtype=np.float32)
+    missions = []
+    for row in uniq:
+        if row[0] == fam[0] and row[1] == fam[1]:
+            l0, lm = p.l0_km, p.lm_km
+        else:
+            l0, lm = math.exp(float(row[0])), math.exp(float(row[1]))
+        missions.append(params_for_mission(p, l0, lm) if (l0, lm) != (p.l0_km, p.lm_km) else _own(p))
+    if len(missions) == 1:
+        return missions[0]
+    return MissionBatch(p, [missions[i] for i in inv.reshape(-1)]).reshape(o.shape[:-1])
+
+
+def _own(p: TaskParams) -> TaskParams:
+    # A family with a range has its nominal mission as one of its missions.
+    return params_for_mission(p, p.l0_km, p.lm_km) if p.has_mission_range else p
 
 
 def observation_space():
-    """The float32 Box of the observation (OBS_NAMES). Bounds are loose but finite: asinh keeps
-    any finite rate below 50, and the failure limits keep the rest well inside."""
+    """The float32 Box of the observation (OBS_NAMES, bounds OBS_LOW / OBS_HIGH). The construction
+    checks (:func:`check_start`, :func:`params_for_mission`) keep every non-failing state inside."""
     from gymnasium import spaces
 
-    high = np.array([100.0, 100.0, 1e3, 1.0, 1.0, 50.0, 10.0, 50.0, 1.0], dtype=np.float32)
-    low = -high
-    low[0] = low[8] = 0.0
-    return spaces.Box(low, high, dtype=np.float32)
+    return spaces.Box(OBS_LOW.copy(), OBS_HIGH.copy(), dtype=np.float32)
 
 
 def sample_perturbation(rng: np.random.Generator, ranges: Mapping[str, float]) -> dict[str, float]:
@@ -388,6 +718,8 @@ def _observe(xp, lam, dlam, th, dth, ph, dphi, t_frac, p: TaskParams):
         ph,
         xp.asinh(dphi),
         t_frac,
+        p.ln_l0_km,
+        p.ln_lm_km,
     )
 
 
@@ -396,25 +728,31 @@ def observe(state, t_frac: float, p: TaskParams) -> np.ndarray:
     return np.array(_observe(math, *state, t_frac, p), dtype=np.float32)
 
 
-def observe_batch(state: np.ndarray, t_frac: np.ndarray, p: TaskParams) -> np.ndarray:
-    """``(N, OBS_DIM)`` float32 observations of a ``(6, N)`` batch."""
-    return np.stack(_observe(np, *state, t_frac, p), axis=1).astype(np.float32)
+def observe_batch(state: np.ndarray, t_frac: np.ndarray, p: "TaskParams | MissionBatch") -> np.ndarray:
+    """``(N, OBS_DIM)`` float32 observations of a ``(6, N)`` batch (``p`` one mission or N)."""
+    out = np.empty((state.shape[1], OBS_DIM), dtype=np.float32)
+    for j, col in enumerate(_observe(np, *state, t_frac, p)):
+        out[:, j] = col  # float64 -> float32 as astype rounds
+    return out
 
 
 def state_from_obs(obs, p: TaskParams) -> np.ndarray:
-    """Invert the observation: ``(..., OBS_DIM)`` -> ``(6, ...)`` nondimensional state.
+    """Invert the observation: ``(..., OBS_DIM)`` -> ``(6, ...)`` nondimensional state, each row with
+    its own mission (:func:`mission_params_from_obs` of the family ``p``).
 
     Theta comes back wrapped to (-pi, pi]; the equations depend on it only through sin and cos.
+    ``obs[0] = 0`` (the clipped observation of a collapse) gives Lambda = 0.
     """
     o = np.asarray(obs, dtype=np.float64)
     if o.shape[-1] != OBS_DIM:
         raise ValueError(f"observation must have last dimension {OBS_DIM}, got shape {o.shape}")
     if not np.isfinite(o).all():
         raise ValueError("observation must be finite")
+    mp = mission_params_from_obs(obs, p)
     o = np.moveaxis(o, -1, 0)
-    if (o[0] <= 0).any():
-        raise ValueError(f"observation[0] = l / max(l0, lm) must be > 0 (a tether length), got {o[0].min()}")
-    return np.stack([o[0] * p.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])])
+    if (o[0] < 0).any():
+        raise ValueError(f"observation[0] = l / max(l0, lm) must be >= 0 (a tether length), got {o[0].min()}")
+    return np.stack([o[0] * mp.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])])
 
 
 def action_to_tension_hat(a: float, p: TaskParams) -> float:

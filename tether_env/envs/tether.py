@@ -163,6 +163,8 @@ class TetherEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.params: TaskParams = make_params(scenario, **kwargs)
+        #: The current episode's resolved mission (the family's own until the first reset).
+        self.mission_params: TaskParams = core.params_for_mission(self.params, self.params.l0_km, self.params.lm_km)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = core.observation_space()
@@ -186,10 +188,19 @@ class TetherEnv(gym.Env):
     # -- Gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        p = self.params
-        ranges = p.randomize
-        if options and "randomize" in options:
-            ranges = core.validate_randomize({**p.randomize, **options["randomize"]})
+        fam = self.params
+        options = options or {}
+        # Draw order: the mission (2 uniforms, only with a range), then the perturbation (6).
+        p = core.resolve_mission(self.np_random, fam, options.get("mission"))
+        ranges = fam.randomize
+        if "randomize" in options:
+            ranges = core.validate_randomize({**fam.randomize, **options["randomize"]})
+        if "randomize" in options or "mission" in options:
+            core.check_start(p, ranges, "options['randomize']" if "randomize" in options else "randomize")
+        if p is not self.mission_params and self._renderer is not None:
+            self._renderer.close()  # drawn to the old mission's scale
+            self._renderer = None
+        self.mission_params = p
         pert = core.sample_perturbation(self.np_random, ranges)
         state = p.initial_state(pert)
         try:
@@ -212,7 +223,7 @@ class TetherEnv(gym.Env):
     def step(self, action):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        p = self.params
+        p = self.mission_params
         a = _check_action(action)
         t_hat = core.action_to_tension_hat(a, p)
         self._tension_N = t_hat * p.newton_per_hat
@@ -235,8 +246,6 @@ class TetherEnv(gym.Env):
                 obs = np.clip(core.observe(new, t_frac, p), self.observation_space.low, self.observation_space.high)
         else:
             pot = core.potential(new, p)
-            reward += pot - self._phi_pot
-            self._phi_pot = pot
             self._hold = self._hold + 1 if core.in_box(new, p) else 0
             success = self._hold >= p.hold_steps
             terminated = success
@@ -247,7 +256,12 @@ class TetherEnv(gym.Env):
                 reason = "time_limit"
             else:
                 reason = ""
-            obs = core.observe(new, t_frac, p)
+            # Clip: only rates beyond any state that does not fail within a step can leave the Box.
+            obs = np.clip(core.observe(new, t_frac, p), self.observation_space.low, self.observation_space.high)
+        # Phi of a terminal state (success or failure) is 0 (Ng, Harada & Russell 1999).
+        pot_next = 0.0 if terminated else pot
+        reward += pot_next - self._phi_pot
+        self._phi_pot = pot_next
         truncated = (not terminated) and self._step >= p.max_steps
         self.state = new
         self._last_obs = obs
@@ -257,7 +271,7 @@ class TetherEnv(gym.Env):
         return obs, float(reward), terminated, truncated, info
 
     def _info(self, state, step: int, success: bool, reason: str) -> dict[str, Any]:
-        p = self.params
+        p = self.mission_params
         th = state[2]
         l_km, ldot, _, thdot, phi_deg, phidot = state_to_physical(state, p.length_scale_km, p.omega_rad_s)
         info = {
@@ -272,6 +286,8 @@ class TetherEnv(gym.Env):
             "mission_function": mission_function(state, p.lam_m, p.gains),
             "is_success": success,
             "termination_reason": reason,
+            "l0_km": p.l0_km,
+            "lm_km": p.lm_km,
         }
         self._ground().fill_info(info, step, l_km, th, state[4])
         return info
@@ -286,7 +302,7 @@ class TetherEnv(gym.Env):
         if self._renderer is None:
             from tether_env.render import TetherRenderer
 
-            self._renderer = TetherRenderer(self.params, human=self.render_mode == "human")
+            self._renderer = TetherRenderer(self.mission_params, human=self.render_mode == "human")
         return self._renderer.draw(self.state, self._step * self.params.control_interval_min, self._tension_N)
 
     def close(self):

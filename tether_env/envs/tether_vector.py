@@ -37,7 +37,7 @@ __all__ = ["TetherBatch", "TetherVectorEnv", "INFO_KEYS"]
 INFO_KEYS = (
     "t_min", "l_km", "ldot_km_per_min", "theta_deg", "thetadot_deg_per_min", "phi_deg",
     "phidot_deg_per_min", "tension_N", "mission_function", "is_success", "termination_reason",
-    "host_lat_deg", "host_lon_deg", "host_alt_km", "sub_lat_deg", "sub_lon_deg", "sub_alt_km",
+    "l0_km", "lm_km", "host_lat_deg", "host_lon_deg", "host_alt_km", "sub_lat_deg", "sub_lon_deg", "sub_alt_km",
 )
 
 _REASONS = np.array(TERMINATION_REASONS, dtype=object)
@@ -118,6 +118,11 @@ class TetherBatch:
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._track = None
+        #: Each env's current mission; ``mp`` is what the step path uses: the family's own
+        #: TaskParams while every env flies it (scalars, as fast as before), else a MissionBatch.
+        own = core.params_for_mission(params, params.l0_km, params.lm_km)
+        self.mission_list: list[TaskParams] = [own] * n
+        self.mp: TaskParams | core.MissionBatch = own
 
     # -- seeding and reset ---------------------------------------------------------------------
     def seed_envs(self, idx: Sequence[int], seeds: Sequence[int | None]) -> None:
@@ -127,19 +132,28 @@ class TetherBatch:
             if s is not None or self.rngs[i] is None:
                 self.rngs[i], self.seeds[i] = seeding.np_random(s)
 
-    def reset_envs(self, idx: Sequence[int], ranges: Mapping[str, float] | Sequence[Mapping] | None = None) -> None:
+    def reset_envs(self, idx: Sequence[int], ranges: Mapping[str, float] | Sequence[Mapping] | None = None,
+                   missions: Mapping[str, float] | Sequence[Mapping | None] | None = None) -> None:
         """Start new episodes for envs ``idx``, each as ``TetherEnv.reset`` does.
 
         ``ranges``: randomize half-widths (already validated), one dict for all or one per env;
-        None for the task's ``randomize``.
+        None for the task's ``randomize``. ``missions``: the ``options["mission"]`` override, one
+        dict for all or one per env (None: draw).
         """
-        p = self.params
+        fam = self.params
         idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        check = ranges is not None or missions is not None
         if ranges is None or isinstance(ranges, Mapping):
-            ranges = [p.randomize if ranges is None else ranges] * idx.size
-        for i, rg in zip(idx.tolist(), ranges):
+            ranges = [fam.randomize if ranges is None else ranges] * idx.size
+        if missions is None or isinstance(missions, Mapping):
+            missions = [missions] * idx.size
+        for i, rg, ms in zip(idx.tolist(), ranges, missions):
             if self.rngs[i] is None:
                 self.seed_envs([i], [None])
+            p = core.resolve_mission(self.rngs[i], fam, ms)
+            if check:
+                core.check_start(p, rg)
+            self._set_mission(i, p)
             pert = core.sample_perturbation(self.rngs[i], rg)
             try:
                 s = dynamics.validate_state(p.initial_state(pert), "initial state")
@@ -156,6 +170,19 @@ class TetherBatch:
         self.success[idx] = False
         self.reason[idx] = 0
 
+    def _set_mission(self, i: int, p: TaskParams) -> None:
+        if p is self.mission_list[i]:
+            return
+        self.mission_list[i] = p
+        if not isinstance(self.mp, core.MissionBatch):
+            self.mp = core.MissionBatch(self.params, self.mission_list)
+        else:
+            self.mp.set(i, p)
+
+    def _params(self, idx: np.ndarray | None):
+        mp = self.mp
+        return mp if idx is None or not isinstance(mp, core.MissionBatch) else mp.take(idx)
+
     # -- step ----------------------------------------------------------------------------------
     def step(self, a: np.ndarray, idx: np.ndarray | None = None):
         """Advance envs ``idx`` (all if None) by one control interval with clipped actions ``a``.
@@ -164,7 +191,7 @@ class TetherBatch:
         reward, termination and failure handling, and Gymnasium ``TimeLimit``'s truncation when
         ``max_episode_steps`` is set. ``obs``, ``state`` and the info fields are updated in place.
         """
-        p = self.params
+        p = self._params(idx)
         sel = slice(None) if idx is None else idx
         old = self.state[:, sel]
         t_hat = core.action_to_tension_hat(a, p)
@@ -179,11 +206,14 @@ class TetherBatch:
             in_box = core.in_box_batch(new, p)
             obs = core.observe_batch(new, steps / p.max_steps, p)
         base = -p.time_cost_per_min * p.control_interval_min
-        reward = np.where(ok, base + (pot - self.pot[sel]), base - p.failure_penalty)
+        reward = np.where(ok, base, base - p.failure_penalty)
         hold = np.where(ok & in_box, self.hold[sel] + 1, 0)
         success = ok & (hold >= p.hold_steps)
         reward[success] += p.success_bonus
         terminated = ~ok | success
+        # Phi of a terminal state is 0, as in TetherEnv.step (same order of operations).
+        pot = np.where(terminated, 0.0, pot)
+        reward += pot - self.pot[sel]
         at_limit = steps >= p.max_steps
         reason = np.where(ok, np.where(success, _SUCCESS, np.where(at_limit, _TIME_LIMIT, 0)), fail)
         truncated = ~terminated & at_limit
@@ -194,14 +224,17 @@ class TetherBatch:
             if nonfinite.any():  # keep the last finite state and observation
                 new[:, nonfinite] = old[:, nonfinite]
                 obs[nonfinite] = self.obs[sel][nonfinite]
-            clip = ~ok & ~nonfinite  # a failing step may leave the observation bounds
-            if clip.any():
-                obs[clip] = np.clip(obs[clip], self._obs_low, self._obs_high)
+            if nonfinite.any():
+                obs[~nonfinite] = np.clip(obs[~nonfinite], self._obs_low, self._obs_high)
+            else:
+                np.clip(obs, self._obs_low, self._obs_high, out=obs)
+        else:  # as TetherEnv: only rates beyond any state that does not fail can leave the Box
+            np.clip(obs, self._obs_low, self._obs_high, out=obs)
         self.state[:, sel] = new
         self.obs[sel] = obs
         self.steps[sel] = steps
         self.hold[sel] = hold
-        self.pot[sel] = np.where(ok, pot, self.pot[sel])
+        self.pot[sel] = pot
         self.success[sel] = success
         self.reason[sel] = reason
         return reward, terminated, truncated
@@ -209,7 +242,7 @@ class TetherBatch:
     # -- info ----------------------------------------------------------------------------------
     def info_arrays(self, idx: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """TetherEnv's info keys as arrays over envs ``idx`` (all if None); reasons as an object array."""
-        p = self.params
+        p = self._params(idx)
         sel = slice(None) if idx is None else idx
         state = self.state[:, sel]
         th, ph = state[2], state[4]
@@ -227,6 +260,8 @@ class TetherBatch:
             "mission_function": mission_function_batch(state, p.lam_m, p.gains),
             "is_success": self.success[sel].copy(),
             "termination_reason": _REASONS[self.reason[sel]],
+            "l0_km": np.broadcast_to(p.l0_km, steps.shape).astype(np.float64),
+            "lm_km": np.broadcast_to(p.lm_km, steps.shape).astype(np.float64),
         }
         info.update(self.track.batch(steps, l_km, th, ph))
         return info
@@ -254,6 +289,7 @@ class TetherVectorEnv(gym.vector.VectorEnv):
     * ``reset(seed=s)``: env ``i`` gets ``s + i`` (a list gives one seed per env); ``seed=None``
       keeps each env's generator (fresh entropy the first time). ``options={"randomize": {...}}``
       overrides the widths for this reset only (autoresets use the env's ``randomize``);
+      ``options={"mission": {"l0_km": x, "lm_km": y}}`` sets the mission of the envs reset now;
       ``options={"reset_mask": mask}`` resets only the envs where the boolean mask is True.
     * ``step(actions)``: shape ``(N, 1)`` or ``(N,)``; clipped to [-1, 1]; NaN/inf or a wrong
       shape raise ValueError.
@@ -294,6 +330,11 @@ class TetherVectorEnv(gym.vector.VectorEnv):
         """The resolved task parameters (what :class:`agents.MissionFunctionPolicy` reads)."""
         return self.params
 
+    @property
+    def mission_params(self) -> list[TaskParams]:
+        """Each env's current mission (its resolved TaskParams)."""
+        return list(self.batch.mission_list)
+
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
         n = self.num_envs
         if seed is None:
@@ -319,7 +360,7 @@ class TetherVectorEnv(gym.vector.VectorEnv):
             ranges = core.validate_randomize({**self.params.randomize, **options["randomize"]})
         b = self.batch
         b.seed_envs(idx.tolist(), [seeds[i] for i in idx.tolist()])
-        b.reset_envs(idx, ranges)
+        b.reset_envs(idx, ranges, options.get("mission"))
         self._prev_done[idx] = False
         self._needs_reset = False
         info = self._vector_info(mask)
@@ -358,13 +399,15 @@ class TetherVectorEnv(gym.vector.VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gymnasium.make_vec")
             return None
-        if self._renderer is None:
-            from tether_env.render import TetherRenderer
+        from tether_env.render import TetherRenderer
 
-            self._renderer = TetherRenderer(self.params, human=False)
         b = self.batch
         frames = []
         for i in range(self.num_envs):
+            if self._renderer is None or self._renderer.params is not b.mission_list[i]:
+                if self._renderer is not None:
+                    self._renderer.close()
+                self._renderer = TetherRenderer(b.mission_list[i], human=False)
             frame = self._renderer.draw(tuple(b.state[:, i]), b.steps[i] * self.params.control_interval_min, b.tension_N[i])
             frames.append(np.array(frame, copy=True))
         return tuple(frames)
