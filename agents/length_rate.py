@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from agents.mission_function import TensionLawPolicy, find_task_params
-from tether_env.envs.core import state_from_obs
 
 __all__ = ["LengthRatePolicy"]
 
@@ -39,7 +38,8 @@ class LengthRatePolicy(TensionLawPolicy):
 
     Args:
         env: a tether env (possibly wrapped or vectorized) or its TaskParams.
-        rate_per_rad: ``c``; None picks 0.3 when paying out (l0 < lm), 0.25 when reeling in.
+        rate_per_rad: ``c``; None picks, per observation row, 0.3 when paying out (l0 < lm), 0.25 when
+            reeling in.
         phi_damping: ``g``, used in retrievals only (0 turns the out-of-plane modulation off).
         taper: ratio of lengths over which the rate tapers (3: from 3 km to 1 km in retrieval).
         k_d: rate-error gain (nondimensional tension per unit Lambda').
@@ -49,6 +49,7 @@ class LengthRatePolicy(TensionLawPolicy):
     def __init__(self, env: Any, rate_per_rad: float | None = None, phi_damping: float = 0.6,
                  taper: float = 3.0, k_d: float = 5.0, eps: float = 3e-4):
         self.params = find_task_params(env)
+        self._auto_rate = rate_per_rad is None  # then per row: 0.3 paying out, 0.25 reeling in
         if rate_per_rad is None:
             rate_per_rad = 0.3 if self.params.l0_km < self.params.lm_km else 0.25
         for name, v, lo in (("rate_per_rad", rate_per_rad, 0.0), ("taper", taper, 1.0), ("k_d", k_d, 0.0),
@@ -63,11 +64,13 @@ class LengthRatePolicy(TensionLawPolicy):
         self.k_d = float(k_d)
         self.eps = float(eps)
 
-    def tension_hat(self, obs: np.ndarray) -> np.ndarray:
-        p = self.params
-        lam, dlam, _, _, ph, dph = state_from_obs(obs, p)
-        f = np.clip(np.log(p.lam_m / lam) / self.log_taper, -1.0, 1.0)
+    def law(self, state: np.ndarray, mission) -> np.ndarray:
+        """T_hat per row; each row's mission (Lambda_m, direction) comes from its observation."""
+        lam, dlam, _, _, ph, dph = state
+        reeling_in = mission.l0_km > mission.lm_km
+        rate = np.where(reeling_in, 0.25, 0.3) if self._auto_rate else self.rate_per_rad
+        f = np.clip(np.log(mission.lam_m / lam) / self.log_taper, -1.0, 1.0)
         a, b = dph * dph, 4.0 * ph * ph
-        damp = self.phi_damping * (a - b) / (a + b + self.eps) if p.l0_km > p.lm_km else 0.0
-        dlam_ref = lam * (self.rate_per_rad * f + damp)
+        damp = np.where(reeling_in, self.phi_damping * (a - b) / (a + b + self.eps), 0.0)
+        dlam_ref = lam * (rate * f + damp)
         return 3.0 * lam + self.k_d * (dlam - dlam_ref)

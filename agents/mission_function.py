@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from tether_env.envs.core import OBS_DIM, TaskParams, state_from_obs, tension_hat_to_action
+from tether_env.envs.core import OBS_DIM, TaskParams, state_and_mission_from_obs, tension_hat_to_action
 from tether_env.mission import tension_law_batch
 
 __all__ = ["MissionFunctionPolicy", "TensionLawPolicy", "find_task_params"]
@@ -31,17 +31,38 @@ def find_task_params(env: Any) -> TaskParams:
     raise ValueError(f"cannot find tether task parameters on {env!r}; pass a tether_env environment")
 
 
-class TensionLawPolicy:
-    """A policy from a tension law: subclasses give ``tension_hat(obs)``; this maps it to actions.
+#: Floor of Lambda for the laws: the clipped observation of a collapse has Lambda = 0, where the
+#: laws divide by Lambda; any positive floor keeps the action finite (it is then full or zero tension).
+LAMBDA_FLOOR = 1e-12
 
-    The nondimensional tension is mapped affinely onto the env's action range and clipped to
-    [-1, 1], i.e. to ``[tension_min_N, tension_max_N]``.
+
+class TensionLawPolicy:
+    """A policy from a tension law: subclasses give ``law(state, mission)``; this maps it to actions.
+
+    Each observation row is read with its own mission (``tether_env.envs.core.state_and_mission_from_obs``
+    on the env's family of missions), so one policy serves a batch of envs flying different missions.
+    The nondimensional tension is mapped affinely onto the row's action range and clipped to
+    [-1, 1], i.e. to ``[tension_min_N, tension_max_N]`` of that mission.
     """
 
     params: TaskParams
 
-    def tension_hat(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    def law(self, state: np.ndarray, mission: Any) -> np.ndarray:  # pragma: no cover - abstract
+        """T_hat for nondimensional states ``(6, ...)`` of missions ``mission`` (TaskParams or MissionBatch)."""
         raise NotImplementedError
+
+    def _state(self, obs: np.ndarray):
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
+            raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
+        state, mp = state_and_mission_from_obs(obs, self.params)
+        state[0] = np.maximum(state[0], LAMBDA_FLOOR)
+        return state, mp
+
+    def tension_hat(self, obs: np.ndarray) -> np.ndarray:
+        """Nondimensional law tension, unclipped, for ``(OBS_DIM,)`` or ``(N, OBS_DIM)`` observations."""
+        state, mp = self._state(obs)
+        return self.law(state, mp)
 
     def predict(
         self,
@@ -51,10 +72,9 @@ class TensionLawPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """SB3-style ``predict``: ``(action, state)``; actions are float32, shape ``(1,)`` or ``(N, 1)``."""
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
-            raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
-        a = tension_hat_to_action(self.tension_hat(obs), self.params)
+        s, mp = self._state(observation)
+        with np.errstate(over="ignore"):  # a huge law tension clips to full tension
+            a = tension_hat_to_action(self.law(s, mp), mp)
         return a.astype(np.float32)[..., None], state
 
 
@@ -63,18 +83,16 @@ class MissionFunctionPolicy(TensionLawPolicy):
 
     The tension ``T_hat`` of the law is mapped affinely onto the env's action range and clipped to
     [-1, 1], i.e. to ``[tension_min_N, tension_max_N]`` (by default the law's negative tensions
-    become 0: a tether cannot push).
+    become 0: a tether cannot push). Each row uses its own mission's Lambda_m and tension range,
+    read from the observation.
 
     Args:
         env: a tether env (possibly wrapped), a vector env over it, an SB3 VecEnv, or its
-            :class:`TaskParams`. The gains, mission length and tension bounds are read from it.
+            :class:`TaskParams`. The gains and the family of missions are read from it.
     """
 
     def __init__(self, env: Any):
         self.params = find_task_params(env)
 
-    def tension_hat(self, obs: np.ndarray) -> np.ndarray:
-        """Nondimensional law tension, unclipped, for ``(OBS_DIM,)`` or ``(N, OBS_DIM)`` observations."""
-        p = self.params
-        state = state_from_obs(obs, p)
-        return tension_law_batch(state.reshape(6, -1), p.lam_m, p.gains).reshape(state.shape[1:])
+    def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
+        return tension_law_batch(state, mission.lam_m, self.params.gains)

@@ -205,5 +205,5 @@ def test_action_maps_and_features():
     t_eq = 3 * p.mass_kg * (p.omega_rad_s**2) * obs[:, 0] * max(p.l0_km, p.lm_km) * 1000
     np.testing.assert_allclose(t_n, t_eq, rtol=1e-4)
     aug = eq.augment(obs)
-    assert aug.shape == (2, 11) and np.isfinite(aug).all()
+    assert aug.shape == (2, len(obs[0]) + 2) and np.isfinite(aug).all()  # the env obs + 2 features
     assert eq.combine(obs[0], rng.uniform(-1, 1, (1,))).shape == (1,)

@@ -743,6 +743,11 @@ def state_from_obs(obs, p: TaskParams) -> np.ndarray:
     Theta comes back wrapped to (-pi, pi]; the equations depend on it only through sin and cos.
     ``obs[0] = 0`` (the clipped observation of a collapse) gives Lambda = 0.
     """
+    return state_and_mission_from_obs(obs, p)[0]
+
+
+def state_and_mission_from_obs(obs, p: TaskParams) -> "tuple[np.ndarray, TaskParams | MissionBatch]":
+    """:func:`state_from_obs` and :func:`mission_params_from_obs` in one pass."""
     o = np.asarray(obs, dtype=np.float64)
     if o.shape[-1] != OBS_DIM:
         raise ValueError(f"observation must have last dimension {OBS_DIM}, got shape {o.shape}")
@@ -752,7 +757,7 @@ def state_from_obs(obs, p: TaskParams) -> np.ndarray:
     o = np.moveaxis(o, -1, 0)
     if (o[0] < 0).any():
         raise ValueError(f"observation[0] = l / max(l0, lm) must be >= 0 (a tether length), got {o[0].min()}")
-    return np.stack([o[0] * mp.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])])
+    return np.stack([o[0] * mp.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])]), mp
 
 
 def action_to_tension_hat(a: float, p: TaskParams) -> float:
