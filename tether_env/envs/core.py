@@ -596,23 +596,18 @@ def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
     ln = o[..., OBS_DIM - 2:].astype(np.float32).reshape(-1, 2)
     if not np.isfinite(ln).all():
         raise ValueError("observation's mission entries ln_l0_km, ln_lm_km must be finite")
+    if (ln == ln[0]).all():  # one mission (the common case): no unique()
+        return _decode_mission(p, ln[0])
     uniq, inv = np.unique(ln, axis=0, return_inverse=True)
-    fam = np.array([p.ln_l0_km, p.ln_lm_km], dtype=np.float32)
-    missions = []
-    for row in uniq:
-        if row[0] == fam[0] and row[1] == fam[1]:
-            l0, lm = p.l0_km, p.lm_km
-        else:
-            l0, lm = math.exp(float(row[0])), math.exp(float(row[1]))
-        missions.append(params_for_mission(p, l0, lm) if (l0, lm) != (p.l0_km, p.lm_km) else _own(p))
-    if len(missions) == 1:
-        return missions[0]
+    missions = [_decode_mission(p, row) for row in uniq]
     return MissionBatch(p, [missions[i] for i in inv.reshape(-1)]).reshape(o.shape[:-1])
 
 
-def _own(p: TaskParams) -> TaskParams:
-    # A family with a range has its nominal mission as one of its missions.
-    return params_for_mission(p, p.l0_km, p.lm_km) if p.has_mission_range else p
+def _decode_mission(p: TaskParams, row: np.ndarray) -> TaskParams:
+    if row[0] == np.float32(p.ln_l0_km) and row[1] == np.float32(p.ln_lm_km):
+        # A family with a range has its nominal mission as one of its missions.
+        return params_for_mission(p, p.l0_km, p.lm_km) if p.has_mission_range else p
+    return params_for_mission(p, math.exp(float(row[0])), math.exp(float(row[1])))
 
 
 def observation_space():
