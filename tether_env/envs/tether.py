@@ -53,26 +53,34 @@ class TetherEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box((9,), float32)`` with loose finite bounds (``tether_env.envs.core.observation_space``;
-    a failing step's observation is clipped into them), with ``Lambda = l / |l0 - lm|`` and rates per radian of orbit
+    ``Box((11,), float32)`` with loose finite bounds (``tether_env.envs.core.OBS_LOW`` /
+    ``OBS_HIGH``), with ``Lambda = l / |l0 - lm|`` and rates per radian of orbit
     (``()' = d/d(Omega t)``):
 
-    | index | value | unit / range |
-    |-------|-------|--------------|
-    | 0 | ``Lambda / Lambda_ref = l / max(l0, lm)`` | >= 0 |
-    | 1 | ``Lambda - Lambda_m = (l - lm) / |l0 - lm|`` | error to the mission length |
-    | 2 | ``Lambda' = l_dot / (|l0 - lm| Omega)`` | |
+    | index | value | bound |
+    |-------|-------|-------|
+    | 0 | ``Lambda / Lambda_ref = l / max(l0, lm)`` | [0, 100] |
+    | 1 | ``Lambda - Lambda_m = (l - lm) / |l0 - lm|`` | [-100, 100] |
+    | 2 | ``Lambda' = l_dot / (|l0 - lm| Omega)`` | [-1e3, 1e3] |
     | 3, 4 | ``sin Theta``, ``cos Theta`` | [-1, 1] |
-    | 5 | ``asinh(Theta')`` | |
-    | 6 | ``phi`` | rad; \|phi\| < phi_max_deg except on a failing step |
-    | 7 | ``asinh(phi')`` | |
+    | 5 | ``asinh(Theta')`` | [-50, 50] |
+    | 6 | ``phi`` (rad) | [-10, 10]; \|phi\| < phi_max_deg except on a failing step |
+    | 7 | ``asinh(phi')`` | [-50, 50] |
     | 8 | ``t / max_time_min`` | [0, 1] |
+    | 9 | ``ln(l0 / 1 km)`` of the episode's mission | [ln 1e-3, ln 1e5] |
+    | 10 | ``ln(lm / 1 km)`` | [ln 1e-3, ln 1e5] |
 
-    The rates enter through ``asinh``, which is linear near zero and logarithmic beyond, so the
-    deployment's initial ``phi' = 70.7`` shows as 4.95 and the observation stays well scaled.
+    Entries 9-10 tell missions apart and let a law rebuild the mission's parameters from the
+    observation alone: ``tether_env.envs.core.mission_params_from_obs(obs, family)`` (one row or a
+    batch of rows of different missions) and ``state_from_obs`` (each row with its own mission).
+    The construction refuses arguments under which a state that does not fail could leave the
+    bounds (the limits against ``|l0 - lm|``, the initial rates with their randomize widths);
+    every observation is clipped into the Box, which changes only rates no surviving state reaches
+    and the failing step's observation. The rates enter through ``asinh``, which is linear near
+    zero and logarithmic beyond, so the deployment's initial ``phi' = 70.7`` shows as 4.95.
     To invert: ``Lambda = o[0] Lambda_ref``, ``Lambda' = o[2]``, ``Theta = atan2(o[3], o[4])``,
-    ``Theta' = sinh(o[5])``, ``phi = o[6]``, ``phi' = sinh(o[7])``
-    (``tether_env.envs.core.state_from_obs``).
+    ``Theta' = sinh(o[5])``, ``phi = o[6]``, ``phi' = sinh(o[7])``, ``Lambda_ref = max(l0, lm) /
+    |l0 - lm|`` with ``l0 = exp(o[9])``, ``lm = exp(o[10])``.
 
     ## Rewards
 
@@ -81,7 +89,7 @@ class TetherEnv(gym.Env):
 
         r_t = Phi(s_{t+1}) - Phi(s_t) - time_cost_per_min * dt_min
               + success_bonus * [success] - failure_penalty * [failure]
-        Phi(s) = -ln(1 + M_r(s) / M_tol)
+        Phi(s) = -ln(1 + M_r(s) / M_tol),   Phi(s) = 0 for a terminal state (success or failure)
         M_r = 1/2 [a1 Lambda'^2 + a2 (Lambda - Lambda_m)^2 + b1 W_cap tanh(W_r / W_cap)],  W_cap = 4
         W_r = Theta'^2 cos^2 phi + phi'^2 + 6 (1 - cos Theta) cos^2 phi + 4 sin^2 phi
 
@@ -90,71 +98,128 @@ class TetherEnv(gym.Env):
     flipped tether (Theta = 180 deg), which is not the mission state, while W_r is largest there.
     So M_r equals the paper's M for small libration. It saturates W_r at the level of a tether
     lying at 90 deg, so that the deployment's initial ``phi'^2 ~ 5000`` (which vanishes by itself
-    as the tether grows) cannot swamp the signal: M_r at the start of the deployment is 27.5, where
-    M is 2523. M_tol is M_r at the corner of the success box, so Phi is near 0 inside it. On a
-    failing step the shaping term is dropped (the state may not be finite). The sum over an
-    episode is therefore, in closed form::
+    as the tether grows) cannot swamp the signal: M_r at the start of the deployment is 28.49, where
+    M is 2523. M_tol is M_r at the corner of the mission's success box. The potential of a terminal
+    state is 0 (for episodic tasks, shaping keeps the optimal policy only then: Ng, Harada &
+    Russell 1999), so the sum over an episode is, in closed form::
 
-        R = Phi(s_last) - Phi(s_0) - time_cost_per_min * t_end_min
-            + success_bonus * [success] - failure_penalty * [failure]
+        terminated:  R = -Phi(s_0) - time_cost_per_min * t_end_min
+                         + success_bonus * [success] - failure_penalty * [failure]
+        truncated:   R = Phi(s_T) - Phi(s_0) - time_cost_per_min * t_end_min
 
-    with ``s_last`` the final state (or, on failure, the last state before the failing step).
-    Maximizing R means reaching the mission state (Phi rises to ~0), soon (time cost), and staying
-    there (success ends the episode with a bonus).
+    Among successful episodes from one start the return ranks by mission time alone (where in the
+    box the episode ends does not matter). ``-Phi(s_0)`` is 6.65 for the paper's deployment and
+    4.15 for its retrieval. There are no other terms.
 
     ## Starting State
 
-    The paper's initial state (``l0_km``, ``ldot0_km_per_min``, ``theta0_deg``, ...). With
-    ``randomize={key: half_width}`` (keys ``l_km``, ``ldot_km_per_min``, ``theta_deg``,
+    The mission, then the initial state. Without a range the mission is ``(l0_km, lm_km)``. With
+    ``l0_range_km=(lo, hi)`` and/or ``lm_range_km=(lo, hi)`` (which must not overlap: one
+    direction for every mission), reset draws it log-uniformly from ``self.np_random``: exactly
+    two draws ``u = np_random.random(2)``, then ``l0 = lo exp(u[0] ln(hi/lo))`` and likewise
+    ``lm`` with ``u[1]`` (a length without a range keeps its value). Then the six perturbations
+    (below). ``reset(options={"mission": {"l0_km": x, "lm_km": y}})`` sets one episode's mission
+    (the draw is still made, so later episodes are unchanged). ``env.unwrapped.mission_params``
+    is the current episode's resolved TaskParams; ``tether_env.envs.core.params_for_mission(p,
+    l0_km, lm_km)`` gives (cached) that of any mission of the family ``p``. The supported ranges
+    are deploying l0 in [0.5, 5] km, lm in [20, 150] km, and retrieving l0 in [20, 150], lm in
+    [0.5, 5]. The initial rates are the paper's physical ones (15.6 km/min and 286 deg/min
+    deploying; at rest with phi_dot = 5.73e-3 deg/min retrieving) for every mission.
+
+    The mission-dependent values follow the mission (``core.mission_defaults``) unless given
+    explicitly, which fixes them for every mission:
+
+    | value | deploying (l0 < lm) | retrieving | paper's case |
+    |-------|---------------------|------------|--------------|
+    | ``length_tol_km`` | 0.02 lm | 0.5 lm | 2 km / 0.5 km |
+    | ``ldot_tol_km_per_min`` | 0.1 lm / (100 km) | 0.1 lm / (1 km) | 0.1 |
+    | ``l_min_km`` | 0.1 min(l0, lm) | same | 0.1 km |
+    | ``l_max_km`` | 1.5 max(l0, lm) | same | 150 km |
+    | ``tension_max_N`` | 5 x 3 m Omega^2 max(l0, lm) | same | 208 N |
+
+    ``angle_tol_deg`` (5), ``hold_min``, ``phi_max_deg`` and ``tension_min_N`` are the family's.
+
+    With ``randomize={key: half_width}`` (keys ``l_km``, ``ldot_km_per_min``, ``theta_deg``,
     ``thetadot_deg_per_min``, ``phi_deg``, ``phidot_deg_per_min``) each is perturbed uniformly in
     ``[-w, w]`` using ``self.np_random``; the default has every width 0, so the paper's case is
-    exact. ``reset(options={"randomize": {...}})`` overrides the widths for one episode.
+    exact. ``reset(options={"randomize": {...}})`` overrides the widths for one episode. Widths
+    that could start a mission of the range at or beyond a failure limit (``l0 - w <= l_min_km``,
+    ``l0 + w >= l_max_km``, ``|phi0| + w >= phi_max_deg``) or outside the observation bounds are
+    refused with a ValueError naming the width and the limit, at construction (or at that reset).
 
     ## Episode End
 
-    * ``terminated`` with success: the state stays in the box ``|l - lm| <= length_tol_km`` (2 km
-      deploying, 0.5 km retrieving), ``|l_dot| <= ldot_tol_km_per_min`` (0.1), ``|Theta|`` (wrapped)
-      and ``|phi| <= angle_tol_deg`` (5 deg) for ``hold_min`` (5 min) of consecutive steps.
-    * ``terminated`` with failure (``failure_penalty``): ``l <= l_min_km`` (collapse; default
-      0.1 min(l0, lm)), ``l >= l_max_km`` (overrun; 1.5 max(l0, lm)), ``|phi| >= phi_max_deg``
-      (80 deg), or a non-finite state. The observation returned is then the last finite one,
-      so a NaN never reaches the agent.
-    * ``truncated`` when ``t >= max_time_min`` (200 min deploying, 300 retrieving); the
-      registration sets ``max_episode_steps`` to match.
+    * ``terminated`` with success: the state stays in the box ``|l - lm| <= length_tol_km``,
+      ``|l_dot| <= ldot_tol_km_per_min``, ``|Theta|`` (wrapped) and ``|phi| <= angle_tol_deg``
+      for ``hold_min`` (5 min) of consecutive steps.
+    * ``terminated`` with failure (``failure_penalty``): ``l <= l_min_km`` (collapse),
+      ``l >= l_max_km`` (overrun), ``|phi| >= phi_max_deg`` (80 deg), or a non-finite state. The
+      observation returned is then the last finite one, so a NaN never reaches the agent.
+    * ``truncated`` when ``t >= max_time_min`` (200 min deploying, 300 retrieving), i.e. after
+      ``ceil(max_time_min / control_interval_min)`` steps. The registration sets no
+      ``max_episode_steps``, so the length follows these kwargs through ``gymnasium.make``,
+      ``gymnasium.make_vec`` and ``tether_env.sb3.make_vec_env`` (an explicit
+      ``max_episode_steps`` still applies, as Gymnasium's ``TimeLimit``).
 
     ``info`` on every step: ``t_min``, ``l_km``, ``ldot_km_per_min``, ``theta_deg`` (wrapped to
     [-180, 180)), ``thetadot_deg_per_min``, ``phi_deg``, ``phidot_deg_per_min``, ``tension_N``
     (applied over the last interval; 0 after reset), ``mission_function`` (the paper's M, Eq. 3),
     ``is_success``, ``termination_reason`` (one of ``""``, ``"success"``, ``"collapse"``,
-    ``"overrun"``, ``"phi_limit"``, ``"non_finite"``, ``"time_limit"``), and the ground points
-    ``host_lat_deg``, ``host_lon_deg``, ``host_alt_km``, ``sub_lat_deg``, ``sub_lon_deg``,
-    ``sub_alt_km`` (geodetic WGS-84).
+    ``"overrun"``, ``"phi_limit"``, ``"non_finite"``, ``"time_limit"``), ``l0_km`` and ``lm_km``
+    (the episode's mission), and the ground points ``host_lat_deg``, ``host_lon_deg``,
+    ``host_alt_km``, ``sub_lat_deg``, ``sub_lon_deg``, ``sub_alt_km`` (geodetic WGS-84).
 
     ## Arguments
 
     ``gymnasium.make("TetherDeploy-v0", **kwargs)`` (or ``TetherRetrieve-v0``). Every argument
-    is validated; a bad value raises ValueError. ``None`` means the scenario's value.
+    is validated; a bad value raises ValueError. "scenario" means the paper's value (deploy /
+    retrieve); "rule" means it follows the mission (Starting State).
 
-    * ``l0_km``, ``lm_km``: initial and mission length, km (must differ).
-    * ``ldot0_km_per_min``, ``theta0_deg``, ``thetadot0_deg_per_min``, ``phi0_deg``,
-      ``phidot0_deg_per_min``: the rest of the initial state.
-    * ``a1``, ``a2``, ``b1``, ``k``: the mission-function gains (they define M, the reward's M_r and
-      the baseline's law); paper values (0.6, 50, 1, 40) deploying and (0.6, 10, 3, 20) retrieving.
-    * ``mass_kg`` (100): subsatellite mass, for newtons. ``r0_km`` (6600): orbit radius.
-    * ``control_interval_min`` (0.1), ``max_time_min``.
-    * ``tension_min_N`` (0), ``tension_max_N``.
-    * ``length_tol_km``, ``ldot_tol_km_per_min``, ``angle_tol_deg``, ``hold_min``: the success box.
-    * ``l_min_km``, ``l_max_km``, ``phi_max_deg``: the failure limits.
-    * ``time_cost_per_min`` (0.01), ``success_bonus`` (5), ``failure_penalty`` (10).
-    * ``step_rate`` (0.05): largest ``h x rate`` of one RK4 substep; smaller is more accurate.
-    * ``randomize``: reset perturbation half-widths (see Starting State).
-    * ``inclination_deg`` (28.5), ``raan_deg`` (0), ``arg_lat0_deg`` (0), ``epoch``
-      (2026-01-01T00:00Z): the host orbit and its ground track.
-    * ``render_mode``: ``"rgb_array"`` or ``"human"``.
+    | argument | unit | default | meaning |
+    |----------|------|---------|---------|
+    | ``l0_km``, ``lm_km`` | km | scenario (1, 100 / 100, 1) | initial and mission length (must differ) |
+    | ``l0_range_km``, ``lm_range_km`` | km | None | ``(lo, hi)``: draw the mission log-uniformly |
+    | ``ldot0_km_per_min`` | km/min | scenario (15.6 / 0) | initial length rate |
+    | ``theta0_deg``, ``phi0_deg`` | deg | 0 | initial angles (\|phi0\| < 90) |
+    | ``thetadot0_deg_per_min`` | deg/min | 0 | initial in-plane rate |
+    | ``phidot0_deg_per_min`` | deg/min | scenario (286 / 5.73e-3) | initial out-of-plane rate |
+    | ``a1``, ``a2``, ``b1``, ``k`` | - | (0.6, 50, 1, 40) / (0.6, 10, 3, 20) | mission-function gains (M, M_r, baseline) |
+    | ``mass_kg`` | kg | 100 | subsatellite mass |
+    | ``r0_km`` | km | 6600 | orbit radius |
+    | ``control_interval_min`` | min | 0.1 | tension hold time per step |
+    | ``max_time_min`` | min | 200 / 300 | truncation time |
+    | ``tension_min_N`` | N | 0 | lowest tension |
+    | ``tension_max_N`` | N | rule (208) | highest tension |
+    | ``length_tol_km`` | km | rule (2 / 0.5) | success box: length |
+    | ``ldot_tol_km_per_min`` | km/min | rule (0.1) | success box: length rate |
+    | ``angle_tol_deg`` | deg | 5 | success box: Theta and phi |
+    | ``hold_min`` | min | 5 | time to stay in the box |
+    | ``l_min_km``, ``l_max_km`` | km | rule (0.1, 150) | collapse and overrun limits |
+    | ``phi_max_deg`` | deg | 80 | out-of-plane limit (< 90) |
+    | ``time_cost_per_min`` | 1/min | 0.01 | reward's time cost |
+    | ``success_bonus``, ``failure_penalty`` | - | 5, 10 | terminal rewards |
+    | ``step_rate`` | - | 0.05 | largest ``h x rate`` of one RK4 substep (<= 0.5) |
+    | ``randomize`` | km, km/min, deg, deg/min | all 0 | reset half-widths (Starting State) |
+    | ``inclination_deg``, ``raan_deg``, ``arg_lat0_deg`` | deg | 28.5, 0, 0 | host orbit (ground track) |
+    | ``epoch`` | UTC datetime | 2026-01-01T00:00Z | ground-track epoch |
+    | ``render_mode`` | - | None | ``"rgb_array"`` or ``"human"`` |
+
+    ## Vectorized environment
+
+    ``gymnasium.make_vec("TetherDeploy-v0", num_envs=N, **kwargs)`` gives the numpy-batched
+    :class:`~tether_env.envs.tether_vector.TetherVectorEnv`, and ``tether_env.sb3.make_vec_env``
+    its Stable-Baselines3 ``VecEnv``; env ``i`` seeded ``s + i`` reproduces this env seeded so,
+    missions included (each env draws from its own generator as here).
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version. Since then, within v0: the potential of terminal states is 0, so the
+      return is in closed form and ranks successes by mission time; missions as a distribution
+      (``l0_range_km``, ``lm_range_km``, ``options["mission"]``) with the success box, the limits
+      and the tension range following the mission; the observation grew from 9 to 11 entries
+      (``ln_l0_km``, ``ln_lm_km``), so models trained before do not load; info has ``l0_km`` and
+      ``lm_km``; no registered ``max_episode_steps``; start widths and observation bounds are
+      checked at construction.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
