@@ -1,6 +1,9 @@
 """Speed of the tether envs next to Gymnasium/SB3 references, and the integrator's cost vs accuracy.
 
-Run:  python benchmarks/bench_envs.py [--quick]     (about 4 minutes; --quick under 1 minute)
+Run:  python benchmarks/bench_envs.py [--quick] [--write | --out FILE]
+
+Prints the tables; writes markdown only when asked: ``--write`` replaces the committed
+BENCHMARKS.md next to the README, ``--out FILE`` writes FILE instead.
 
 Every row is measured side by side in the same run; rates are medians over repeats, and the
 repeats interleave the rows being compared so that background load hits them alike.
@@ -20,7 +23,7 @@ repeats interleave the rows being compared so that background load hits them ali
    ``step_rate``.
 5. Where the single env's step time goes.
 
-Writes BENCHMARKS.md next to the repository's README (atomically) with the tables and the machine.
+With ``--write`` (or ``--out``), the same text goes to a markdown file, atomically.
 """
 
 from __future__ import annotations
@@ -404,11 +407,30 @@ def write_atomic(path: Path, text: str) -> None:
     write_text_atomic(path, text)
 
 
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="bench_envs.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and steps")
+    ap.add_argument("--write", action="store_true",
+                    help="write the results to BENCHMARKS.md next to the README (the committed file; "
+                         "default: print only)")
+    ap.add_argument("--out", default=None, help="write the results to this markdown file instead (implies --write)")
+    return ap
+
+
+def output_path(args: argparse.Namespace) -> Path | None:
+    """Where to write the markdown: None unless --write or --out was given.
+
+    The committed BENCHMARKS.md is replaced only on request, so that a --quick or exploratory run
+    cannot overwrite the published full run.
+    """
+    if args.out is not None:
+        return Path(args.out)
+    return ROOT / "BENCHMARKS.md" if args.write else None
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats and steps (under a minute)")
-    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"), help="markdown file to write")
-    args = ap.parse_args(argv)
+    args = build_parser().parse_args(argv)
+    out_path = output_path(args)
     quick = args.quick
     t_start = time.perf_counter()
     out = []
@@ -541,8 +563,11 @@ def main(argv=None):
         for n_ in notes:
             emit(n_)
     emit(f"\nTotal benchmark time: {time.perf_counter() - t_start:.0f} s.")
-    write_atomic(Path(args.out), "\n".join(out) + "\n")
-    print(f"\nwrote {args.out}")
+    if out_path is not None:
+        write_atomic(out_path, "\n".join(out) + "\n")
+        print(f"\nwrote {out_path}")
+    else:
+        print("\n(not written: pass --write to replace BENCHMARKS.md, or --out FILE)")
 
 
 if __name__ == "__main__":

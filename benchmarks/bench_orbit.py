@@ -12,6 +12,7 @@ Run:  python benchmarks/bench_orbit.py        (about half a minute)
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import platform
@@ -120,7 +121,14 @@ def speed(n: int = 1_000_000, repeats: int = 5) -> None:
         print(f"  {name:34s} {us:8.2f} us")
 
 
-def main() -> None:
+def build_parser() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(
+        prog="bench_orbit.py", description=__doc__.split("\n\n")[0],
+        epilog="Prints the accuracy table, the speed comparison and the per-call costs; writes nothing.")
+
+
+def main(argv: list[str] | None = None) -> None:
+    build_parser().parse_args(argv)  # --help (or a stray argument) exits here, before any work
     print(f"machine: {platform.platform()}, {platform.machine()}, "
           f"cpu_count={os.cpu_count()}, python {platform.python_version()}, "
           f"numpy {np.__version__}")
