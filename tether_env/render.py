@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["TetherRenderer", "save_gif"]
+__all__ = ["TetherRenderer", "record_episode", "save_gif"]
 
 
 class TetherRenderer:
@@ -88,10 +89,33 @@ def save_gif(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: int = 2
     return os.fspath(path)
 
 
+def _resolve_policy(policy, env):
+    # A policy object (anything with predict) is used as it is; a factory (e.g. a policy class) is
+    # called with the env, since the law-based policies read their gains from it.
+    if policy is None:
+        raise ValueError(
+            "record_episode needs a policy: an object with predict(obs, deterministic=True), e.g. "
+            "agents.MissionFunctionPolicy(env), or a factory called with the env, e.g. "
+            "agents.MissionFunctionPolicy")
+    if hasattr(policy, "predict") and not isinstance(policy, type):
+        return policy
+    if callable(policy):
+        made = policy(env)
+        if not hasattr(made, "predict"):
+            raise ValueError(f"the policy factory {policy!r} returned {type(made).__name__}, which has no predict()")
+        return made
+    raise ValueError(f"policy must have predict(obs, deterministic=True) or be a factory of one, got {type(policy).__name__}")
+
+
 def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "episode.gif", policy=None,
                    every: int = 20, seed: int = 0, fps: int = 20, track_path: str | os.PathLike | None = None,
                    **env_kwargs) -> str:
-    """Run one episode with ``policy`` (default: the mission-function baseline) and save a GIF.
+    """Run one episode with ``policy`` and save a GIF; returns the GIF's path.
+
+    ``policy`` is an object with ``predict(obs, deterministic=True) -> (action, state)`` (SB3's
+    signature), or a factory called with the env that returns one (e.g. the class
+    ``agents.MissionFunctionPolicy``). The library chooses no policy itself: the command line
+    that picks one is ``python -m agents.render_cli``.
 
     A frame is kept every ``every`` control steps (20 steps = 2 min at the default interval).
     With ``track_path``, also write the host's and the subsatellite's ground tracks (PNG).
@@ -100,13 +124,12 @@ def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "e
 
     import tether_env  # noqa: F401  (registration)
 
-    if every < 1:
-        raise ValueError(f"every must be >= 1 step, got {every}")
-    env = gym.make(env_id, render_mode="rgb_array", **env_kwargs)
+    if isinstance(every, bool) or not isinstance(every, numbers.Integral) or every < 1:
+        raise ValueError(f"every must be an integer >= 1 (control steps), got {every!r}")
     if policy is None:
-        from agents.mission_function import MissionFunctionPolicy
-
-        policy = MissionFunctionPolicy(env)
+        _resolve_policy(None, None)  # the error, before an env is built
+    env = gym.make(env_id, render_mode="rgb_array", **env_kwargs)
+    policy = _resolve_policy(policy, env)
     obs, info = env.reset(seed=seed)
     frames = [env.render()]
     infos = [info]
@@ -133,18 +156,19 @@ def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "e
     return save_gif(frames, path, fps=fps)
 
 
-def main(argv=None) -> None:
-    import argparse
+def main(argv=None) -> int:
+    """``python -m tether_env.render``: a shim for ``python -m agents.render_cli`` (same flags).
 
-    ap = argparse.ArgumentParser(description="Save a GIF of one episode of the mission-function baseline.")
-    ap.add_argument("--env", default="TetherDeploy-v0", help="env id (default: %(default)s)")
-    ap.add_argument("--out", default="episode.gif", help="GIF path (default: %(default)s)")
-    ap.add_argument("--every", type=int, default=20, help="keep a frame every N control steps (default: %(default)s)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--track", default=None, help="also write the ground tracks to this PNG")
-    args = ap.parse_args(argv)
-    print(record_episode(args.env, args.out, every=args.every, seed=args.seed, track_path=args.track))
+    The policies live in the ``agents`` package, which the library does not import; it is
+    imported here, only when the command line runs.
+    """
+    try:
+        from agents.render_cli import main as cli_main
+    except ImportError as exc:  # pragma: no cover - agents ships with the project
+        raise SystemExit(f"python -m tether_env.render needs the agents package of the tether-env checkout "
+                         f"(run it from the clone or install it with pip install -e .): {exc}") from exc
+    return cli_main(argv, prog="python -m tether_env.render")
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""The command-line tools: benchmarks that write only when asked, --help that runs nothing, and
+the render command line, whose policy choice lives in agents/ (the library does not import it)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _load(path: Path):
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_orbit_help_runs_nothing():
+    r = _run("benchmarks/bench_orbit.py", "--help")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("usage: bench_orbit.py")
+    assert "reference" not in r.stdout and "machine:" not in r.stdout  # the benchmark did not start
+    bad = _run("benchmarks/bench_orbit.py", "--no-such-flag")
+    assert bad.returncode == 2 and "unrecognized arguments" in bad.stderr
+
+
+def test_bench_envs_writes_only_when_asked(tmp_path):
+    bench = _load(ROOT / "benchmarks" / "bench_envs.py")
+    parse = bench.build_parser().parse_args
+    assert bench.output_path(parse([])) is None
+    assert bench.output_path(parse(["--quick"])) is None
+    assert bench.output_path(parse(["--write"])) == ROOT / "BENCHMARKS.md"
+    assert bench.output_path(parse(["--quick", "--out", str(tmp_path / "b.md")])) == tmp_path / "b.md"
+    before = (ROOT / "BENCHMARKS.md").read_bytes()
+    r = _run("benchmarks/bench_envs.py", "--help")
+    assert r.returncode == 0 and "--write" in r.stdout
+    assert (ROOT / "BENCHMARKS.md").read_bytes() == before
+
+
+def test_render_help_names_the_module_and_the_library_does_not_import_agents():
+    r = _run("-m", "tether_env.render", "--help")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("usage: python -m tether_env.render")
+    assert "--model" in r.stdout and "--policy" in r.stdout
+    r = _run("-c", "import sys, tether_env, tether_env.render, tether_env.groundtrack_plot, gymnasium;"
+                   "gymnasium.make('TetherDeploy-v0', render_mode='rgb_array').reset(seed=0);"
+                   "print(sorted(m for m in sys.modules if m == 'agents' or m.startswith('agents.')))")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+
+
+def test_record_episode_needs_a_policy_and_takes_objects_or_factories(tmp_path):
+    from agents import MissionFunctionPolicy
+    from tether_env.render import record_episode
+
+    with pytest.raises(ValueError, match="needs a policy"):
+        record_episode("TetherDeploy-v0", tmp_path / "x.gif")
+    with pytest.raises(ValueError, match="predict"):
+        record_episode("TetherDeploy-v0", tmp_path / "x.gif", policy=42, max_time_min=0.5)
+    with pytest.raises(ValueError, match="every"):
+        record_episode("TetherDeploy-v0", tmp_path / "x.gif", policy=MissionFunctionPolicy, every=0)
+    out = record_episode("TetherDeploy-v0", tmp_path / "a.gif", policy=MissionFunctionPolicy, every=2,
+                         max_time_min=1.0, track_path=tmp_path / "a.png")
+    assert Path(out).read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    class Fixed:  # any object with SB3's predict signature
+        calls = 0
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            Fixed.calls += 1
+            return np.zeros(1, np.float32), None
+
+    record_episode("TetherDeploy-v0", tmp_path / "b.gif", policy=Fixed(), every=5, max_time_min=1.0)
+    assert Fixed.calls == 10  # 1 min at the 0.1-min hold
+
+
+def test_render_cli_picks_policies_and_learned_models(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents import LengthRatePolicy, MissionFunctionPolicy
+    from agents.learned import LearnedPolicy
+    from agents.render_cli import main, model_env_id, policy_factory
+    from tether_env.render import record_episode
+
+    assert policy_factory() is MissionFunctionPolicy
+    assert policy_factory("length_rate") is LengthRatePolicy
+    with pytest.raises(ValueError, match="unknown policy 'nope'.*length_rate"):
+        policy_factory("nope")
+    with pytest.raises(ValueError, match="not both"):
+        policy_factory("length_rate", model="models/ppo_TetherDeploy-v0")
+    model = str(ROOT / "models" / "ppo_TetherDeploy-v0")
+    assert model_env_id(model) == "TetherDeploy-v0"
+    factory = policy_factory(model=model, env_id="TetherDeploy-v0")
+    seen = []
+
+    def spy(env):
+        pol = factory(env)
+        seen.append(pol)
+        return pol
+
+    record_episode("TetherDeploy-v0", tmp_path / "m.gif", policy=spy, every=5, max_time_min=1.0)
+    assert len(seen) == 1 and isinstance(seen[0], LearnedPolicy)
+    with pytest.raises(SystemExit) as exc:
+        main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path / "z.gif")])
+    assert exc.value.code == 2 and not (tmp_path / "z.gif").exists()
