@@ -427,3 +427,38 @@ def test_ground_track_plot(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError):
         plot_ground_tracks({}, tmp_path / "x.png")
+
+
+def test_ground_track_plot_shows_coincident_lines(tmp_path):
+    """Two identical tracks: both colours must reach the picture (the first version drew the
+    subsatellite exactly over the host, so the host's line was invisible)."""
+    import matplotlib.image as mpimg
+
+    from tether_env.groundtrack_plot import _interleaved_dashes, plot_ground_tracks
+
+    lon = np.linspace(-170.0, 170.0, 400)
+    lat = np.full_like(lon, 45.0)
+    for offset_from in (None, "host"):
+        out = plot_ground_tracks({"host": (lat, lon), "sub": (lat, lon)}, tmp_path / "same.png",
+                                 offset_from=offset_from)
+        img = (mpimg.imread(out)[..., :3] * 255.0).astype(float)
+        top = img[: int(0.45 * img.shape[0] * (0.62 if offset_from else 1.0))]  # above the legend
+        host_pale = 255.0 - 0.4 * (255.0 - np.array([31.0, 119.0, 180.0]))  # C0 at alpha 0.4 on white
+        sub = np.array([255.0, 127.0, 14.0])  # C1
+
+        def count(rgb):
+            return int((np.abs(top - rgb).max(axis=-1) < 12.0).sum())
+
+        assert count(host_pale) > 200 and count(sub) > 200
+    # Interleaved dashes: n coincident lines are 'on' on disjoint shares covering each period.
+    for n in (2, 3, 4):
+        ons = []
+        for k in range(n):
+            off, (on, gap) = _interleaved_dashes(k, n)
+            period = on + gap
+            assert period == pytest.approx(n * on)
+            start = (-off) % period  # the path length where line k turns on
+            ons.append(round(start / on))
+        assert sorted(ons) == list(range(n))
+    with pytest.raises(ValueError, match="same length"):
+        plot_ground_tracks({"host": (lat, lon[:-1])}, tmp_path / "bad.png")
