@@ -62,6 +62,7 @@ class Report:
     vector_env_steps: int = 0  # steps summed over the envs of the batches
     episodes: int = 0
     starts: int = 0  # resets
+    constructed: int = 0  # envs built (refusals not counted)
     refused_kwargs: int = 0
     reasons: Counter = field(default_factory=Counter)
     findings: list[Finding] = field(default_factory=list)
@@ -73,7 +74,8 @@ class Report:
         kinds = Counter(f.kind for f in self.findings)
         return (f"fuzz soak: {self.single_steps} single-env steps, {self.vector_steps} vector steps "
                 f"({self.vector_env_steps} env-steps), {self.starts} starts, {self.episodes} episodes ended "
-                f"{dict(sorted(self.reasons.items()))}, {self.refused_kwargs} kwarg sets refused; "
+                f"{dict(sorted(self.reasons.items()))}, {self.constructed} envs built, {self.refused_kwargs} kwarg "
+                f"sets refused; "
                 f"{len(self.findings)} findings {dict(sorted(kinds.items()))}")
 
 
@@ -105,6 +107,16 @@ def random_kwargs(rng: np.random.Generator, env_id: str) -> dict[str, Any]:
     names = list(choices)
     picked = rng.choice(len(names), size=int(rng.integers(0, 5)), replace=False)
     kw = {names[i]: choices[names[i]]() for i in sorted(picked)}
+    if rng.random() < 0.1:
+        # Edges (issue 11, item 4): a mission length close to the start, a huge orbit radius or
+        # initial rate. Either the observations stay in bounds or the constructor refuses them.
+        edge = int(rng.integers(3))
+        if edge == 0:
+            kw["lm_km"] = float(base.l0_km * rng.uniform(1.05, 1.5) if deploy else base.l0_km * rng.uniform(0.9, 0.999))
+        elif edge == 1:
+            kw["r0_km"] = _loguniform(rng, 7e3, 1e9)
+        else:
+            kw["thetadot0_deg_per_min"] = _loguniform(rng, 1e2, 1e30)
     if rng.random() < 0.6:
         kw["randomize"] = random_widths(rng, env_id, kw)
     return kw
@@ -211,6 +223,7 @@ def soak_single(rep: Report, rng: np.random.Generator, steps: int, p_adversarial
         except ValueError:
             rep.refused_kwargs += 1
             continue
+        rep.constructed += 1
         where = f"single {env_id}"
         n_episodes = int(rng.integers(1, 4))
         for _ in range(n_episodes):
@@ -286,6 +299,7 @@ def soak_vector(rep: Report, rng: np.random.Generator, steps: int, num_envs: int
         except ValueError:
             rep.refused_kwargs += 1
             continue
+        rep.constructed += 1
         where = f"vector {env_id} (num_envs={n})"
         seed = int(rng.integers(2**31))
         ctx = {"kwargs": kw, "seed": seed, "num_envs": n}

@@ -31,7 +31,8 @@ def test_fuzz_soak_short_form_finds_nothing():
     fuzz = _fuzz()
     rep = fuzz.soak(steps=1500, vector_steps=150, num_envs=6, seed=0, max_episode_steps=250)
     assert rep.single_steps >= 1500 + 1105 and rep.vector_steps >= 150
-    assert rep.starts > 10 and rep.refused_kwargs < 5  # the samplers draw valid kwargs
+    # The samplers draw valid kwargs, bar a few edges that the constructor may refuse.
+    assert rep.starts > 10 and rep.refused_kwargs <= max(3, rep.constructed // 5)
     assert not rep.findings, "\n".join([rep.summary()] + [f.line() for f in rep.findings[:30]])
 
 
