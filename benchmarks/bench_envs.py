@@ -440,7 +440,8 @@ def main(argv=None):
         out.append(s)
 
     mode = "quick" if quick else "full"
-    emit(f"# Benchmarks\n\n`python benchmarks/bench_envs.py{' --quick' if quick else ''}` ({mode} run)\n")
+    emit(f"# Benchmarks\n\n`python benchmarks/bench_envs.py{' --quick' if quick else ''}"
+         f"{' --write' if out_path is not None else ''}` ({mode} run)\n")
     emit(machine())
 
     single = bench_single(quick)
