@@ -40,6 +40,7 @@ __all__ = [
     "validate_state",
     "DEFAULT_STEP_RATE",
     "MAX_SUBSTEPS",
+    "RATE_MAX",
 ]
 
 STATE_NAMES = ("Lambda", "dLambda", "Theta", "dTheta", "phi", "dphi")
@@ -48,6 +49,10 @@ STATE_NAMES = ("Lambda", "dLambda", "Theta", "dTheta", "phi", "dphi")
 DEFAULT_STEP_RATE = 0.05
 #: Hard cap on RK4 substeps in one control interval.
 MAX_SUBSTEPS = 4000
+#: Largest |Lambda'|, |Theta'|, |phi'| (per radian of orbit) a step may return; beyond it the
+#: integration has diverged (the deployment starts at phi' = 70.7), and the step returns NaNs.
+RATE_MAX = 1e12
+_HALF_PI = 0.5 * math.pi
 
 
 # ---------------------------------------------------------------------------
@@ -135,22 +140,35 @@ def rate_scale(state: Sequence[float]) -> float:
 
 
 def substep_count(state: Sequence[float], dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> int:
-    """RK4 substeps for one hold of length ``dtau``: ``ceil(dtau * rate_scale / step_rate)``.
+    """RK4 substeps for one hold of length ``dtau``: ``ceil(dtau * rate_scale / step_rate)``,
+    clipped to [1, MAX_SUBSTEPS] (an overflow to inf gives MAX_SUBSTEPS, NaN gives 1).
 
     The count adapts to the state at the start of the interval, so the stiff start of a deployment
     (Lambda'/Lambda ~ 220, phi' ~ 70) takes many substeps and the slow phase takes one or two.
     """
-    n = math.ceil(dtau * rate_scale(state) / step_rate)
-    return min(max(n, 1), MAX_SUBSTEPS)
+    x = dtau * rate_scale(state) / step_rate
+    if x <= 1.0 or x != x:
+        return 1
+    return math.ceil(x) if x < MAX_SUBSTEPS else MAX_SUBSTEPS
 
 
 def step_hold(
-    state: Sequence[float], tension_hat: float, dtau: float, n_sub: int
+    state: Sequence[float],
+    tension_hat: float,
+    dtau: float,
+    n_sub: int,
+    phi_max_rad: float | None = None,
 ) -> tuple[float, float, float, float, float, float]:
     """Advance one tether by ``dtau`` with T_hat held constant, by ``n_sub`` classical RK4 steps.
 
-    Returns a tuple of NaNs if the state leaves the domain of the equations (Lambda -> 0 or
-    phi -> 90 deg make them singular); the caller decides what that means.
+    The equations are singular at Lambda = 0 and |phi| = 90 deg; a state run through them comes
+    out huge but finite. So the integration stops at the first substep with ``Lambda <= 0`` or
+    ``|phi| >= phi_max_rad`` (0 < phi_max_rad <= pi/2; the env passes its failure limit) and
+    returns that state, for the caller to classify. With ``phi_max_rad=None`` the limit is
+    90 deg and leaving the domain returns NaNs.
+
+    Returns NaNs too when the state stops being finite or a rate exceeds :data:`RATE_MAX`
+    (a diverged integration); the caller decides what that means.
     """
     h = dtau / n_sub
     h2 = 0.5 * h
@@ -158,6 +176,8 @@ def step_hold(
     y0, y1, y2, y3, y4, y5 = state
     T = tension_hat
     f = rhs
+    pm = _HALF_PI if phi_max_rad is None else phi_max_rad
+    nan = math.nan
     try:
         for _ in range(n_sub):
             k0, k1, k2, k3, k4, k5 = f((y0, y1, y2, y3, y4, y5), T)
@@ -170,8 +190,13 @@ def step_hold(
             y3 += h6 * (k3 + 2.0 * (l3 + m3) + n3)
             y4 += h6 * (k4 + 2.0 * (l4 + m4) + n4)
             y5 += h6 * (k5 + 2.0 * (l5 + m5) + n5)
+            if not (y0 > 0.0 and -pm < y4 < pm):  # also True for NaN
+                if phi_max_rad is None:
+                    return nan, nan, nan, nan, nan, nan
+                break
     except (ZeroDivisionError, OverflowError, ValueError):
-        nan = math.nan
+        return nan, nan, nan, nan, nan, nan
+    if not (abs(y1) < RATE_MAX and abs(y3) < RATE_MAX and abs(y5) < RATE_MAX):
         return nan, nan, nan, nan, nan, nan
     return y0, y1, y2, y3, y4, y5
 
@@ -198,34 +223,63 @@ def rhs_batch(state: np.ndarray, tension_hat) -> np.ndarray:
 def substep_count_batch(state: np.ndarray, dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> np.ndarray:
     """Per-tether RK4 substep counts for a ``(6, N)`` batch; same rule as :func:`substep_count`."""
     lam, dlam, _, dth, _, dphi = state
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         rate = np.maximum.reduce([np.abs(dlam) / lam, np.abs(dth) + 1.0, np.abs(dphi), np.full_like(lam, 2.0)])
         n = np.ceil(dtau * rate / step_rate)
-    n = np.where(np.isfinite(n), n, 1.0)
+    n = np.where(np.isnan(n), 1.0, n)  # inf clips to MAX_SUBSTEPS below
     return np.clip(n, 1, MAX_SUBSTEPS).astype(np.int64)
 
 
-def step_hold_batch(state: np.ndarray, tension_hat: np.ndarray, dtau: float, n_sub: np.ndarray) -> np.ndarray:
+def step_hold_batch(
+    state: np.ndarray,
+    tension_hat: np.ndarray,
+    dtau: float,
+    n_sub: np.ndarray,
+    phi_max_rad: float | None = None,
+) -> np.ndarray:
     """Advance a ``(6, N)`` batch by ``dtau`` with per-tether T_hat held, each by its own RK4 count.
 
     Tether i takes ``n_sub[i]`` steps of ``dtau / n_sub[i]``, exactly as :func:`step_hold` would,
-    so a batch reproduces single-tether runs to rounding. Tethers that are done drop out of the
-    loop. Non-finite results are left for the caller to detect.
+    so a batch reproduces single-tether runs to rounding, including where a tether stops
+    (``Lambda <= 0`` or ``|phi| >= phi_max_rad``) and which come back as NaN columns (non-finite,
+    past :data:`RATE_MAX`, or out of the domain when ``phi_max_rad`` is None). Tethers that are
+    done drop out of the loop.
     """
     y = np.array(state, dtype=np.float64, copy=True)
-    n_sub = np.asarray(n_sub, dtype=np.int64)
+    n_sub = np.array(n_sub, dtype=np.int64)  # a copy: exits shorten it
     T = np.broadcast_to(np.asarray(tension_hat, dtype=np.float64), n_sub.shape)
     h_all = dtau / n_sub
+    pm = _HALF_PI if phi_max_rad is None else phi_max_rad
     n_max = int(n_sub.max()) if n_sub.size else 0
     n_min = int(n_sub.min()) if n_sub.size else 0
+    left = np.zeros(n_sub.shape, dtype=bool)  # stopped at Lambda <= 0 or |phi| >= phi_max
     with np.errstate(all="ignore"):
-        # Phase 1: every tether is still stepping; no indexing.
-        for _ in range(n_min):
+        # Phase 1: every tether is still stepping; no indexing until one stops.
+        k = 0
+        while k < n_min:
             y = _rk4_batch(y, T, h_all)
+            k += 1
+            out = ~((y[0] > 0.0) & (np.abs(y[4]) < pm))
+            if out.any():
+                n_sub[out] = k
+                left |= out
+                break
         # Phase 2: only those with more substeps left.
-        for k in range(n_min, n_max):
+        for k in range(k, n_max):
             idx = np.flatnonzero(n_sub > k)
-            y[:, idx] = _rk4_batch(y[:, idx], T[idx], h_all[idx])
+            if idx.size == 0:
+                break
+            yk = _rk4_batch(y[:, idx], T[idx], h_all[idx])
+            y[:, idx] = yk
+            out = ~((yk[0] > 0.0) & (np.abs(yk[4]) < pm))
+            if out.any():
+                n_sub[idx[out]] = k + 1
+                left[idx[out]] = True
+        bad = ~((np.abs(y[1]) < RATE_MAX) & (np.abs(y[3]) < RATE_MAX) & (np.abs(y[5]) < RATE_MAX))
+    if phi_max_rad is None:
+        bad |= left
+    if bad.any():
+        y[:, bad] = np.nan
     return y
 
 

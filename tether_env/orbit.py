@@ -50,6 +50,8 @@ import numpy as np
 __all__ = [
     "MU_KM3_S2",
     "R_EARTH_KM",
+    "A_MAX_KM",
+    "R_GEODETIC_MAX_KM",
     "J2",
     "WGS84_F",
     "OMEGA_EARTH_RAD_S",
@@ -73,6 +75,11 @@ R_EARTH_KM = 6378.137
 J2 = 1.08262668e-3
 WGS84_F = 1.0 / 298.257223563
 OMEGA_EARTH_RAD_S = 7.292115e-5  # WGS-84 nominal rotation rate
+#: Largest semimajor axis accepted, km: the Earth's Hill sphere (~1.5e6 km); beyond it an orbit
+#: about the Earth alone means nothing (and a**3 overflows long before 1e300).
+A_MAX_KM = 1.5e6
+#: Farthest point ecef_to_geodetic accepts, km (Vermeille's p, q would overflow near 1e150).
+R_GEODETIC_MAX_KM = 1e9
 
 _TWO_PI = 2.0 * math.pi
 _CHUNK = 32768
@@ -89,8 +96,28 @@ def _finite(name: str, x: np.ndarray) -> None:
         raise ValueError(f"{name} must be finite; got non-finite values in {name}")
 
 
+def _real_array(name: str, x) -> np.ndarray:
+    """x as a float array; ValueError unless it holds real numbers (no str, bytes, bool, complex, None)."""
+    a = x if isinstance(x, np.ndarray) else np.asarray(x)
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must be real numbers (int or float); got {x!r:.80} of dtype {a.dtype}")
+    return a.astype(float, copy=False)
+
+
+def _real_scalar(name: str, x) -> float:
+    """x as a finite float; ValueError for anything but a finite real number."""
+    if isinstance(x, np.ndarray) and x.ndim == 0:
+        x = x[()]
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a finite real number (int or float); got {x!r}")
+    v = float(x)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite; got {x!r}")
+    return v
+
+
 def _vec3(name: str, x, single: bool = False) -> np.ndarray:
-    a = np.asarray(x, dtype=float)
+    a = _real_array(name, x)
     if a.ndim == 0 or a.shape[-1] != 3 or (single and a.ndim != 1):
         want = "shape (3,)" if single else "shape (3,) or (..., 3)"
         raise ValueError(f"{name} must have {want}; got shape {a.shape}")
@@ -105,8 +132,9 @@ def _check_orbit(a_km, e, r_earth_km: float) -> None:
         raise ValueError(
             f"eccentricity must satisfy 0 <= e < 1 (elliptical orbit); got e = {np.ravel(e)[:4]}"
         )
-    if np.any(a_km <= 0.0):
-        raise ValueError(f"semimajor axis must be positive; got a_km = {np.ravel(a_km)[:4]}")
+    if np.any(a_km <= 0.0) or np.any(a_km > A_MAX_KM):
+        raise ValueError(f"semimajor axis must be positive and at most {A_MAX_KM:g} km (the Earth's Hill "
+                         f"sphere); got a_km = {np.ravel(a_km)[:4]}")
     rp = a_km * (1.0 - e)
     if np.any(rp < r_earth_km):
         raise ValueError(
@@ -193,8 +221,8 @@ def elements_to_cartesian(a_km, e, i_rad, raan_rad, argp_rad, nu_rad,
     Requires 0 <= e < 1 and a > 0 (ValueError otherwise).
     """
     names = ("a_km", "e", "i_rad", "raan_rad", "argp_rad", "nu_rad")
-    a, e, i, om, w, f = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
-                                              (a_km, e, i_rad, raan_rad, argp_rad, nu_rad)))
+    a, e, i, om, w, f = np.broadcast_arrays(*(_real_array(n, x) for n, x in
+                                              zip(names, (a_km, e, i_rad, raan_rad, argp_rad, nu_rad))))
     for name, x in zip(names, (a, e, i, om, w, f), strict=True):
         _finite(name, x)
     _check_orbit(a, e, 0.0)
@@ -279,8 +307,8 @@ def solve_kepler(M_rad, e) -> np.ndarray:
     (large e); converged to |dE| < 1e-14.  Valid for any real M and 0 <= e < 1.
     The result differs from M by less than pi (same revolution as M).
     """
-    M = np.asarray(M_rad, dtype=float)
-    e = np.asarray(e, dtype=float)
+    M = _real_array("M_rad", M_rad)
+    e = _real_array("e", e)
     _finite("M_rad", M)
     _finite("e", e)
     if np.any(e < 0.0) or np.any(e >= 1.0):
@@ -311,8 +339,11 @@ class J2Propagator:
         for name, x in vals.items():
             if np.ndim(x) != 0:
                 raise ValueError(f"{name} must be a scalar; got shape {np.shape(x)}")
-            if not math.isfinite(float(x)):
-                raise ValueError(f"{name} must be finite; got {x}")
+            vals[name] = _real_scalar(name, x)
+        a_km, e, i_rad, raan_rad, argp_rad, nu_rad = (vals[k] for k in list(vals)[:6])
+        mu, r_earth_km, j2 = vals["mu"], vals["r_earth_km"], vals["j2"]
+        if j2 < 0.0:
+            raise ValueError(f"j2 must be >= 0 (the Earth is oblate; 0 gives two-body motion); got {j2}")
         if not 0.0 <= i_rad <= math.pi:
             raise ValueError(f"inclination must be in [0, 180] deg; got {math.degrees(i_rad)} deg")
         if mu <= 0.0 or r_earth_km <= 0.0:
@@ -383,8 +414,9 @@ class J2Propagator:
         """From osculating elements at epoch (a in km, angles in degrees)."""
         for name, x in (("i_deg", i_deg), ("raan_deg", raan_deg), ("argp_deg", argp_deg),
                         ("true_anomaly_deg", true_anomaly_deg)):
-            if np.ndim(x) != 0 or not math.isfinite(float(x)):
+            if np.ndim(x) != 0:
                 raise ValueError(f"{name} must be a finite scalar; got {x!r}")
+            _real_scalar(name, x)
         return cls(a_km, e, math.radians(i_deg), math.radians(raan_deg), math.radians(argp_deg),
                    math.radians(true_anomaly_deg), epoch, mu=mu, r_earth_km=r_earth_km,
                    j2=j2, naive=naive)
@@ -402,7 +434,7 @@ class J2Propagator:
                 raise ValueError(f"t_s must be finite; got {t_s}")
             x, y, z, vx, vy, vz = self._core(t, math.sin, math.cos, math.sqrt, _kepler_scalar)
             return np.array([[x, y, z]]), np.array([[vx, vy, vz]])
-        t = np.asarray(t_s, dtype=float)
+        t = _real_array("t_s", t_s)
         if t.ndim > 1:
             raise ValueError(f"t_s must be a scalar or 1-D array; got shape {t.shape}")
         t = t.reshape(-1)
@@ -449,7 +481,7 @@ class J2Propagator:
             raise ValueError("ground_track needs an epoch; construct the propagator with "
                              "epoch=datetime(...)")
         r, _ = self.propagate(t_s)
-        return _ground_track_jd(r, np.asarray(t_s, dtype=float).reshape(-1), self._jd0)
+        return _ground_track_jd(r, _real_array("t_s", t_s).reshape(-1), self._jd0)
 
     def __repr__(self) -> str:
         o = self.osculating0
@@ -467,7 +499,7 @@ def gmst_rad(jd_ut1) -> np.ndarray:
     IAU-1982 expression (Vallado, Eq. 3-47), the one SGP4's ``gstime`` uses.
     Vectorized; a scalar input gives a 0-d array (use float()).
     """
-    jd = np.asarray(jd_ut1, dtype=float)
+    jd = _real_array("jd_ut1", jd_ut1)
     _finite("jd_ut1", jd)
     return _gmst(jd)
 
@@ -493,7 +525,7 @@ def datetime_to_jd(dt: datetime) -> float:
 def eci_to_ecef(r_km, gmst_rad) -> np.ndarray:
     """Rotate inertial vectors (..., 3) about z by the Earth rotation angle [rad]."""
     r = _vec3("r_km", r_km)
-    th = np.asarray(gmst_rad, dtype=float)
+    th = _real_array("gmst_rad", gmst_rad)
     _finite("gmst_rad", th)
     return _eci_to_ecef(r, th)
 
@@ -514,15 +546,21 @@ def ecef_to_geodetic(r_ecef_km, a_km: float = R_EARTH_KM,
 
     Vermeille's closed form (J. Geodesy 76, 2002), exact to rounding (well
     below 1 mm).  Valid outside the ellipsoid's evolute (radius ~43 km); points
-    closer than ~100 km to the Earth's centre raise ValueError.
+    closer than ~100 km to the Earth's centre, or farther than
+    ``R_GEODETIC_MAX_KM`` (1e9 km), raise ValueError.
     """
     return _geodetic(_vec3("r_ecef_km", r_ecef_km), a_km, f)
 
 
 def _geodetic(r: np.ndarray, a_km: float = R_EARTH_KM, f: float = WGS84_F):
     X, Y, Z = r[..., 0], r[..., 1], r[..., 2]
-    if (X * X + Y * Y + Z * Z < (0.015 * a_km) ** 2).any():
+    with np.errstate(over="ignore"):  # a huge point gives inf, refused below
+        r2 = X * X + Y * Y + Z * Z
+    if (r2 < (0.015 * a_km) ** 2).any():
         raise ValueError("ecef_to_geodetic needs points more than ~100 km from the Earth's centre")
+    if (r2 > R_GEODETIC_MAX_KM ** 2).any():
+        raise ValueError(f"ecef_to_geodetic needs points at most {R_GEODETIC_MAX_KM:g} km from the Earth's "
+                         f"centre; got a point with a component of {float(np.abs(r).max()):.3g} km")
     return _geodetic_xyz(np, X, Y, Z, a_km, f)
 
 
@@ -558,9 +596,9 @@ def _geodetic_xyz(xp, X, Y, Z, a_km: float = R_EARTH_KM, f: float = WGS84_F):
 def geodetic_to_ecef(lat_deg, lon_deg, alt_km, a_km: float = R_EARTH_KM,
                      f: float = WGS84_F) -> np.ndarray:
     """Earth-fixed position (..., 3) [km] of geodetic WGS-84 coordinates."""
-    lat = np.radians(np.asarray(lat_deg, dtype=float))
-    lon = np.radians(np.asarray(lon_deg, dtype=float))
-    h = np.asarray(alt_km, dtype=float)
+    lat = np.radians(_real_array("lat_deg", lat_deg))
+    lon = np.radians(_real_array("lon_deg", lon_deg))
+    h = _real_array("alt_km", alt_km)
     e2 = f * (2.0 - f)
     sl, cl = np.sin(lat), np.cos(lat)
     N = a_km / np.sqrt(1.0 - e2 * sl * sl)
@@ -582,7 +620,7 @@ def ground_track(r_eci_km, t_s, epoch: datetime) -> tuple[np.ndarray, np.ndarray
     if not isinstance(epoch, datetime):
         raise ValueError(f"epoch must be a datetime; got {type(epoch).__name__}")
     r = _vec3("r_eci_km", r_eci_km)
-    t = np.asarray(t_s, dtype=float)
+    t = _real_array("t_s", t_s)
     _finite("t_s", t)
     return _ground_track_jd(r, t, datetime_to_jd(epoch))
 

@@ -49,10 +49,10 @@ DEFAULT_EPOCH = datetime(2026, 1, 1, 0, 0, 0, tzinfo=timezone.utc)
 
 
 def _finite(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    # Only real numbers: float() would also take "5", b"5" and True.
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a real number (int or float), got {value!r} of type {type(value).__name__}")
+    v = float(value)
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return v
@@ -204,8 +204,16 @@ def make_params(
     raan_deg: float = 0.0,
     arg_lat0_deg: float = 0.0,
     epoch: datetime | None = None,
+    **unknown: Any,
 ) -> TaskParams:
     """Resolve keyword arguments against the paper scenario and validate them (ValueError)."""
+    if unknown:
+        import inspect
+
+        allowed = [k for k in inspect.signature(make_params).parameters if k not in ("scenario", "unknown")]
+        raise ValueError(f"unknown keyword argument(s) {sorted(unknown)}; allowed keys are {allowed}")
+    from tether_env.orbit import R_EARTH_KM, A_MAX_KM
+
     sc = get_scenario(scenario)
 
     def pick(v, default):
@@ -233,6 +241,8 @@ def make_params(
     )
     mass = _positive("mass_kg", mass_kg)
     r0 = _positive("r0_km", pick(r0_km, sc.r0_km))
+    if not R_EARTH_KM < r0 <= A_MAX_KM:  # the host's orbit, for Omega and the ground track
+        raise ValueError(f"r0_km must be in ({R_EARTH_KM}, {A_MAX_KM:g}] km (above the Earth, inside its Hill sphere), got {r0}")
     omega = orbit_rate_rad_s(r0)
     dt = _positive("control_interval_min", control_interval_min)
     t_max = _positive("max_time_min", pick(max_time_min, 200.0 if sc.name == "deploy" else 300.0))
@@ -251,12 +261,17 @@ def make_params(
             f"need l_min_km < min(l0_km, lm_km) and l_max_km > max(l0_km, lm_km); got l_min_km={l_min}, "
             f"l_max_km={l_max}, l0_km={l0}, lm_km={lm}"
         )
+    if l_max >= r0 - 0.015 * R_EARTH_KM:  # the subsatellite's ground point needs it > ~96 km from the centre
+        raise ValueError(f"l_max_km must be < r0_km - {0.015 * R_EARTH_KM:.2f} km = {r0 - 0.015 * R_EARTH_KM:.2f} km, got {l_max}")
     phi_max = _positive("phi_max_deg", phi_max_deg)
     if phi_max >= 90.0:
         raise ValueError(f"phi_max_deg must be < 90 deg (the equations are singular at 90), got {phi_max}")
     step_rate_v = _positive("step_rate", step_rate)
-    if step_rate_v > 0.5:
-        raise ValueError(f"step_rate must be <= 0.5 (RK4 accuracy), got {step_rate_v}")
+    if not 1e-6 <= step_rate_v <= 0.5:  # smaller ones hit the MAX_SUBSTEPS cap at any interval over ~2 s
+        raise ValueError(f"step_rate must be in [1e-06, 0.5] (RK4 accuracy, substep cap), got {step_rate_v}")
+    incl = _finite("inclination_deg", inclination_deg)
+    if not 0.0 <= incl <= 180.0:
+        raise ValueError(f"inclination_deg must be in [0, 180] deg, got {incl}")
     if epoch is None:
         epoch = DEFAULT_EPOCH
     if not isinstance(epoch, datetime):
@@ -275,7 +290,7 @@ def make_params(
         failure_penalty=_nonneg("failure_penalty", failure_penalty),
         step_rate=step_rate_v,
         randomize=validate_randomize(randomize),
-        inclination_deg=_finite("inclination_deg", inclination_deg),
+        inclination_deg=incl,
         raan_deg=_finite("raan_deg", raan_deg),
         arg_lat0_deg=_finite("arg_lat0_deg", arg_lat0_deg),
         epoch=epoch,

@@ -200,6 +200,7 @@ class TetherEnv(gym.Env):
             raise ValueError(f"initial state {self.state} is outside the failure limits; check l0_km/l_min_km/l_max_km")
         self._step = 0
         self._hold = 0
+        self._ended = False
         self._tension_N = 0.0
         self._phi_pot = core.potential(self.state, p)
         obs = core.observe(self.state, 0.0, p)
@@ -212,12 +213,15 @@ class TetherEnv(gym.Env):
     def step(self, action):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
+        if self._ended:  # Gymnasium leaves a step past the end undefined; refuse it
+            raise RuntimeError("the episode has ended (terminated or truncated); call reset() before step()")
         p = self.params
         a = _check_action(action)
         t_hat = core.action_to_tension_hat(a, p)
         self._tension_N = t_hat * p.newton_per_hat
         n_sub = dynamics.substep_count(self.state, p.dtau, p.step_rate)
-        new = dynamics.step_hold(self.state, t_hat, p.dtau, n_sub)
+        # Stops at the first substep with |phi| >= phi_max (Eqs. 1b-1c are singular at 90 deg).
+        new = dynamics.step_hold(self.state, t_hat, p.dtau, n_sub, p.phi_max_rad)
         self._step += 1
         t_frac = self._step / p.max_steps
 
@@ -249,6 +253,7 @@ class TetherEnv(gym.Env):
                 reason = ""
             obs = core.observe(new, t_frac, p)
         truncated = (not terminated) and self._step >= p.max_steps
+        self._ended = terminated or truncated
         self.state = new
         self._last_obs = obs
         info = self._info(new, self._step, success, reason)
@@ -296,15 +301,23 @@ class TetherEnv(gym.Env):
 
 
 def _check_action(action) -> float:
-    """The action as a float clipped to [-1, 1]; ValueError for NaN/inf or a wrong shape."""
+    """The action as a float clipped to [-1, 1]; ValueError for a non-real type (str, bytes, bool,
+    complex), NaN/inf or a wrong shape."""
     if isinstance(action, np.ndarray):
         if action.shape not in ((1,), ()):
             raise ValueError(f"action must have shape (1,), got {action.shape}")
+        if action.dtype.kind not in "fiu":
+            raise ValueError(f"action must be a real number, got {action!r} of dtype {action.dtype}")
         a = float(action.reshape(-1)[0])
-    elif isinstance(action, (float, int)):
+    elif isinstance(action, (float, int, np.floating, np.integer)) and not isinstance(action, (bool, np.bool_)):
         a = float(action)
     else:
-        arr = np.asarray(action, dtype=np.float64)
+        try:
+            arr = np.asarray(action)
+        except (TypeError, ValueError):  # e.g. ragged lists
+            arr = None
+        if arr is None or arr.dtype.kind not in "fiu":  # str, bytes, bool, complex, None give other kinds
+            raise ValueError(f"action must be a real number or an array of shape (1,), got {action!r}")
         if arr.shape not in ((1,), ()):
             raise ValueError(f"action must have shape (1,), got {arr.shape}")
         a = float(arr.reshape(-1)[0])

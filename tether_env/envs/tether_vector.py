@@ -70,11 +70,15 @@ def check_max_episode_steps(max_episode_steps: Any) -> int | None:
 
 
 def check_actions(actions: Any, num_envs: int) -> np.ndarray:
-    """Actions as a float64 ``(N,)`` array clipped to [-1, 1]; ValueError for a wrong shape or NaN/inf."""
+    """Actions as a float64 ``(N,)`` array clipped to [-1, 1]; ValueError for a non-real type (str,
+    bytes, bool, complex), a wrong shape or NaN/inf."""
     try:
-        a = np.asarray(actions, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"actions must be numbers of shape ({num_envs}, 1) or ({num_envs},), got {actions!r}") from None
+        a = np.asarray(actions)
+    except (TypeError, ValueError):  # e.g. ragged lists
+        a = None
+    if a is None or a.dtype.kind not in "fiu":
+        raise ValueError(f"actions must be real numbers of shape ({num_envs}, 1) or ({num_envs},), got {actions!r}")
+    a = a.astype(np.float64, copy=False)
     if a.shape not in ((num_envs, 1), (num_envs,)):
         raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
     a = a.reshape(num_envs)
@@ -170,7 +174,8 @@ class TetherBatch:
         t_hat = core.action_to_tension_hat(a, p)
         self.tension_N[sel] = t_hat * p.newton_per_hat
         n_sub = dynamics.substep_count_batch(old, p.dtau, p.step_rate)
-        new = dynamics.step_hold_batch(old, t_hat, p.dtau, n_sub)
+        # Each tether stops at its first substep with |phi| >= phi_max, as in TetherEnv.step.
+        new = dynamics.step_hold_batch(old, t_hat, p.dtau, n_sub, p.phi_max_rad)
         steps = self.steps[sel] + 1
         fail = core.failure_code_batch(new, p)
         ok = fail == 0

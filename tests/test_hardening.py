@@ -1,0 +1,207 @@
+"""Issue 11 (hardening): faults end cleanly, bad input is refused at construction, memory is bounded."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tether_env  # noqa: F401  (registers the envs)
+from tether_env import dynamics, orbit
+from tether_env.envs import core
+from tether_env.envs.core import make_params
+from tether_env.envs.tether import TetherEnv
+from tether_env.envs.tether_vector import TetherVectorEnv
+
+FAILURES = {"collapse", "overrun", "phi_limit", "non_finite"}
+# The reproduction of item 1: a wide phi start under full tension passes phi through 90 deg.
+WILD = {"phi_deg": 60.0, "phidot_deg_per_min": 100.0}
+# The state one step before it did: Lambda = 0.0166, phi = -38.6 deg, phi' = -103 (deployment).
+THROUGH_90 = (0.016562268671427748, -1.6125922677475846, 14.93921893061495, -9.926026883343297,
+              -0.6733208026346658, -103.22867448921494)
+
+
+def _finite_info(info) -> bool:
+    return all(math.isfinite(v) for v in info.values() if isinstance(v, float))
+
+
+# ---------------------------------------------------------------------------------------------
+# Item 1: a step through phi = 90 deg
+# ---------------------------------------------------------------------------------------------
+def test_step_hold_stops_at_phi_max_instead_of_running_through_90_deg():
+    p = make_params("deploy")
+    n = dynamics.substep_count(THROUGH_90, p.dtau, p.step_rate)
+    new = dynamics.step_hold(THROUGH_90, p.tension_max_hat, p.dtau, n, p.phi_max_rad)
+    # Without the stop, the same step ends at Lambda ~ 2e73 (labelled an overrun).
+    assert all(math.isfinite(v) for v in new) and abs(new[0]) < 1.0
+    assert abs(new[4]) >= p.phi_max_rad and abs(new[4]) < 0.5 * math.pi
+    assert core.TERMINATION_REASONS[core.failure_code(new, p)] == "phi_limit"
+    # The batch stops at the same substep, next to a tether that does not stop.
+    S = np.array([THROUGH_90, p.initial_state()]).T
+    out = dynamics.step_hold_batch(S, np.full(2, p.tension_max_hat), p.dtau, np.array([n, 3]), p.phi_max_rad)
+    np.testing.assert_allclose(out[:, 0], new, rtol=1e-12)
+    np.testing.assert_allclose(out[:, 1], dynamics.step_hold(p.initial_state(), p.tension_max_hat, p.dtau, 3),
+                               rtol=1e-12)
+    # Without a limit, leaving the domain (|phi| = 90 deg) returns NaNs, as documented.
+    assert all(math.isnan(v) for v in dynamics.step_hold(THROUGH_90, p.tension_max_hat, p.dtau, n))
+    assert np.isnan(dynamics.step_hold_batch(S, p.tension_max_hat, p.dtau, np.array([n, 3]))[:, 0]).all()
+
+
+def test_diverging_rates_come_back_as_nan():
+    # A huge held tension: Lambda crosses 0 with a rate far beyond RATE_MAX.
+    out = dynamics.step_hold((1.0, 0.0, 0.0, 0.0, 0.0, 0.0), 1e20, 0.01, 1, 1.3)
+    assert all(math.isnan(v) for v in out)
+    out = dynamics.step_hold_batch(np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]).T, 1e20, 0.01, np.array([1]), 1.3)
+    assert np.isnan(out).all()
+
+
+def test_single_env_through_90_deg_ends_as_phi_limit_with_finite_values():
+    env = gym.make("TetherDeploy-v0")
+    env.reset(seed=0, options={"randomize": WILD})
+    for _ in range(1200):  # the issue's run raised OverflowError at step 1105
+        obs, reward, term, trunc, info = env.step(np.ones(1))
+        assert np.isfinite(obs).all() and math.isfinite(reward) and _finite_info(info)
+        if term or trunc:
+            break
+    assert term and info["termination_reason"] == "phi_limit"
+    assert abs(info["phi_deg"]) >= 80.0 and info["l_km"] < 150.0
+
+
+def test_every_returned_value_is_finite_under_wild_starts():
+    """Single and vector envs under the widths that broke them, many episodes, full and random tension."""
+    n = 8
+    venv = gym.make_vec("TetherDeploy-v0", num_envs=n, randomize=WILD)
+    obs, info = venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    reasons = set()
+    for k in range(1500):
+        a = np.ones((n, 1)) if k % 2 else rng.uniform(0.5, 1.0, (n, 1))
+        obs, reward, term, trunc, info = venv.step(a)
+        assert np.isfinite(obs).all() and np.isfinite(reward).all()
+        for key, v in info.items():
+            if not key.startswith("_") and v.dtype.kind == "f":
+                assert np.isfinite(v).all(), (key, v)
+        assert (np.abs(info["l_km"]) < 200.0).all()  # not 2.4e75
+        reasons |= set(info["termination_reason"][term | trunc])
+    assert "phi_limit" in reasons and reasons <= FAILURES | {"time_limit", "success"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Item 3: stepping past the end
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("action", [0.0, -1.0])  # truncated at the time limit / terminated (overrun)
+def test_step_after_the_end_is_a_clear_error(action):
+    env = TetherEnv(max_time_min=1.0)  # 10 steps; without TimeLimit, step 11 raised IndexError
+    env.reset(seed=0)
+    for _ in range(10):
+        _, _, term, trunc, _ = env.step(np.array([action]))
+        if term or trunc:
+            break
+    assert term or trunc
+    with pytest.raises(RuntimeError, match="ended.*reset"):
+        env.step(np.array([action]))
+    env.reset(seed=1)  # and a reset makes it steppable again
+    env.step(np.array([action]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Item 8: lax input
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(mass_kg="5"), "mass_kg must be a real number"),
+        (dict(l0_km=True), "l0_km must be a real number"),
+        (dict(max_time_min=b"5"), "max_time_min"),
+        (dict(a1=1 + 2j), "a1"),
+        (dict(randomize={"l_km": "0.1"}), "randomize"),
+        (dict(r0_km=100.0), r"r0_km must be in \(6378"),
+        (dict(r0_km=1e300), "r0_km"),
+        (dict(inclination_deg=200.0), r"inclination_deg must be in \[0, 180\]"),
+        (dict(inclination_deg=-1.0), "inclination_deg"),
+        (dict(step_rate=1e-320), r"step_rate must be in \[1e-06, 0.5\]"),
+        (dict(l_max_km=7000.0), "l_max_km must be < r0_km"),
+    ],
+)
+def test_bad_kwargs_refused_at_construction(kwargs, match):
+    for make in (lambda: gym.make("TetherDeploy-v0", **kwargs), lambda: TetherVectorEnv(2, **kwargs)):
+        with pytest.raises(ValueError, match=match):
+            make()
+
+
+def test_unknown_kwarg_is_a_value_error_listing_the_keys():
+    for make in (lambda: gym.make("TetherDeploy-v0", l0km=1.0), lambda: gym.make_vec("TetherDeploy-v0", 2, l0km=1.0)):
+        with pytest.raises(ValueError, match=r"unknown keyword argument\(s\) \['l0km'\]; allowed keys are .*'l0_km'"):
+            make()
+
+
+def test_numpy_numbers_are_still_accepted():
+    p = make_params("deploy", mass_kg=np.float32(50.0), hold_min=np.int64(3), r0_km=7000)
+    assert p.mass_kg == 50.0 and p.hold_min == 3.0 and p.r0_km == 7000.0
+
+
+@pytest.mark.parametrize("bad", ["0.5", b"0.5", True, np.bool_(False), 0.5 + 0j, np.array([True]),
+                                 np.array(["0.5"]), [0.5j], None, [None]])
+def test_bad_action_types(bad):
+    env = TetherEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+    venv = TetherVectorEnv(2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        venv.step([bad, bad])
+
+
+def test_good_action_types():
+    env = TetherEnv()
+    env.reset(seed=0)
+    for a in (0.5, 1, np.float32(0.2), np.int64(0), [0.1], (0.1,), np.array(0.3), np.array([0.2], np.float16)):
+        env.step(a)
+    venv = TetherVectorEnv(2)
+    venv.reset(seed=0)
+    for a in ([0.1, 0.2], [[0.1], [1]], np.zeros(2, np.float32), np.zeros((2, 1), np.int32)):
+        venv.step(a)
+
+
+def test_substep_counts_do_not_overflow():
+    s = make_params("deploy").initial_state()
+    assert dynamics.substep_count(s, 0.1, 1e-320) == dynamics.MAX_SUBSTEPS  # was OverflowError
+    S = np.array([s, s]).T
+    assert (dynamics.substep_count_batch(S, 0.1, 1e-320) == dynamics.MAX_SUBSTEPS).all()  # was 1
+    S[:, 1] = np.nan
+    assert dynamics.substep_count_batch(S, 0.1)[1] == 1 and dynamics.substep_count(S[:, 1], 0.1) == 1
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda: orbit.J2Propagator.from_elements(1e300, 0.0, 30.0, 0.0, 0.0, 0.0), "semimajor axis .* at most"),
+        (lambda: orbit.J2Propagator.from_elements(7000.0, 0.0, 30.0, 0.0, 0.0, 0.0, j2=-1e-3), "j2 must be >= 0"),
+        (lambda: orbit.J2Propagator.from_elements("7000", 0.0, 30.0, 0.0, 0.0, 0.0), "a_km must be a finite real"),
+        (lambda: orbit.J2Propagator.from_elements(7000.0, True, 30.0, 0.0, 0.0, 0.0), "e must be a finite real"),
+        (lambda: orbit.J2Propagator.from_elements(7000.0, 0.0, "30", 0.0, 0.0, 0.0), "i_deg"),
+        (lambda: orbit.J2Propagator(7000.0, 0.0, 0.5, 0.0, 0.0, 0.0, mu=None), "mu must be a finite real"),
+        (lambda: orbit.J2Propagator.from_elements(7000.0, 0.0, 30.0, 0.0, 0.0, 0.0).propagate("60"), "t_s must be real"),
+        (lambda: orbit.J2Propagator.from_elements(7000.0, 0.0, 30.0, 0.0, 0.0, 0.0).propagate(None), "t_s must be real"),
+        (lambda: orbit.J2Propagator.from_elements(7000.0, 0.0, 30.0, 0.0, 0.0, 0.0).propagate(["1", "2"]), "t_s"),
+        (lambda: orbit.ecef_to_geodetic([1e200, 0.0, 0.0]), "at most 1e\\+09 km"),
+        (lambda: orbit.ecef_to_geodetic(["7000", "0", "0"]), "r_ecef_km must be real"),
+        (lambda: orbit.elements_to_cartesian(1e300, 0.0, 0.0, 0.0, 0.0, 0.0), "semimajor axis"),
+        (lambda: orbit.gmst_rad("2451545.0"), "jd_ut1"),
+        (lambda: orbit.solve_kepler([1.0], "0.1"), "e must be real"),
+    ],
+)
+def test_orbit_bad_input(call, match):
+    with pytest.raises(ValueError, match=match):
+        with np.errstate(all="raise"):  # and no overflow on the way
+            call()
+
+
+def test_orbit_edge_values_still_work():
+    p = orbit.J2Propagator.from_elements(orbit.A_MAX_KM, 0.0, 30.0, 0.0, 0.0, 0.0, j2=0.0)
+    r, _ = p.propagate(np.array([0.0, 60.0]))
+    assert np.isfinite(r).all()
+    lat, lon, alt = orbit.ecef_to_geodetic([0.9 * orbit.R_GEODETIC_MAX_KM, 0.0, 0.0])
+    assert abs(lat) < 1e-9 and alt == pytest.approx(0.9e9 - orbit.R_EARTH_KM)
+    assert orbit.J2Propagator(7000.0, 0.0, np.float64(0.5), 0.0, 0.0, np.array(0.0)).osculating0.i_rad == 0.5
