@@ -205,3 +205,66 @@ def test_orbit_edge_values_still_work():
     lat, lon, alt = orbit.ecef_to_geodetic([0.9 * orbit.R_GEODETIC_MAX_KM, 0.0, 0.0])
     assert abs(lat) < 1e-9 and alt == pytest.approx(0.9e9 - orbit.R_EARTH_KM)
     assert orbit.J2Propagator(7000.0, 0.0, np.float64(0.5), 0.0, 0.0, np.array(0.0)).osculating0.i_rad == 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# Item 5: the ground track in bounded memory
+# ---------------------------------------------------------------------------------------------
+def _whole_episode_track(p, n):
+    """The host track as it was precomputed for a whole episode (before the chunks)."""
+    t_s = np.arange(n, dtype=np.float64) * (p.control_interval_min * 60.0)
+    prop = orbit.J2Propagator.from_elements(p.r0_km, 0.0, p.inclination_deg, p.raan_deg, 0.0, p.arg_lat0_deg,
+                                            epoch=p.epoch)
+    r, v = prop.propagate(t_s)
+    lat, lon, alt = orbit.ground_track(r, t_s, p.epoch)
+    gmst = orbit.gmst_rad(orbit.datetime_to_jd(p.epoch) + t_s / 86400.0)
+    axes = np.stack([orbit.eci_to_ecef(A, gmst) for A in orbit._lvlh_axes(r, v)], axis=1)
+    frame = np.concatenate([orbit.eci_to_ecef(r, gmst), axes.reshape(n, 9)], axis=1)
+    return frame, lat, lon, alt
+
+
+def test_chunked_track_is_bit_identical_to_the_whole_episode_precompute():
+    from tether_env.envs.track import CHUNK_STEPS, HostTrack, _sub_point
+
+    p = make_params("retrieve", inclination_deg=51.6, raan_deg=30.0, arg_lat0_deg=10.0)
+    n = 3 * CHUNK_STEPS + 17
+    frame, lat, lon, alt = _whole_episode_track(p, n)
+    track = HostTrack(p)
+    rng = np.random.default_rng(0)
+    steps = np.concatenate([np.arange(n), rng.integers(0, n, 200)])  # in order and jumping between chunks
+    for k in steps.tolist():
+        info = {}
+        track.fill_info(info, k, 50.0, 0.3, -0.2)
+        assert (info["host_lat_deg"], info["host_lon_deg"], info["host_alt_km"]) == (lat[k], lon[k], alt[k])
+        want = orbit._geodetic_xyz(math, *_sub_point(math, tuple(frame[k].tolist()), 50.0, 0.3, -0.2))
+        assert (info["sub_lat_deg"], info["sub_lon_deg"], info["sub_alt_km"]) == want
+    ks = rng.integers(0, n, 64)
+    b = track.batch(ks, np.full(64, 50.0), np.full(64, 0.3), np.full(64, -0.2))
+    assert np.array_equal(b["host_lat_deg"], lat[ks]) and np.array_equal(b["host_alt_km"], alt[ks])
+    want = orbit._geodetic_xyz(np, *_sub_point(np, frame[ks].T, 50.0, 0.3, -0.2))
+    assert all(np.array_equal(b[k], w) for k, w in zip(("sub_lat_deg", "sub_lon_deg", "sub_alt_km"), want))
+
+
+def test_track_memory_does_not_grow_with_the_episode():
+    import tracemalloc
+
+    from tether_env.envs.track import CACHE_CHUNKS, CHUNK_STEPS, HostTrack
+
+    p = make_params("deploy", max_time_min=1e5)
+    track = HostTrack(p)
+    for k in range(0, 40 * CHUNK_STEPS, CHUNK_STEPS // 2):
+        track.fill_info({}, k, 10.0, 0.0, 0.0)
+    assert len(track._chunks) <= CACHE_CHUNKS
+    info = {}
+    track.fill_info(info, 10**9, 10.0, 0.0, 0.0)  # any step is defined
+    assert _finite_info(info)
+    # Building an env with a million-step (or 2e7-step) episode and stepping it: no per-step table.
+    tracemalloc.start()
+    for kw in (dict(max_time_min=1e5), dict(control_interval_min=1e-5, max_time_min=200.0)):
+        env = TetherEnv(**kw)
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(np.zeros(1))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 20e6, peak  # was 1.2 GB, and a MemoryError for the second
