@@ -268,3 +268,20 @@ def test_track_memory_does_not_grow_with_the_episode():
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 20e6, peak  # was 1.2 GB, and a MemoryError for the second
+
+
+# ---------------------------------------------------------------------------------------------
+# Item 6: a first reset with a partial reset_mask
+# ---------------------------------------------------------------------------------------------
+def test_first_vector_reset_must_reset_every_env():
+    env = gym.make_vec("TetherDeploy-v0", num_envs=3)
+    mask = np.array([True, False, True])
+    with pytest.raises(ValueError, match="first reset must reset every env"):
+        env.reset(seed=0, options={"reset_mask": mask})
+    with pytest.raises(RuntimeError, match="reset"):  # still not started: env 1 had no state
+        env.step(np.zeros((3, 1)))
+    env.reset(seed=0, options={"reset_mask": np.ones(3, bool)})
+    _, reward, term, _, info = env.step(np.zeros((3, 1)))
+    assert not term.any() and (info["termination_reason"] == "").all() and (reward > -1).all()
+    _, info = env.reset(seed=1, options={"reset_mask": mask})  # later, a partial reset is fine
+    assert np.array_equal(info["_t_min"], mask) and info["t_min"][1] > 0

@@ -318,6 +318,11 @@ class TetherVectorEnv(gym.vector.VectorEnv):
             mask = np.asarray(mask)
             if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) with a True, got {mask!r}")
+            if self._needs_reset and not mask.all():  # the others would step from an all-zero state
+                raise ValueError(
+                    f"the first reset must reset every env: options['reset_mask'] must be all True (or absent) "
+                    f"until each env has started an episode, got {mask!r}"
+                )
             idx = np.flatnonzero(mask)
         ranges = None
         if "randomize" in options:
