@@ -144,3 +144,24 @@ def test_eval_callback_and_evaluate_policy(tmp_path):
     r1, l1 = evaluate_policy(policy, ad, n_eval_episodes=4, return_episode_rewards=True)
     r2, l2 = evaluate_policy(policy, dv, n_eval_episodes=4, return_episode_rewards=True)
     assert l1 == l2 and np.allclose(r1, r2, atol=2e-6)
+
+
+def test_make_vec_env_takes_env_kwargs_like_sb3():
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+
+    a = make_vec_env("TetherDeploy-v0", 2, seed=4, env_kwargs=SHORT)  # SB3's spelling
+    b = make_vec_env("TetherDeploy-v0", 2, seed=4, **SHORT)  # and the keyword form
+    c = sb3_make_vec_env("TetherDeploy-v0", 2, seed=4, env_kwargs=SHORT)
+    assert a.params == b.params and a.params.max_time_min == 2.0 and a.params.randomize["l_km"] == 0.2
+    oa = a.reset()
+    np.testing.assert_array_equal(oa, b.reset())
+    np.testing.assert_allclose(oa, c.reset(), rtol=0, atol=1e-7)
+    assert make_vec_env("TetherRetrieve-v0", 1, env_kwargs={}).params.scenario == "retrieve"
+    with pytest.raises(ValueError, match="not both"):
+        make_vec_env("TetherDeploy-v0", 2, env_kwargs={"l0_km": 2.0}, max_time_min=2.0)
+    with pytest.raises(ValueError, match="env_kwargs must be a dict"):
+        make_vec_env("TetherDeploy-v0", 2, env_kwargs=[("l0_km", 2.0)])
+    with pytest.raises(ValueError, match="wrapper_class"):
+        make_vec_env("TetherDeploy-v0", 2, wrapper_class=Monitor)
+    with pytest.raises(ValueError, match="l0_km"):
+        make_vec_env("TetherDeploy-v0", 2, env_kwargs={"l0_km": -1.0})

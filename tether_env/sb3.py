@@ -236,18 +236,45 @@ class TetherSB3VecEnv(VecEnv):
         return [dict(zip(keys, row)) for row in zip(*cols)]
 
 
-def make_vec_env(env_id: str, n_envs: int = 1, seed: int | None = None, **env_kwargs: Any) -> TetherSB3VecEnv:
-    """An SB3 VecEnv of ``n_envs`` tether envs, like SB3's ``make_vec_env(env_id, n_envs, seed)``.
+#: Arguments of SB3's make_vec_env that build per-env wrappers or processes; this VecEnv has none.
+_SB3_ONLY_ARGS = ("start_index", "monitor_dir", "wrapper_class", "vec_env_cls", "vec_env_kwargs",
+                  "monitor_kwargs", "wrapper_kwargs")
+
+
+def make_vec_env(
+    env_id: str,
+    n_envs: int = 1,
+    seed: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    **kwargs: Any,
+) -> TetherSB3VecEnv:
+    """An SB3 VecEnv of ``n_envs`` tether envs, like SB3's
+    ``make_vec_env(env_id, n_envs, seed, env_kwargs=...)``.
 
     ``env_id`` is a registered tether env (``"TetherDeploy-v0"``, ``"TetherRetrieve-v0"``, or with
     the ``"tether_env:"`` module prefix); the registration's scenario and ``max_episode_steps`` apply
-    unless ``env_kwargs`` override them. ``seed``: env ``i`` is seeded with ``seed + i`` at the
-    first reset (None: fresh entropy).
+    unless the env kwargs override them. The env kwargs come as ``env_kwargs={...}`` (SB3's form)
+    or as keyword arguments (``make_vec_env(id, 4, l0_km=2.0)``), not both at once. ``seed``: env
+    ``i`` is seeded with ``seed + i`` at the first reset (None: fresh entropy).
     """
     import gymnasium as gym
 
     import tether_env  # noqa: F401  (registers the envs)
 
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        raise ValueError(f"env_kwargs must be a dict of env keyword arguments or None, got {env_kwargs!r}")
+    if env_kwargs is not None and kwargs:
+        raise ValueError(
+            f"give the env kwargs either as env_kwargs={{...}} or as keyword arguments, not both; got "
+            f"env_kwargs={env_kwargs!r} and {kwargs!r}"
+        )
+    sb3_only = sorted(set(kwargs) & set(_SB3_ONLY_ARGS))
+    if sb3_only:
+        raise ValueError(
+            f"{sb3_only} of SB3's make_vec_env are not supported: the tether VecEnv has built-in Monitor "
+            "statistics and no per-env wrappers; use stable_baselines3.common.env_util.make_vec_env for those"
+        )
+    env_kwargs = kwargs if env_kwargs is None else env_kwargs
     if not isinstance(env_id, str):
         raise ValueError(f"env_id must be a registered tether env id (str), got {env_id!r}")
     name = env_id.split(":", 1)[-1]
