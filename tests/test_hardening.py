@@ -55,6 +55,7 @@ def test_diverging_rates_come_back_as_nan():
     assert np.isnan(out).all()
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # numpy overflow warnings came from such states
 def test_single_env_through_90_deg_ends_as_phi_limit_with_finite_values():
     env = gym.make("TetherDeploy-v0")
     env.reset(seed=0, options={"randomize": WILD})
@@ -67,6 +68,7 @@ def test_single_env_through_90_deg_ends_as_phi_limit_with_finite_values():
     assert abs(info["phi_deg"]) >= 80.0 and info["l_km"] < 150.0
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_every_returned_value_is_finite_under_wild_starts():
     """Single and vector envs under the widths that broke them, many episodes, full and random tension."""
     n = 8
