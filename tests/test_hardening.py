@@ -200,6 +200,13 @@ def test_orbit_bad_input(call, match):
             call()
 
 
+def test_orbit_rate_of_a_huge_radius_is_a_value_error():
+    from tether_env.mission import orbit_rate_rad_s
+
+    with pytest.raises(ValueError, match="r0_km"):
+        orbit_rate_rad_s(1e200)
+
+
 def test_orbit_edge_values_still_work():
     p = orbit.J2Propagator.from_elements(orbit.A_MAX_KM, 0.0, 30.0, 0.0, 0.0, 0.0, j2=0.0)
     r, _ = p.propagate(np.array([0.0, 60.0]))

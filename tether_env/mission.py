@@ -53,7 +53,10 @@ def orbit_rate_rad_s(r0_km: float = PAPER_ORBIT_RADIUS_KM, mu_km3_s2: float = MU
         raise ValueError(f"orbit radius r0_km must be a positive finite number, got {r0_km!r}")
     if not (math.isfinite(mu_km3_s2) and mu_km3_s2 > 0):
         raise ValueError(f"mu_km3_s2 must be a positive finite number, got {mu_km3_s2!r}")
-    return math.sqrt(mu_km3_s2 / r0_km**3)
+    try:
+        return math.sqrt(mu_km3_s2 / r0_km**3)
+    except OverflowError:  # r0_km**3 beyond 1.8e308
+        raise ValueError(f"orbit radius r0_km must be below 5e102 km (r0**3 overflows), got {r0_km!r}") from None
 
 
 @dataclass(frozen=True)
