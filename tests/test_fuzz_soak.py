@@ -30,7 +30,8 @@ def _fuzz():
 def test_fuzz_soak_short_form_finds_nothing():
     fuzz = _fuzz()
     rep = fuzz.soak(steps=1500, vector_steps=150, num_envs=6, seed=0, max_episode_steps=250)
-    assert rep.single_steps >= 1500 + 1105 and rep.vector_steps >= 150
+    # The phi-through-90 reproduction now ends as phi_limit at step 459 (it used to run to 1105).
+    assert rep.single_steps >= 1500 + 459 and rep.vector_steps >= 150
     # The samplers draw valid kwargs, bar a few edges that the constructor may refuse.
     assert rep.starts > 10 and rep.refused_kwargs <= max(3, rep.constructed // 5)
     assert not rep.findings, "\n".join([rep.summary()] + [f.line() for f in rep.findings[:30]])
@@ -44,14 +45,14 @@ def test_fuzz_soak_is_deterministic_and_detects():
     # The checks themselves report what they should.
     rep = fuzz.Report()
     space = fuzz.core.observation_space()
-    ok = np.zeros(9, np.float32)
+    ok = np.zeros(fuzz.core.OBS_DIM, np.float32)
     ok[0], ok[4] = 0.5, 1.0
     fuzz._check_obs(rep, "t", ok, space, {})
     assert not rep.findings
     bad = ok.copy()
     bad[2], bad[5] = 5e3, np.nan
     fuzz._check_obs(rep, "t", bad, space, {})
-    fuzz._check_obs(rep, "t", np.zeros(9, np.float32), space, {})  # an all-zero env
+    fuzz._check_obs(rep, "t", np.zeros(fuzz.core.OBS_DIM, np.float32), space, {})  # an all-zero env
     fuzz._check_scalar(rep, "t", "reward", float("inf"), {})
     fuzz._check_info(rep, "t", {"l_km": float("nan"), "termination_reason": "", "is_success": False}, {})
     kinds = [f.kind for f in rep.findings]
