@@ -14,7 +14,7 @@ repeats interleave the rows being compared so that background load hits them ali
 2. Vector envs: env-steps/s of ``gymnasium.make_vec("TetherDeploy-v0", num_envs=N)`` (the batched
    TetherVectorEnv), of ``SyncVectorEnv`` over the single env, and of CartPole's own batched
    ``vector_entry_point`` (a ceiling: four Euler updates per step), over one whole deployment
-   episode plus its autoreset (the fixed action 0 ends it, non-finite, at step 641).
+   episode plus its autoreset (the fixed action 0 ends it at step 641 as phi_limit, |phi| >= 80 deg).
 3. SB3 PPO training steps/s: ``DummyVecEnv`` of ``Monitor(gym.make(...))`` against the batched
    adapter ``tether_env.sb3.make_vec_env``, with the split between rollout collection and gradient
    updates.
@@ -536,7 +536,7 @@ def main(argv=None):
             f"- Vector env below 1e6 env-steps/s at N = 1024: the RK4 integrator itself takes "
             f"{bd['integrator']:.0%} of a batched step (four (6, N) right-hand sides per substep, "
             f"{bd['substeps']:.2f} substeps per control step over the episode: the stiff start of a deployment "
-            f"takes 32 and the approach to the non-finite end up to ~40), and the per-step info "
+            f"takes 32 and the approach to the phi_limit end up to ~40), and the per-step info "
             f"{bd['info']:.0%} (above all the ground track's geodetic conversion for every env). Both are "
             "numpy expressions of ~20-40 operations on N-vectors, where numpy's per-call overhead is still a "
             "large part at N = 1024 (the rate keeps rising with N: see N = 8192). Background load on this "
