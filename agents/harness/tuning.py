@@ -1,0 +1,591 @@
+"""Hyperparameter search on Optuna: one study in any SQLAlchemy storage, shared by local worker
+processes and by workers on other machines.
+
+The engine is written against an objective callable ``objective(trial) -> float`` (picklable, so
+that spawned workers can run it), so it works the same for a real training run
+(:mod:`agents.harness.hyperparams_opt`) and for the millisecond objectives of the tests.
+
+Rules that hold for every worker, on any machine, on the same storage URL and study name:
+
+* ``n_trials`` is the study's total: a worker starts a trial only while fewer than ``n_trials``
+  trials are finished (COMPLETE or PRUNED) or running, and after asking it re-checks against the
+  running trials with a lower number, so two workers racing for the last slot cannot overshoot
+  (the loser records its unused trial as FAIL with user attr ``surplus`` and runs nothing).
+* A worker killed with SIGKILL stops sending heartbeats; after ``grace_period_s`` any worker
+  marks its trial FAIL, and Optuna's ``RetryHeartbeatStaleTrialCallback`` (formerly ``RetryFailedTrialCallback``) enqueues a copy
+  with the same parameters, which the next free worker runs.
+* SIGINT/SIGTERM end the current trial cleanly: it is told FAIL (user attr ``interrupted``), its
+  parameters are enqueued again for another worker or a rerun, and the worker exits.
+* A rerun of the same command resumes the study (``load_if_exists``).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import multiprocessing as mp
+import signal
+import threading
+import time
+import traceback
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+SAMPLERS = ("tpe", "random")
+PRUNERS = ("median", "halving", "none")
+DIRECTIONS = ("minimize", "maximize")
+#: SQLAlchemy backends Optuna's RDBStorage supports.
+BACKENDS = ("sqlite", "postgresql", "mysql")
+
+Objective = Callable[[Any], float]
+
+
+class StorageUnreachable(ConnectionError):
+    """The storage URL is well formed but its database does not answer."""
+
+
+class TrialInterrupted(KeyboardInterrupt):
+    """Raised inside the objective when the worker got SIGINT or SIGTERM."""
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """Settings of one study and its local workers.
+
+    Attributes:
+        storage_url: SQLAlchemy URL (``sqlite:///path/study.db``, ``postgresql+psycopg://u@h/db``).
+        study_name: name of the study in the storage; the same name resumes it.
+        n_trials: the study's total of finished (COMPLETE + PRUNED) trials.
+        direction: ``minimize`` or ``maximize``.
+        sampler: ``tpe`` (seeded from ``seed`` and the worker index) or ``random``.
+        pruner: ``median``, ``halving`` or ``none``.
+        n_evaluations: intermediate reports per trial (the objective's business; stored here so
+            the pruner's warm-up can be set from it).
+        seed: base seed; worker ``i`` samples with a seed derived from ``(seed, i)``.
+        workers: local worker processes (spawned).
+        heartbeat_interval_s: seconds between a running trial's heartbeats.
+        grace_period_s: seconds without a heartbeat after which a trial is stale (default 2x the
+            interval).
+        max_retry: how often a stale trial's parameters are retried.
+        n_startup_trials: random trials before TPE and the median pruner act.
+        poll_interval_s: how long a worker waits while the last trials run elsewhere.
+        connect_timeout_s: database connect timeout.
+        max_consecutive_errors: a worker whose objective raises this often in a row stops with
+            the error (a broken objective must not spin forever).
+    """
+
+    storage_url: str
+    study_name: str
+    n_trials: int
+    direction: str = "minimize"
+    sampler: str = "tpe"
+    pruner: str = "median"
+    n_evaluations: int = 2
+    seed: int = 0
+    workers: int = 1
+    heartbeat_interval_s: int = 30
+    grace_period_s: int | None = None
+    max_retry: int = 3
+    n_startup_trials: int = 5
+    poll_interval_s: float = 0.5
+    connect_timeout_s: int = 5
+    max_consecutive_errors: int = 3
+    worker_offset: int = field(default=0)
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, msg: str) -> None:
+            if not ok:
+                raise ValueError(msg)
+
+        need(isinstance(self.study_name, str) and self.study_name.strip() != "", f"study_name must be a non-empty string, got {self.study_name!r}")
+        need(isinstance(self.n_trials, int) and self.n_trials >= 1, f"n_trials must be an integer >= 1, got {self.n_trials!r}")
+        need(self.direction in DIRECTIONS, f"direction {self.direction!r} is not one of {DIRECTIONS}")
+        need(self.sampler in SAMPLERS, f"sampler {self.sampler!r} is not one of {SAMPLERS}")
+        need(self.pruner in PRUNERS, f"pruner {self.pruner!r} is not one of {PRUNERS}")
+        need(isinstance(self.n_evaluations, int) and self.n_evaluations >= 1, f"n_evaluations must be an integer >= 1, got {self.n_evaluations!r}")
+        need(isinstance(self.workers, int) and self.workers >= 1, f"workers must be an integer >= 1, got {self.workers!r}")
+        need(isinstance(self.heartbeat_interval_s, int) and self.heartbeat_interval_s >= 1, f"heartbeat_interval_s must be an integer >= 1, got {self.heartbeat_interval_s!r}")
+        need(self.grace_period_s is None or (isinstance(self.grace_period_s, int) and self.grace_period_s > self.heartbeat_interval_s),
+             f"grace_period_s must be an integer > heartbeat_interval_s ({self.heartbeat_interval_s}), got {self.grace_period_s!r}")
+        need(isinstance(self.max_retry, int) and self.max_retry >= 0, f"max_retry must be an integer >= 0, got {self.max_retry!r}")
+        need(isinstance(self.n_startup_trials, int) and self.n_startup_trials >= 0, f"n_startup_trials must be an integer >= 0, got {self.n_startup_trials!r}")
+        need(self.poll_interval_s > 0, f"poll_interval_s must be > 0, got {self.poll_interval_s!r}")
+        need(isinstance(self.connect_timeout_s, int) and self.connect_timeout_s >= 1, f"connect_timeout_s must be an integer >= 1, got {self.connect_timeout_s!r}")
+        need(isinstance(self.max_consecutive_errors, int) and self.max_consecutive_errors >= 1, f"max_consecutive_errors must be an integer >= 1, got {self.max_consecutive_errors!r}")
+        need(isinstance(self.seed, int), f"seed must be an integer, got {self.seed!r}")
+        check_storage_url(self.storage_url)
+
+    @property
+    def grace_s(self) -> int:
+        """The effective grace period in seconds."""
+        return self.grace_period_s if self.grace_period_s is not None else 2 * self.heartbeat_interval_s
+
+
+# ---------------------------------------------------------------------------------------------
+# Storage and study
+# ---------------------------------------------------------------------------------------------
+def default_storage_url(out_dir: str | Path) -> str:
+    """The default storage: an SQLite file ``study.db`` in ``out_dir`` (embedded, nothing to start)."""
+    return f"sqlite:///{(Path(out_dir).resolve() / 'study.db')}"
+
+
+def _safe_url(url: str) -> str:
+    """The URL with any password masked, for messages."""
+    try:
+        from sqlalchemy.engine import make_url
+
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - only used for messages
+        return "<unparseable URL>"
+
+
+def check_storage_url(url: str) -> str:
+    """Validate a storage URL without connecting; returns its backend name.
+
+    Raises:
+        ValueError: not a SQLAlchemy URL, an unsupported backend, or an in-memory SQLite
+            database (other processes cannot share it).
+    """
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    if not isinstance(url, str) or not url:
+        raise ValueError(f"storage URL must be a non-empty string, got {url!r}")
+    try:
+        u = make_url(url)
+    except ArgumentError:
+        raise ValueError(
+            f"bad storage URL {url!r}: expected a SQLAlchemy URL such as sqlite:///runs/tune/study.db "
+            "or postgresql+psycopg://user@host:5432/db"
+        ) from None
+    backend = u.get_backend_name()
+    if backend not in BACKENDS:
+        raise ValueError(f"storage URL {_safe_url(url)!r}: backend {backend!r} is not one of {BACKENDS}")
+    if backend == "sqlite" and (u.database in (None, "", ":memory:")):
+        raise ValueError(f"storage URL {url!r} is an in-memory SQLite database, which worker processes cannot share; give a file, e.g. sqlite:///study.db")
+    return backend
+
+
+def _retry_callback(max_retry: int) -> Any:
+    """Optuna's retry of stale trials (RetryHeartbeatStaleTrialCallback from 4.9 on; before it,
+    the same class was called RetryFailedTrialCallback)."""
+    import optuna
+
+    cls = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None) or optuna.storages.RetryFailedTrialCallback
+    return cls(max_retry=max_retry)
+
+
+def make_storage(cfg: TuneConfig) -> Any:
+    """An :class:`optuna.storages.RDBStorage` with heartbeats and retry of stale trials.
+
+    Raises:
+        ValueError: a bad URL or a missing database driver.
+        StorageUnreachable: the database does not answer within ``cfg.connect_timeout_s``.
+    """
+    import optuna
+    import sqlalchemy.exc
+    from sqlalchemy.engine import make_url
+
+    backend = check_storage_url(cfg.storage_url)
+    u = make_url(cfg.storage_url)
+    if backend == "sqlite":
+        Path(u.database).expanduser().resolve().parent.mkdir(parents=True, exist_ok=True)
+        # Several processes write one file: wait for its lock instead of failing at once.
+        engine_kwargs: dict[str, Any] = {"connect_args": {"timeout": 60}}
+    elif backend == "postgresql":
+        engine_kwargs = {"connect_args": {"connect_timeout": cfg.connect_timeout_s}, "pool_pre_ping": True}
+    else:
+        engine_kwargs = {"connect_args": {"connect_timeout": cfg.connect_timeout_s}, "pool_pre_ping": True}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        try:
+            return optuna.storages.RDBStorage(
+                cfg.storage_url,
+                engine_kwargs=engine_kwargs,
+                heartbeat_interval=cfg.heartbeat_interval_s,
+                grace_period=cfg.grace_s,
+                heartbeat_stale_trial_callback=_retry_callback(cfg.max_retry),
+            )
+        except (ImportError, sqlalchemy.exc.NoSuchModuleError) as e:
+            hint = " (pip install 'psycopg[binary]', or the extra tether-env[tune])" if backend == "postgresql" else ""
+            raise ValueError(f"storage URL {_safe_url(cfg.storage_url)!r}: no database driver for it{hint}: {e}") from None
+        except sqlalchemy.exc.OperationalError as e:
+            raise StorageUnreachable(
+                f"cannot reach the database at {_safe_url(cfg.storage_url)} within {cfg.connect_timeout_s} s: "
+                f"{str(e.orig).strip() if e.orig is not None else e}"
+            ) from None
+
+
+def make_sampler(cfg: TuneConfig, worker_index: int = 0) -> Any:
+    """TPE or random sampler seeded from ``(cfg.seed, worker_offset + worker_index)``.
+
+    Each worker gets its own seed, so K workers do not draw the same startup points. Workers on
+    several machines should be given distinct ``worker_offset`` (or distinct seeds).
+    """
+    import optuna
+
+    seed = int(np.random.SeedSequence([cfg.seed, cfg.worker_offset + worker_index]).generate_state(1)[0])
+    if cfg.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=cfg.n_startup_trials)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def make_pruner(cfg: TuneConfig) -> Any:
+    """The pruner: median (after the startup trials, never at the first report), successive
+    halving, or none."""
+    import optuna
+
+    if cfg.pruner == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=cfg.n_startup_trials, n_warmup_steps=max(0, cfg.n_evaluations // 3))
+    if cfg.pruner == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner()
+    return optuna.pruners.NopPruner()
+
+
+def open_study(cfg: TuneConfig, worker_index: int = 0, storage: Any = None) -> Any:
+    """Create the study or load it (a rerun resumes it).
+
+    Raises:
+        ValueError: the stored study has another direction or several objectives.
+    """
+    import optuna
+
+    storage = storage if storage is not None else make_storage(cfg)
+    study = optuna.create_study(
+        storage=storage,
+        study_name=cfg.study_name,
+        direction=cfg.direction,
+        sampler=make_sampler(cfg, worker_index),
+        pruner=make_pruner(cfg),
+        load_if_exists=True,
+    )
+    dirs = [d.name.lower() for d in study.directions]
+    if dirs != [cfg.direction]:
+        raise ValueError(
+            f"study {cfg.study_name!r} in {_safe_url(cfg.storage_url)} exists with direction(s) {dirs}, "
+            f"but this run wants to {cfg.direction}; give another --study-name or the study's direction"
+        )
+    return study
+
+
+@dataclass
+class StudyCounts:
+    """Trials of a study by state."""
+
+    finished: int
+    running: int
+    waiting: int
+    failed: int
+
+
+def study_counts(study: Any) -> StudyCounts:
+    """Count the study's trials by state (finished = COMPLETE + PRUNED)."""
+    from optuna.trial import TrialState
+
+    n = {s: 0 for s in TrialState}
+    for t in study.get_trials(deepcopy=False):
+        n[t.state] += 1
+    return StudyCounts(n[TrialState.COMPLETE] + n[TrialState.PRUNED], n[TrialState.RUNNING], n[TrialState.WAITING], n[TrialState.FAIL])
+
+
+# ---------------------------------------------------------------------------------------------
+# Workers
+# ---------------------------------------------------------------------------------------------
+class _Signals:
+    """SIGINT/SIGTERM: set ``stop``; inside the objective also raise :class:`TrialInterrupted`, so
+    that the trial ends at once and the worker, not the signal, writes its final state."""
+
+    def __init__(self) -> None:
+        self.stop = False
+        self.in_objective = False
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.stop = True
+        self.signum = signum
+        if self.in_objective:
+            self.in_objective = False  # a second signal must not interrupt the clean-up
+            raise TrialInterrupted(f"signal {signal.Signals(signum).name}")
+
+    def __enter__(self) -> "_Signals":
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def _is_surplus(study: Any, number: int, n_trials: int) -> bool:
+    """True if the finished trials plus the running ones numbered below ``number`` already fill
+    the study: then two workers raced for the last slot and this one lost."""
+    from optuna.trial import TrialState
+
+    done = ahead = 0
+    for t in study.get_trials(deepcopy=False):
+        if t.state in (TrialState.COMPLETE, TrialState.PRUNED):
+            done += 1
+        elif t.state == TrialState.RUNNING and t.number < number:
+            ahead += 1
+    return done + ahead >= n_trials
+
+
+@dataclass
+class WorkerReport:
+    """What one worker did: the numbers of the trials it finished, and whether it was stopped."""
+
+    worker_index: int
+    finished: list[int]
+    interrupted: bool
+
+
+def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> WorkerReport:
+    """Run trials of the study until it holds ``cfg.n_trials`` finished trials.
+
+    Safe to run in any number of processes and machines at once on the same storage.
+    """
+    import optuna
+    from optuna.storages._heartbeat import get_heartbeat_thread
+    from optuna.trial import TrialState
+
+    storage = make_storage(cfg)
+    study = open_study(cfg, worker_index, storage)
+    finished: list[int] = []
+    errors = 0
+    with _Signals() as sig, warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        # This loop runs the heartbeat thread itself, as Study.optimize does.
+        warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+        while not sig.stop:
+            optuna.storages.fail_stale_trials(study)  # a killed worker's trial -> FAIL -> retried
+            c = study_counts(study)
+            if c.finished >= cfg.n_trials:
+                break
+            if c.finished + c.running >= cfg.n_trials:
+                time.sleep(cfg.poll_interval_s)  # the last trials run elsewhere; they may still fail
+                continue
+            trial = study.ask()
+            if _is_surplus(study, trial.number, cfg.n_trials):
+                fixed = storage.get_trial(trial._trial_id).system_attrs.get("fixed_params")
+                trial.set_user_attr("surplus", True)
+                study.tell(trial, state=TrialState.FAIL)
+                if fixed:  # a popped retry: give it back
+                    study.enqueue_trial(fixed, user_attrs=dict(trial.user_attrs, surplus=False))
+                continue
+            state, value = TrialState.FAIL, None
+            with get_heartbeat_thread(trial._trial_id, storage):
+                try:
+                    sig.in_objective = True
+                    value = float(objective(trial))
+                    sig.in_objective = False
+                    if math.isfinite(value):
+                        state = TrialState.COMPLETE
+                        errors = 0
+                    else:
+                        trial.set_user_attr("error", f"objective returned {value}")
+                        log.warning("trial %d: objective returned %s; recorded as FAIL", trial.number, value)
+                except optuna.TrialPruned:
+                    sig.in_objective = False
+                    state = TrialState.PRUNED
+                    errors = 0
+                except TrialInterrupted as e:
+                    sig.in_objective = False
+                    trial.set_user_attr("interrupted", str(e))
+                except Exception as e:  # noqa: BLE001 - recorded in the study, re-raised if it repeats
+                    sig.in_objective = False
+                    errors += 1
+                    trial.set_user_attr("error", repr(e)[:2000])
+                    log.error("trial %d failed:\n%s", trial.number, traceback.format_exc())
+                    if errors >= cfg.max_consecutive_errors:
+                        study.tell(trial, state=TrialState.FAIL)
+                        raise
+                finally:
+                    sig.in_objective = False
+            if state == TrialState.COMPLETE:
+                study.tell(trial, value)
+            elif state == TrialState.PRUNED:
+                study.tell(trial, state=TrialState.PRUNED)
+            else:
+                study.tell(trial, state=TrialState.FAIL)
+                if "interrupted" in trial.user_attrs and trial.params:
+                    # Another worker (or a rerun) runs these parameters again.
+                    study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
+            if state in (TrialState.COMPLETE, TrialState.PRUNED):
+                finished.append(trial.number)
+    storage.remove_session()
+    return WorkerReport(worker_index, finished, sig.stop)
+
+
+def _worker_entry(cfg: TuneConfig, objective: Objective, worker_index: int, queue: Any) -> None:
+    """Body of a spawned worker process: run, then report to the parent."""
+    try:
+        rep = run_worker(cfg, objective, worker_index)
+        queue.put(("ok", worker_index, asdict(rep)))
+    except BaseException as e:  # noqa: BLE001 - the parent reports it
+        queue.put(("error", worker_index, f"{type(e).__name__}: {e}"))
+        raise
+
+
+def run_study(cfg: TuneConfig, objective: Objective) -> tuple[Any, list[WorkerReport]]:
+    """Run ``cfg.workers`` workers on the study (in this process if 1, else spawned processes).
+
+    The study is created (or checked) here first, so that a bad URL, an unreachable database
+    or a study of the other direction fails before any worker starts.
+
+    Returns:
+        ``(study, reports)``; the study as loaded after all workers ended.
+
+    Raises:
+        RuntimeError: a worker process failed (its error is in the message).
+    """
+    study = open_study(cfg)
+    if cfg.workers == 1:
+        return study, [run_worker(cfg, objective, 0)]
+    ctx = mp.get_context("spawn")  # fork would copy the parent's DB connections and threads
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_worker_entry, args=(cfg, objective, i, queue), name=f"tune-worker-{i}") for i in range(cfg.workers)]
+    forwarded = {"n": 0}
+
+    def forward(signum: int, frame: Any) -> None:
+        forwarded["n"] += 1
+        for p in procs:
+            if p.is_alive() and p.pid is not None:
+                try:
+                    import os
+
+                    os.kill(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+
+    old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)} if threading.current_thread() is threading.main_thread() else {}
+    try:
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    reports: list[WorkerReport] = []
+    errors: list[str] = []
+    while not queue.empty():
+        kind, i, payload = queue.get()
+        if kind == "ok":
+            reports.append(WorkerReport(**payload))
+        else:
+            errors.append(f"worker {i}: {payload}")
+    for p in procs:
+        if p.exitcode not in (0, None) and not any(e.startswith(f"worker {procs.index(p)}:") for e in errors):
+            errors.append(f"worker {procs.index(p)}: exit code {p.exitcode}")
+    if errors and not forwarded["n"]:
+        raise RuntimeError("tuning worker(s) failed: " + "; ".join(errors))
+    return open_study(cfg), sorted(reports, key=lambda r: r.worker_index)
+
+
+# ---------------------------------------------------------------------------------------------
+# Outputs
+# ---------------------------------------------------------------------------------------------
+def write_trials_csv(study: Any, path: str | Path) -> Path:
+    """One row per trial: number, state, value, start/end (ISO), duration_s, params, user attrs."""
+    trials = study.get_trials(deepcopy=False)
+    pnames = sorted({k for t in trials for k in t.params})
+    anames = sorted({k for t in trials for k in t.user_attrs if not isinstance(t.user_attrs[k], (list, dict))})
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["number", "state", "value", "datetime_start", "datetime_complete", "duration_s", *[f"params_{k}" for k in pnames], *[f"user_attrs_{k}" for k in anames]])
+        for t in sorted(trials, key=lambda t: t.number):
+            dur = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else ""
+            w.writerow([
+                t.number, t.state.name, "" if t.value is None else repr(float(t.value)),
+                t.datetime_start.isoformat() if t.datetime_start else "", t.datetime_complete.isoformat() if t.datetime_complete else "",
+                dur, *[t.params.get(k, "") for k in pnames], *[t.user_attrs.get(k, "") for k in anames],
+            ])
+    tmp.replace(path)
+    return path
+
+
+def write_plots(study: Any, out_dir: str | Path) -> dict[str, str]:
+    """``optimization_history.png`` and ``param_importances.png`` (optuna.visualization.matplotlib).
+
+    Returns ``{file name: "written" | reason it was skipped}``; fewer than 2 completed trials (or
+    no parameter that varied) skip the importances, none skip both, without raising.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import optuna
+    from optuna.trial import TrialState
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    status: dict[str, str] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        for name, fn, need in (
+            ("optimization_history.png", optuna.visualization.matplotlib.plot_optimization_history, 1),
+            ("param_importances.png", optuna.visualization.matplotlib.plot_param_importances, 2),
+        ):
+            if len(done) < need:
+                status[name] = f"skipped: {len(done)} completed trial(s), need {need}"
+                continue
+            try:
+                ax = fn(study)
+                fig = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
+                fig.set_size_inches(7, 4.5)
+                fig.tight_layout()
+                fig.savefig(out / name, dpi=110)
+                plt.close(fig)
+                status[name] = "written"
+            except (ValueError, RuntimeError, ZeroDivisionError) as e:
+                # e.g. every completed trial has the same parameters: no importance to compute.
+                status[name] = f"skipped: {e}"
+                plt.close("all")
+    return status
+
+
+def write_best_config(study: Any, path: str | Path, to_config: Callable[[dict[str, Any]], dict[str, Any]], header: str = "") -> Path | None:
+    """Write the best trial's parameters, converted by ``to_config`` to the mapping the
+    ``--config`` flag reads, as YAML. Returns None (and writes nothing) without a completed trial."""
+    import yaml
+    from optuna.trial import TrialState
+
+    if not study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        return None
+    best = study.best_trial
+    cfg = to_config(dict(best.params))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = [
+        f"# Best trial of study {study.study_name!r}: trial {best.number}, value {best.value!r} ({study.direction.name.lower()}).",
+        *[f"# {h}" for h in header.splitlines() if h],
+        "# Retrain it with: python train.py --config <this file>",
+    ]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text("\n".join(lines) + "\n" + yaml.safe_dump(cfg, sort_keys=False))
+    tmp.replace(path)
+    return path
+
+
+def write_outputs(study: Any, out_dir: str | Path, to_config: Callable[[dict[str, Any]], dict[str, Any]], header: str = "") -> dict[str, str]:
+    """All outputs of a worker: best_hyperparams.yml, trials.csv and the two PNGs."""
+    out = Path(out_dir)
+    status = {"trials.csv": str(write_trials_csv(study, out / "trials.csv"))}
+    best = write_best_config(study, out / "best_hyperparams.yml", to_config, header)
+    status["best_hyperparams.yml"] = str(best) if best else "skipped: no completed trial"
+    status.update(write_plots(study, out))
+    return status

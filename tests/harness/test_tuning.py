@@ -1,0 +1,243 @@
+"""The tuning engine (agents.harness.tuning) on SQLite always, and on PostgreSQL when
+TETHER_TEST_PG_URL is set (``.ci/run`` starts a throwaway server and sets it).
+
+The objectives here take milliseconds, so the fault tests run in seconds: workers are spawned
+processes on one storage, with a 1-s heartbeat and a 2-s grace period.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+optuna = pytest.importorskip("optuna")
+
+from optuna.trial import TrialState  # noqa: E402
+
+from agents.harness import tuning  # noqa: E402
+from agents.harness.tuning import StorageUnreachable, TuneConfig, run_study, run_worker  # noqa: E402
+
+PG_URL = os.environ.get("TETHER_TEST_PG_URL")
+PG_SKIP = "TETHER_TEST_PG_URL is not set (.ci/run starts a throwaway PostgreSQL and sets it)"
+
+
+class TinyObjective:
+    """(x - 1)^2 + (y + 2)^2 with two intermediate reports. With ``hang_dir``, the first call in
+    any process claims ``hang_dir/hung`` (pid and trial number) and then sleeps, to be killed."""
+
+    def __init__(self, sleep_s: float = 0.005, hang_dir: str | None = None):
+        self.sleep_s = sleep_s
+        self.hang_dir = hang_dir
+
+    def __call__(self, trial) -> float:
+        x = trial.suggest_float("x", -5.0, 5.0)
+        y = trial.suggest_float("y", -5.0, 5.0)
+        if self.hang_dir is not None:
+            try:
+                fd = os.open(os.path.join(self.hang_dir, "hung"), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                pass
+            else:
+                os.write(fd, f"{os.getpid()} {trial.number}".encode())
+                os.close(fd)
+                time.sleep(120)
+        value = (x - 1.0) ** 2 + (y + 2.0) ** 2
+        for step in range(2):
+            trial.report(value + (1 - step), step)
+            time.sleep(self.sleep_s)
+        return value
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request, tmp_path) -> str:
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'study.db'}"
+    if not PG_URL:
+        pytest.skip(PG_SKIP)
+    return PG_URL
+
+
+def cfg_for(url: str, **kw) -> TuneConfig:
+    base = dict(storage_url=url, study_name=f"test-{uuid.uuid4().hex[:10]}", n_trials=6, workers=2, seed=0,
+                heartbeat_interval_s=1, grace_period_s=2, poll_interval_s=0.1, n_startup_trials=2, pruner="none")
+    base.update(kw)
+    return TuneConfig(**base)
+
+
+def finished(study) -> list:
+    return [t for t in study.get_trials() if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+
+
+def test_two_workers_finish_exactly_n(url):
+    cfg = cfg_for(url, n_trials=8, workers=2)
+    study, reports = run_study(cfg, TinyObjective(sleep_s=0.02))
+    done = finished(study)
+    assert len(done) == 8
+    numbers = [t.number for t in study.get_trials()]
+    assert len(numbers) == len(set(numbers))
+    by_workers = [n for r in reports for n in r.finished]
+    assert sorted(by_workers) == sorted(t.number for t in done)  # no trial counted by two workers
+    assert len(reports) == 2
+    # Every unfinished trial is an unused surplus one from a race for the last slot.
+    for t in study.get_trials():
+        if t not in done:
+            assert t.state == TrialState.FAIL and t.user_attrs.get("surplus") is True
+
+
+def test_rerun_resumes_the_study(url):
+    cfg = cfg_for(url, n_trials=3, workers=1)
+    study, _ = run_study(cfg, TinyObjective())
+    first = {t.number: t.params for t in finished(study)}
+    assert len(first) == 3
+    again = TuneConfig(**{**cfg.__dict__, "n_trials": 5})
+    study, reports = run_study(again, TinyObjective())
+    assert len(finished(study)) == 5
+    assert {t.number: t.params for t in finished(study) if t.number in first} == first
+    assert len(reports[0].finished) == 2
+    # The study is full: a third run does nothing.
+    study, reports = run_study(again, TinyObjective())
+    assert len(finished(study)) == 5 and reports[0].finished == []
+
+
+def test_sigkilled_worker_trial_is_retried_by_the_other(url, tmp_path):
+    cfg = cfg_for(url, n_trials=4, workers=2)
+    tuning.open_study(cfg)  # create it before two processes race to
+    obj = TinyObjective(hang_dir=str(tmp_path))
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=run_worker, args=(cfg, obj, i)) for i in range(2)]
+    for p in procs:
+        p.start()
+    marker = tmp_path / "hung"
+    t0 = time.monotonic()
+    while not (marker.exists() and marker.read_text().strip()) and time.monotonic() - t0 < 60:
+        time.sleep(0.05)
+    pid, number = map(int, marker.read_text().split())
+    os.kill(pid, signal.SIGKILL)
+    for p in procs:
+        p.join(60)
+    assert all(not p.is_alive() for p in procs)
+    killed = [p for p in procs if p.pid == pid][0]
+    other = [p for p in procs if p.pid != pid][0]
+    assert killed.exitcode == -signal.SIGKILL and other.exitcode == 0
+    study = tuning.open_study(cfg)
+    trials = {t.number: t for t in study.get_trials()}
+    assert trials[number].state == TrialState.FAIL
+    retries = [t for t in trials.values() if t.system_attrs.get("failed_trial") == number]
+    assert len(retries) == 1 and retries[0].state == TrialState.COMPLETE
+    assert retries[0].params == trials[number].params
+    assert len(finished(study)) == 4
+
+
+def test_sigterm_ends_the_trial_cleanly_and_requeues_it(url, tmp_path):
+    cfg = cfg_for(url, n_trials=3, workers=1)
+    tuning.open_study(cfg)
+    ctx = mp.get_context("spawn")
+    p = ctx.Process(target=run_worker, args=(cfg, TinyObjective(hang_dir=str(tmp_path)), 0))
+    p.start()
+    marker = tmp_path / "hung"
+    t0 = time.monotonic()
+    while not (marker.exists() and marker.read_text().strip()) and time.monotonic() - t0 < 60:
+        time.sleep(0.05)
+    number = int(marker.read_text().split()[1])
+    os.kill(p.pid, signal.SIGTERM)
+    p.join(30)
+    assert p.exitcode == 0
+    study = tuning.open_study(cfg)
+    trials = study.get_trials()
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+    t = [t for t in trials if t.number == number][0]
+    assert t.state == TrialState.FAIL and "SIGTERM" in t.user_attrs["interrupted"]
+    waiting = [w for w in trials if w.state == TrialState.WAITING]
+    assert len(waiting) == 1 and waiting[0].user_attrs["retry_of"] == number
+    # A rerun picks the interrupted parameters up first and completes the study.
+    study, _ = run_study(cfg, TinyObjective())
+    redo = [w for w in study.get_trials() if w.user_attrs.get("retry_of") == number]
+    assert redo[0].state == TrialState.COMPLETE and redo[0].params == t.params
+    assert len(finished(study)) == 3
+
+
+def test_bad_urls_are_value_errors(tmp_path):
+    for bad in ("not a url", "oracle://u@h/db", "sqlite://", "sqlite:///:memory:", ""):
+        with pytest.raises(ValueError, match="storage URL"):
+            cfg_for(bad)
+
+
+def test_unreachable_database_fails_fast():
+    # Port 1 on localhost refuses at once; the connect timeout bounds a silent host.
+    cfg = cfg_for("postgresql+psycopg://nobody@127.0.0.1:1/nothing", connect_timeout_s=2)
+    with pytest.raises(StorageUnreachable, match="cannot reach the database at postgresql"):
+        run_study(cfg, TinyObjective())
+
+
+def test_existing_study_of_other_direction(url):
+    cfg = cfg_for(url, workers=1)
+    tuning.open_study(cfg)
+    other = TuneConfig(**{**cfg.__dict__, "direction": "maximize"})
+    with pytest.raises(ValueError, match="exists with direction.*minimize.*maximize"):
+        run_study(other, TinyObjective())
+
+
+@pytest.mark.parametrize("kw", [
+    {"n_trials": 0}, {"workers": 0}, {"sampler": "cmaes"}, {"pruner": "hyperband"}, {"direction": "down"},
+    {"n_evaluations": 0}, {"heartbeat_interval_s": 0}, {"grace_period_s": 1}, {"study_name": ""},
+])
+def test_bad_settings_are_value_errors(tmp_path, kw):
+    with pytest.raises(ValueError, match=next(iter(kw)).replace("_s", "")):
+        cfg_for(f"sqlite:///{tmp_path / 's.db'}", **kw)
+
+
+def test_same_seed_same_study(tmp_path):
+    """One worker, TPE seeded from --seed: two fresh studies sample the same parameters."""
+    params = []
+    for i in range(2):
+        cfg = cfg_for(f"sqlite:///{tmp_path / f's{i}.db'}", n_trials=4, workers=1, sampler="tpe")
+        study, _ = run_study(cfg, TinyObjective(sleep_s=0))
+        params.append([t.params for t in study.trials])
+    assert params[0] == params[1]
+
+
+def test_pruner_prunes_bad_trials(tmp_path):
+    def always_worse(trial):
+        return 0.0
+
+    cfg = cfg_for(f"sqlite:///{tmp_path / 's.db'}", n_trials=6, workers=1, pruner="median", n_startup_trials=1)
+    study, _ = run_study(cfg, _Worsening())
+    assert [t.state for t in study.trials].count(TrialState.PRUNED) >= 1
+    assert len(finished(study)) == 6
+
+
+class _Worsening:
+    """Each trial reports higher values than all before it: the median pruner stops it."""
+
+    def __call__(self, trial) -> float:
+        trial.suggest_float("x", 0, 1)
+        for step in range(3):
+            trial.report(float(trial.number * 10 + step), step)
+            if trial.should_prune():
+                raise optuna.TrialPruned()
+        return float(trial.number)
+
+
+def test_outputs(tmp_path):
+    import yaml
+
+    cfg = cfg_for(f"sqlite:///{tmp_path / 's.db'}", n_trials=1, workers=1)
+    study, _ = run_study(cfg, TinyObjective())
+    status = tuning.write_outputs(study, tmp_path / "one", lambda p: {"TetherDeploy-v0": {"learning_rate": p["x"]}})
+    assert status["param_importances.png"].startswith("skipped: 1 completed")
+    assert (tmp_path / "one" / "optimization_history.png").is_file()
+    cfg = TuneConfig(**{**cfg.__dict__, "n_trials": 6})
+    study, _ = run_study(cfg, TinyObjective())
+    out = tmp_path / "six"
+    status = tuning.write_outputs(study, out, lambda p: {"TetherDeploy-v0": {"learning_rate": p["x"]}})
+    assert status["param_importances.png"] == "written" and (out / "param_importances.png").is_file()
+    best = yaml.safe_load((out / "best_hyperparams.yml").read_text())
+    assert best == {"TetherDeploy-v0": {"learning_rate": study.best_params["x"]}}
+    rows = (out / "trials.csv").read_text().splitlines()
+    assert rows[0].startswith("number,state,value") and len(rows) == 1 + len(study.trials)
