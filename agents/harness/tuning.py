@@ -8,9 +8,9 @@ that spawned workers can run it), so it works the same for a real training run
 Rules that hold for every worker, on any machine, on the same storage URL and study name:
 
 * ``n_trials`` is the study's total: a worker starts a trial only while fewer than ``n_trials``
-  trials are finished (COMPLETE or PRUNED) or running, and after asking it re-checks against the
-  running trials with a lower number, so two workers racing for the last slot cannot overshoot
-  (the loser records its unused trial as FAIL with user attr ``surplus`` and runs nothing).
+  trials are finished (COMPLETE or PRUNED) or running. Asking happens under a lock shared by all
+  workers (:class:`StudyLock`), so no two workers race for the last slot, pop the same waiting
+  trial or get the same trial number.
 * A worker killed with SIGKILL stops sending heartbeats; after ``grace_period_s`` any worker
   marks its trial FAIL, and Optuna's ``RetryHeartbeatStaleTrialCallback`` (formerly ``RetryFailedTrialCallback``) enqueues a copy
   with the same parameters, which the next free worker runs.
@@ -30,9 +30,10 @@ import threading
 import time
 import traceback
 import warnings
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -79,6 +80,11 @@ class TuneConfig:
         connect_timeout_s: database connect timeout.
         max_consecutive_errors: a worker whose objective raises this often in a row stops with
             the error (a broken objective must not spin forever).
+        worker_offset: added to the local worker index in the sampler seed (give each machine its
+            own offset, so that their startup trials differ).
+        enqueued_only: run only enqueued trials (fixed parameters, e.g. one per seed) and stop when
+            none is waiting or running; a parameter set that is already running or done is not run
+            again (two machines may both have enqueued it).
     """
 
     storage_url: str
@@ -98,6 +104,7 @@ class TuneConfig:
     connect_timeout_s: int = 5
     max_consecutive_errors: int = 3
     worker_offset: int = field(default=0)
+    enqueued_only: bool = False
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -203,24 +210,38 @@ def make_storage(cfg: TuneConfig) -> Any:
         engine_kwargs = {"connect_args": {"connect_timeout": cfg.connect_timeout_s}, "pool_pre_ping": True}
     else:
         engine_kwargs = {"connect_args": {"connect_timeout": cfg.connect_timeout_s}, "pool_pre_ping": True}
+    try:
+        engine = sqlalchemy.create_engine(cfg.storage_url, **engine_kwargs)
+        with engine.connect():
+            pass  # reachable; the schema may still be created by several workers at once
+        engine.dispose()
+    except (ImportError, sqlalchemy.exc.NoSuchModuleError) as e:
+        hint = " (pip install 'psycopg[binary]', or the extra tether-env[tune])" if backend == "postgresql" else ""
+        raise ValueError(f"storage URL {_safe_url(cfg.storage_url)!r}: no database driver for it{hint}: {e}") from None
+    except sqlalchemy.exc.DBAPIError as e:
+        raise StorageUnreachable(
+            f"cannot reach the database at {_safe_url(cfg.storage_url)} within {cfg.connect_timeout_s} s: "
+            f"{str(e.orig).strip() if e.orig is not None else e}"
+        ) from None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        try:
-            return optuna.storages.RDBStorage(
-                cfg.storage_url,
-                engine_kwargs=engine_kwargs,
-                heartbeat_interval=cfg.heartbeat_interval_s,
-                grace_period=cfg.grace_s,
-                heartbeat_stale_trial_callback=_retry_callback(cfg.max_retry),
-            )
-        except (ImportError, sqlalchemy.exc.NoSuchModuleError) as e:
-            hint = " (pip install 'psycopg[binary]', or the extra tether-env[tune])" if backend == "postgresql" else ""
-            raise ValueError(f"storage URL {_safe_url(cfg.storage_url)!r}: no database driver for it{hint}: {e}") from None
-        except sqlalchemy.exc.OperationalError as e:
-            raise StorageUnreachable(
-                f"cannot reach the database at {_safe_url(cfg.storage_url)} within {cfg.connect_timeout_s} s: "
-                f"{str(e.orig).strip() if e.orig is not None else e}"
-            ) from None
+        for attempt in range(8):
+            try:
+                return optuna.storages.RDBStorage(
+                    cfg.storage_url,
+                    engine_kwargs=engine_kwargs,
+                    heartbeat_interval=cfg.heartbeat_interval_s,
+                    grace_period=cfg.grace_s,
+                    heartbeat_stale_trial_callback=_retry_callback(cfg.max_retry),
+                )
+            except sqlalchemy.exc.DBAPIError:
+                # Two workers creating the tables of a new database at once: one loses the race
+                # ("table studies already exists", a duplicate key in pg_type); the tables exist
+                # a moment later.
+                if attempt == 7:
+                    raise
+                time.sleep(0.1 * (attempt + 1))
+    raise AssertionError("unreachable")
 
 
 def make_sampler(cfg: TuneConfig, worker_index: int = 0) -> Any:
@@ -273,6 +294,73 @@ def open_study(cfg: TuneConfig, worker_index: int = 0, storage: Any = None) -> A
             f"but this run wants to {cfg.direction}; give another --study-name or the study's direction"
         )
     return study
+
+
+class StudyLock:
+    """A lock shared by every worker of a study, on every machine: taken around asking for a trial
+    (and around failing stale ones), so that two workers never pop the same waiting trial, get the
+    same trial number, or both fail (and so retry twice) one stale trial.
+
+    Optuna's RDB storage leaves these races open: SQLite ignores ``SELECT ... FOR UPDATE``, and
+    trial numbers are counted, not locked. SQLite files are local, so a file lock beside the
+    database serves; PostgreSQL gets a session advisory lock, MySQL ``GET_LOCK``.
+    """
+
+    def __init__(self, cfg: TuneConfig):
+        from sqlalchemy.engine import make_url
+
+        self.backend = check_storage_url(cfg.storage_url)
+        self.key = zlib.crc32(f"tether-env optuna study {cfg.study_name}".encode()) & 0x7FFFFFFF
+        self._cfg = cfg
+        self._conn = None
+        self._file = None
+        if self.backend == "sqlite":
+            db = Path(make_url(cfg.storage_url).database).expanduser().resolve()
+            self._path = db.with_name(db.name + ".lock")
+
+    def _connection(self) -> Any:
+        if self._conn is None:
+            import sqlalchemy
+            from sqlalchemy.pool import NullPool
+
+            engine = sqlalchemy.create_engine(self._cfg.storage_url, poolclass=NullPool,
+                                              connect_args={"connect_timeout": self._cfg.connect_timeout_s})
+            self._conn = engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+        return self._conn
+
+    def __enter__(self) -> "StudyLock":
+        import sqlalchemy
+
+        if self.backend == "sqlite":
+            import fcntl
+
+            self._file = open(self._path, "a")
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX)
+        elif self.backend == "postgresql":
+            self._connection().execute(sqlalchemy.text("SELECT pg_advisory_lock(:k)"), {"k": self.key})
+        else:
+            self._connection().execute(sqlalchemy.text("SELECT GET_LOCK(:k, -1)"), {"k": f"tether-{self.key}"})
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import sqlalchemy
+
+        if self.backend == "sqlite":
+            import fcntl
+
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_UN)
+            self._file.close()
+            self._file = None
+        elif self.backend == "postgresql":
+            self._connection().execute(sqlalchemy.text("SELECT pg_advisory_unlock(:k)"), {"k": self.key})
+        else:
+            self._connection().execute(sqlalchemy.text("SELECT RELEASE_LOCK(:k)"), {"k": f"tether-{self.key}"})
+
+    def close(self) -> None:
+        """Drop the lock's database connection."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
 
 
 @dataclass
@@ -340,6 +428,32 @@ def _is_surplus(study: Any, number: int, n_trials: int) -> bool:
     return done + ahead >= n_trials
 
 
+def _is_duplicate(study: Any, number: int, params: Mapping[str, Any]) -> bool:
+    """True if a trial numbered below ``number`` with the same fixed parameters is running,
+    waiting or finished (then this one is a second copy of it)."""
+    from optuna.trial import TrialState
+
+    for t in study.get_trials(deepcopy=False):
+        if t.number < number and t.state != TrialState.FAIL:
+            if (t.system_attrs.get("fixed_params") or t.params) == dict(params):
+                return True
+    return False
+
+
+def enqueue_fixed(study: Any, param_sets: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Enqueue each parameter set that no trial of the study runs, waits for or has finished
+    (failed ones are enqueued again). Returns the sets enqueued."""
+    from optuna.trial import TrialState
+
+    have = [t.system_attrs.get("fixed_params") or t.params for t in study.get_trials(deepcopy=False) if t.state != TrialState.FAIL]
+    added = []
+    for p in param_sets:
+        if dict(p) not in have:
+            study.enqueue_trial(dict(p))
+            added.append(dict(p))
+    return added
+
+
 @dataclass
 class WorkerReport:
     """What one worker did: the numbers of the trials it finished, and whether it was stopped."""
@@ -360,6 +474,7 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
 
     storage = make_storage(cfg)
     study = open_study(cfg, worker_index, storage)
+    lock = StudyLock(cfg)
     finished: list[int] = []
     errors = 0
     with _Signals() as sig, warnings.catch_warnings():
@@ -367,22 +482,15 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
         # This loop runs the heartbeat thread itself, as Study.optimize does.
         warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
         while not sig.stop:
-            optuna.storages.fail_stale_trials(study)  # a killed worker's trial -> FAIL -> retried
-            c = study_counts(study)
-            if c.finished >= cfg.n_trials:
+            with lock:
+                trial, done = _next_trial(cfg, study, storage)
+            if done:
                 break
-            if c.finished + c.running >= cfg.n_trials:
+            if trial is None:
                 time.sleep(cfg.poll_interval_s)  # the last trials run elsewhere; they may still fail
                 continue
-            trial = study.ask()
-            if _is_surplus(study, trial.number, cfg.n_trials):
-                fixed = storage.get_trial(trial._trial_id).system_attrs.get("fixed_params")
-                trial.set_user_attr("surplus", True)
-                study.tell(trial, state=TrialState.FAIL)
-                if fixed:  # a popped retry: give it back
-                    study.enqueue_trial(fixed, user_attrs=dict(trial.user_attrs, surplus=False))
-                continue
             state, value = TrialState.FAIL, None
+            notes: dict[str, str] = {}
             with get_heartbeat_thread(trial._trial_id, storage):
                 try:
                     sig.in_objective = True
@@ -392,38 +500,87 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
                         state = TrialState.COMPLETE
                         errors = 0
                     else:
-                        trial.set_user_attr("error", f"objective returned {value}")
+                        notes["error"] = f"objective returned {value}"
                         log.warning("trial %d: objective returned %s; recorded as FAIL", trial.number, value)
                 except optuna.TrialPruned:
-                    sig.in_objective = False
                     state = TrialState.PRUNED
                     errors = 0
                 except TrialInterrupted as e:
-                    sig.in_objective = False
-                    trial.set_user_attr("interrupted", str(e))
+                    notes["interrupted"] = str(e)
+                except optuna.exceptions.UpdateFinishedTrialError:
+                    state = None  # declared stale meanwhile, see _tell
                 except Exception as e:  # noqa: BLE001 - recorded in the study, re-raised if it repeats
-                    sig.in_objective = False
                     errors += 1
-                    trial.set_user_attr("error", repr(e)[:2000])
+                    notes["error"] = repr(e)[:2000]
                     log.error("trial %d failed:\n%s", trial.number, traceback.format_exc())
                     if errors >= cfg.max_consecutive_errors:
-                        study.tell(trial, state=TrialState.FAIL)
+                        _tell(study, trial, TrialState.FAIL, None, notes)
                         raise
                 finally:
                     sig.in_objective = False
-            if state == TrialState.COMPLETE:
-                study.tell(trial, value)
-            elif state == TrialState.PRUNED:
-                study.tell(trial, state=TrialState.PRUNED)
-            else:
-                study.tell(trial, state=TrialState.FAIL)
-                if "interrupted" in trial.user_attrs and trial.params:
+            if state is not None and _tell(study, trial, state, value, notes):
+                if "interrupted" in notes and trial.params:
                     # Another worker (or a rerun) runs these parameters again.
                     study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
-            if state in (TrialState.COMPLETE, TrialState.PRUNED):
-                finished.append(trial.number)
+                if state in (TrialState.COMPLETE, TrialState.PRUNED):
+                    finished.append(trial.number)
+    lock.close()
     storage.remove_session()
     return WorkerReport(worker_index, finished, sig.stop)
+
+
+def _next_trial(cfg: TuneConfig, study: Any, storage: Any) -> tuple[Any, bool]:
+    """Under the study lock: ``(trial to run or None, study done)``."""
+    import optuna
+    from optuna.trial import TrialState
+
+    optuna.storages.fail_stale_trials(study)  # a killed worker's trial -> FAIL -> retried
+    c = study_counts(study)
+    if c.finished >= cfg.n_trials:
+        return None, True
+    if cfg.enqueued_only and c.waiting == 0:
+        # Nothing waiting: done unless something still runs (a stale one comes back as WAITING);
+        # failed ones stay failed (a rerun enqueues them again).
+        return None, c.running == 0
+    if not cfg.enqueued_only and c.finished + c.running >= cfg.n_trials:
+        return None, False
+    trial = study.ask()
+    # With the lock these cannot happen; they guard a storage whose lock is not honoured.
+    if cfg.enqueued_only:
+        fixed = storage.get_trial(trial._trial_id).system_attrs.get("fixed_params")
+        if fixed is None or _is_duplicate(study, trial.number, fixed):
+            trial.set_user_attr("surplus", True)
+            study.tell(trial, state=TrialState.FAIL)
+            return None, False
+    elif _is_surplus(study, trial.number, cfg.n_trials):
+        fixed = storage.get_trial(trial._trial_id).system_attrs.get("fixed_params")
+        trial.set_user_attr("surplus", True)
+        study.tell(trial, state=TrialState.FAIL)
+        if fixed:  # a popped retry: give it back
+            study.enqueue_trial(fixed, user_attrs=dict(trial.user_attrs, surplus=False))
+        return None, False
+    return trial, False
+
+
+def _tell(study: Any, trial: Any, state: Any, value: float | None, notes: Mapping[str, str]) -> bool:
+    """Finish ``trial``; False if another worker had already failed it as stale (its heartbeat
+    was late by more than the grace period, e.g. on an overloaded machine). Then its retry is
+    already enqueued and this result is dropped, so the study stays consistent."""
+    import optuna
+    from optuna.trial import TrialState
+
+    try:
+        for k, v in notes.items():
+            trial.set_user_attr(k, v)
+        if state == TrialState.COMPLETE:
+            study.tell(trial, value)
+        else:
+            study.tell(trial, state=state)
+        return True
+    except optuna.exceptions.UpdateFinishedTrialError:
+        log.warning("trial %d was failed as stale by another worker (heartbeat later than the grace period); "
+                    "its retry runs it again", trial.number)
+        return False
 
 
 def _worker_entry(cfg: TuneConfig, objective: Objective, worker_index: int, queue: Any) -> None:

@@ -65,7 +65,7 @@ def url(request, tmp_path) -> str:
 
 def cfg_for(url: str, **kw) -> TuneConfig:
     base = dict(storage_url=url, study_name=f"test-{uuid.uuid4().hex[:10]}", n_trials=6, workers=2, seed=0,
-                heartbeat_interval_s=1, grace_period_s=2, poll_interval_s=0.1, n_startup_trials=2, pruner="none")
+                heartbeat_interval_s=1, grace_period_s=3, poll_interval_s=0.1, n_startup_trials=2, pruner="none")
     base.update(kw)
     return TuneConfig(**base)
 
@@ -241,3 +241,88 @@ def test_outputs(tmp_path):
     assert best == {"TetherDeploy-v0": {"learning_rate": study.best_params["x"]}}
     rows = (out / "trials.csv").read_text().splitlines()
     assert rows[0].startswith("number,state,value") and len(rows) == 1 + len(study.trials)
+
+
+# ---------------------------------------------------------------------------------------------
+# Multi-seed runs
+# ---------------------------------------------------------------------------------------------
+class TinySeedRun:
+    """A stand-in for one seed's training: metrics and a curve that depend on the seed only. It
+    appends the seed to ``log_dir/ran`` so that a test sees which seeds ran, and how often."""
+
+    def __init__(self, log_dir: str):
+        self.log_dir = log_dir
+
+    def __call__(self, seed: int) -> dict:
+        with open(os.path.join(self.log_dir, "ran"), "a") as f:
+            f.write(f"{seed}\n")
+        time.sleep(0.05)
+        return {"metrics": {"success_rate": 1.0, "mission_time_min": 100.0 + seed, "broken": None},
+                "curve": [[float(t), float(seed + t / 100)] for t in range(0, 1000, 100)]}
+
+
+def test_seeds_run_once_each_across_two_machines(url, tmp_path):
+    from agents.harness.multiseed import run_seeds
+
+    seeds = [0, 1, 2, 3, 4]
+    cfg = cfg_for(url, workers=1)
+    # Two "machines": two processes running the same command on the same study.
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=run_seeds, args=(cfg, seeds, TinySeedRun(str(tmp_path)), "mission_time_min")) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0, 0]
+    ran = sorted(int(s) for s in (tmp_path / "ran").read_text().split())
+    assert ran == seeds  # no seed twice
+    results = run_seeds(cfg, seeds, TinySeedRun(str(tmp_path)), "mission_time_min")  # a rerun runs nothing
+    assert sorted(int(s) for s in (tmp_path / "ran").read_text().split()) == seeds
+    assert sorted(results) == seeds and results[3]["metrics"]["mission_time_min"] == 103.0
+
+
+def test_seed_summary(tmp_path):
+    import json
+
+    from agents.harness.multiseed import bootstrap_ci, run_seeds, write_summary
+
+    cfg = cfg_for(f"sqlite:///{tmp_path / 'seeds.db'}", workers=1)
+    results = run_seeds(cfg, [0, 1, 2, 3], TinySeedRun(str(tmp_path)), "mission_time_min")
+    s = write_summary(results, tmp_path / "out", seed=0)
+    m = s["metrics"]["mission_time_min"]
+    assert m["mean"] == 101.5 and m["ci_low"] <= 101.5 <= m["ci_high"] and 100.0 <= m["ci_low"] < m["ci_high"] <= 103.0
+    assert s["metrics"]["success_rate"]["ci_low"] == s["metrics"]["success_rate"]["ci_high"] == 1.0
+    assert s["metrics"]["broken"]["mean"] is None and s["metrics"]["broken"]["n"] == 0
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_seeds"] == 4
+    assert "| mission_time_min | 101.5 |" in (tmp_path / "out" / "summary.md").read_text()
+    assert (tmp_path / "out" / "learning_curve_seeds.png").is_file()
+    # Seeded: the same interval twice; a single value has none.
+    assert bootstrap_ci([1.0, 2.0, 4.0], seed=3) == bootstrap_ci([1.0, 2.0, 4.0], seed=3)
+    assert bootstrap_ci([1.0]) is None
+    with pytest.raises(ValueError, match="distinct"):
+        run_seeds(cfg, [1, 1], TinySeedRun(str(tmp_path)), "mission_time_min")
+
+
+def test_search_spaces_and_best_config():
+    from agents.harness import hyperparams_opt as hpo
+
+    for algo in ("ppo", "a2c", "sac", "td3", "ddpg"):
+        study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1))
+        trial = study.ask()
+        base = {"n_envs": 2, "residual_scale": 0.2, "policy_kwargs": "dict(net_arch=[64, 64], log_std_init=-2.0)"}
+        raw = hpo.sample(algo, trial, base, action_map=True)
+        hp = hpo.to_hyperparams(algo, raw, base)
+        assert 0.95 <= hp["gamma"] < 1.0 and "one_minus_gamma" not in hp
+        assert hp["policy_kwargs"]["log_std_init"] == -2.0 and hp["policy_kwargs"]["net_arch"] == hpo.NET_ARCH[raw["net_arch"]]
+        assert 0.05 <= hp["residual_scale"] <= 1.0
+        if algo in ("sac", "td3", "ddpg"):
+            assert {"tau", "buffer_size", "train_freq"} <= set(hp) and hp["gradient_steps"] == hp["train_freq"]
+        if algo == "ppo":
+            assert hp["batch_size"] <= hp["n_steps"] * 2
+        # best_config rebuilds the same mapping from the stored raw parameters.
+        study.tell(trial, 1.0)
+        assert hpo.best_config(algo, "TetherDeploy-v0", base, study.best_params)["TetherDeploy-v0"] == {**base, **hp}
+    with pytest.raises(ValueError, match="no search space for algorithm 'dqn'"):
+        hpo.sample("dqn", None)
+    with pytest.raises(ValueError, match="policy_kwargs"):
+        hpo.policy_kwargs_dict("dict(activation_fn=nn.Tanh)")

@@ -1,0 +1,204 @@
+"""Multi-seed runs on the tuning engine, and their summary across seeds.
+
+Every seed is one enqueued trial (fixed parameter ``seed``) of one Optuna study. Locally the
+study lives in an SQLite file in ``--out`` and K worker processes run the seeds in parallel;
+with ``--storage`` several machines share the study, each seed runs once (a seed already running
+or done is skipped, a killed worker's seed is retried), and each machine's summary covers every
+seed finished so far.
+
+A seed's run returns :class:`SeedResult`-style dicts: ``{"metrics": {name: float | None},
+"curve": [[timestep, return], ...]}``; they are stored as the trial's user attrs, so that the
+summary needs nothing but the study.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from agents.harness.tuning import TuneConfig, enqueue_fixed, open_study, run_study
+
+#: A seed's run: ``seed -> {"metrics": {...}, "curve": [[t, r], ...]}``.
+SeedRun = Callable[[int], Mapping[str, Any]]
+CURVE_POINTS = 50
+
+
+class SeedObjective:
+    """The objective of a seed trial: run the seed, store its metrics and curve, return
+    ``metrics[value_key]`` (the study's value; None or NaN count as ``missing_value``)."""
+
+    def __init__(self, run_one: SeedRun, value_key: str, missing_value: float = math.inf):
+        self.run_one = run_one
+        self.value_key = value_key
+        self.missing_value = missing_value
+
+    def __call__(self, trial: Any) -> float:
+        seed = int(trial.suggest_int("seed", -(2**31), 2**31 - 1))  # fixed by enqueue_fixed
+        res = dict(self.run_one(seed))
+        metrics = {k: (None if v is None or not math.isfinite(float(v)) else float(v)) for k, v in dict(res.get("metrics") or {}).items()}
+        trial.set_user_attr("metrics", metrics)
+        trial.set_user_attr("curve", [[float(a), float(b)] for a, b in (res.get("curve") or [])])
+        v = metrics.get(self.value_key)
+        return float(v) if v is not None else float(self.missing_value)
+
+
+def run_seeds(cfg: TuneConfig, seeds: Sequence[int], run_one: SeedRun, value_key: str) -> dict[int, dict[str, Any]]:
+    """Run every seed once across all workers on ``cfg``'s storage; returns ``{seed: {"metrics",
+    "curve"}}`` for every seed of ``seeds`` finished in the study (here or on another machine).
+
+    Raises:
+        ValueError: no seeds, or a seed given twice.
+    """
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("need at least one seed")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct, got {seeds}")
+    cfg = TuneConfig(**{**cfg.__dict__, "n_trials": len(seeds), "enqueued_only": True, "sampler": "random", "pruner": "none"})
+    study = open_study(cfg)
+    enqueue_fixed(study, [{"seed": s} for s in seeds])
+    study, _ = run_study(cfg, SeedObjective(run_one, value_key))
+    return collect_seed_results(study, seeds)
+
+
+def collect_seed_results(study: Any, seeds: Sequence[int] | None = None) -> dict[int, dict[str, Any]]:
+    """``{seed: {"metrics", "curve"}}`` from the study's completed seed trials."""
+    from optuna.trial import TrialState
+
+    out: dict[int, dict[str, Any]] = {}
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        s = int(t.params["seed"])
+        if seeds is None or s in seeds:
+            out[s] = {"metrics": dict(t.user_attrs.get("metrics") or {}), "curve": list(t.user_attrs.get("curve") or [])}
+    return dict(sorted(out.items()))
+
+
+def curve_points(timesteps: Sequence[float], returns: Sequence[float], n_points: int = CURVE_POINTS) -> list[list[float]]:
+    """A training curve reduced to ``n_points``: the mean episode return in equal timestep bins
+    (empty bins are left out), as ``[[bin centre timestep, mean return], ...]``."""
+    t = np.asarray(timesteps, dtype=float)
+    r = np.asarray(returns, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(r)
+    t, r = t[ok], r[ok]
+    if t.size == 0:
+        return []
+    edges = np.linspace(0.0, max(float(t.max()), 1.0), n_points + 1)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_points - 1)
+    out = []
+    for i in range(n_points):
+        m = idx == i
+        if m.any():
+            out.append([float(0.5 * (edges[i] + edges[i + 1])), float(r[m].mean())])
+    return out
+
+
+def bootstrap_ci(values: Sequence[float], confidence: float = 0.95, seed: int = 0, n_resamples: int = 9999) -> tuple[float, float] | None:
+    """The ``confidence`` bootstrap interval of the mean (scipy.stats.bootstrap, BCa, seeded).
+
+    None for fewer than 2 values; ``(v, v)`` when all values are equal (no spread to resample);
+    the percentile interval if BCa is undefined for these data.
+    """
+    from scipy.stats import bootstrap
+
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if x.size < 2:
+        return None
+    if np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    for method in ("BCa", "percentile"):
+        with np.errstate(all="ignore"):
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = bootstrap((x,), np.mean, confidence_level=confidence, n_resamples=n_resamples, method=method, rng=np.random.default_rng(seed))
+        lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+        if math.isfinite(lo) and math.isfinite(hi):
+            return lo, hi
+    return None
+
+
+def summarize_seeds(results: Mapping[int, Mapping[str, Any]], confidence: float = 0.95, seed: int = 0) -> dict[str, Any]:
+    """Mean, std and the bootstrap CI of every metric across seeds."""
+    seeds = sorted(results)
+    names: list[str] = []
+    for s in seeds:
+        names += [k for k in results[s]["metrics"] if k not in names]
+    metrics = {}
+    for k in names:
+        vals = [results[s]["metrics"].get(k) for s in seeds]
+        good = [float(v) for v in vals if v is not None]
+        ci = bootstrap_ci(good, confidence, seed)
+        metrics[k] = {
+            "n": len(good),
+            "mean": float(np.mean(good)) if good else None,
+            "std": float(np.std(good, ddof=1)) if len(good) > 1 else None,
+            "ci_low": ci[0] if ci else None,
+            "ci_high": ci[1] if ci else None,
+            "per_seed": {str(s): v for s, v in zip(seeds, vals)},
+        }
+    return {"seeds": seeds, "n_seeds": len(seeds), "confidence": confidence, "bootstrap": {"method": "BCa (percentile if undefined)", "n_resamples": 9999, "seed": seed}, "metrics": metrics}
+
+
+def summary_markdown(summary: Mapping[str, Any], title: str = "Summary across seeds") -> str:
+    """A Markdown table: metric, mean, std, CI, n."""
+    pct = int(round(100 * summary["confidence"]))
+    lines = [f"# {title}", "", f"Seeds: {', '.join(map(str, summary['seeds']))} (n = {summary['n_seeds']}); "
+             f"{pct} % bootstrap CI of the mean ({summary['bootstrap']['method']}, {summary['bootstrap']['n_resamples']} resamples, seed {summary['bootstrap']['seed']}).", "",
+             f"| metric | mean | std | {pct} % CI | n |", "|---|---:|---:|---|---:|"]
+
+    def f(v: Any) -> str:
+        return "n/a" if v is None else f"{v:.4g}"
+
+    for k, m in summary["metrics"].items():
+        ci = "n/a" if m["ci_low"] is None else f"[{f(m['ci_low'])}, {f(m['ci_high'])}]"
+        lines.append(f"| {k} | {f(m['mean'])} | {f(m['std'])} | {ci} | {m['n']} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_seed_curves(results: Mapping[int, Mapping[str, Any]], path: str | Path, title: str = "Learning curve across seeds") -> bool:
+    """Each seed's curve (thin), their mean on a common grid and the min-max band across seeds.
+    Returns False (and writes nothing) when no seed has a curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = {s: np.asarray(r.get("curve") or [], dtype=float).reshape(-1, 2) for s, r in results.items()}
+    curves = {s: c for s, c in curves.items() if len(c)}
+    if not curves:
+        return False
+    t_max = min(c[-1, 0] for c in curves.values())  # the band only where every seed has data
+    t_min = max(c[0, 0] for c in curves.values())
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s, c in curves.items():
+        ax.plot(c[:, 0], c[:, 1], lw=0.8, alpha=0.5, label=f"seed {s}")
+    if len(curves) > 1 and t_max > t_min:
+        grid = np.linspace(t_min, t_max, CURVE_POINTS)
+        ys = np.array([np.interp(grid, c[:, 0], c[:, 1]) for c in curves.values()])
+        ax.fill_between(grid, ys.min(0), ys.max(0), color="C0", alpha=0.2, label="seed range")
+        ax.plot(grid, ys.mean(0), color="k", lw=2, label=f"mean of {len(curves)} seeds")
+    ax.set_xlabel("timesteps")
+    ax.set_ylabel("episode return (binned mean)")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def write_summary(results: Mapping[int, Mapping[str, Any]], out_dir: str | Path, title: str = "Summary across seeds", seed: int = 0) -> dict[str, Any]:
+    """summary.json, summary.md and learning_curve_seeds.png in ``out_dir``; returns the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize_seeds(results, seed=seed)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    (out / "summary.md").write_text(summary_markdown(summary, title))
+    summary["learning_curve"] = "learning_curve_seeds.png" if plot_seed_curves(results, out / "learning_curve_seeds.png", title) else None
+    return summary
