@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--torch-threads", type=_int_ge(1), default=1, help="torch.set_num_threads (default 1)")
     ap.add_argument("--device", default="cpu", help="torch device (default cpu)")
     ap.add_argument("--verbose", type=_int_ge(0), default=0, help="SB3 verbosity (0, 1, 2)")
+    from agents.harness.tuning import add_arguments
+
+    add_arguments(ap)  # --optimize, --n-trials, --storage, --workers, ...
     return ap
 
 
@@ -207,7 +210,9 @@ def resolve(args: argparse.Namespace) -> Plan:
             out = args.out
         else:
             out = args.out / f"seed{s}"
-        _check_out_dir(out, args.force)
+        # A study's --out is reused on purpose: a rerun resumes the study.
+        _check_out_dir(out, args.force or getattr(args, "optimize", False) or getattr(args, "storage", None) is not None
+                       or getattr(args, "workers", 1) > 1)
         plan.configs.append(cfg.replace(seed=s))
         plan.outs.append(out)
     return plan
@@ -265,6 +270,13 @@ def main(argv: list[str] | None = None) -> int:
         plan = resolve(args)
     except (UsageError, ValueError) as e:
         parser.error(str(e))
+    from agents.harness import multiseed, tuning
+
+    try:
+        if tuning.uses_study(args, plan):  # --optimize, or seeds on --workers/--storage
+            return tuning.optimize_main(args, plan) if args.optimize else multiseed.seeds_main(args, plan)
+    except (UsageError, ValueError, tuning.StorageUnreachable) as e:
+        parser.error(str(e))
     for cfg, out in zip(plan.configs, plan.outs):
         print(f"[train.py] {plan.mode} {cfg.algo} on {cfg.env_id} seed {cfg.seed} -> {out}", flush=True)
         try:
@@ -274,6 +286,8 @@ def main(argv: list[str] | None = None) -> int:
                 _train(plan, cfg, out)
         except UsageError as e:
             parser.error(str(e))
+    if plan.mode == "train" and len(plan.configs) > 1:
+        return multiseed.write_plan_summary(args, plan)
     return 0
 
 

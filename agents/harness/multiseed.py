@@ -202,3 +202,109 @@ def write_summary(results: Mapping[int, Mapping[str, Any]], out_dir: str | Path,
     (out / "summary.md").write_text(summary_markdown(summary, title))
     summary["learning_curve"] = "learning_curve_seeds.png" if plot_seed_curves(results, out / "learning_curve_seeds.png", title) else None
     return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# train.py --seed S1 S2 ... (agents/harness/cli.py hands over here)
+# ---------------------------------------------------------------------------------------------
+#: The study value of a seed trial: the learned policy's mean mission time [min] on the comparison.
+SEED_VALUE_KEY = "mean_mission_time_min"
+
+
+def run_result(out: str | Path, algo: str) -> dict[str, Any]:
+    """A finished run's ``{"metrics", "curve"}``: every ``mean_<metric>`` of the learned policy in
+    ``comparison.json`` (plus ``success_rate``), and the binned training curve of ``episodes.csv``."""
+    out = Path(out)
+    comp = json.loads((out / "comparison.json").read_text())
+    pol = comp["policies"][algo]
+    metrics = {k: pol[k] for k in pol if k.startswith("mean_") and (pol[k] is None or isinstance(pol[k], (int, float)))}
+    metrics["success_rate"] = pol.get("success_rate", pol.get("mean_success_rate"))
+    curve: list[list[float]] = []
+    ep = out / "episodes.csv"
+    if ep.is_file():
+        rows = [r.split(",") for r in ep.read_text().splitlines()[1:] if r.strip()]
+        if rows:
+            curve = curve_points([float(r[0]) for r in rows], [float(r[1]) for r in rows])
+    return {"metrics": metrics, "curve": curve}
+
+
+class SeedTraining:
+    """Train and evaluate one seed of the plan into its own out dir (a picklable seed run).
+
+    A dir left by an interrupted attempt of the same seed is moved aside (``seed<S>.attempt<k>``),
+    so that its episode log does not mix into the retry's curve.
+    """
+
+    def __init__(self, configs: Mapping[int, Any], outs: Mapping[int, str | Path]):
+        self.configs = dict(configs)
+        self.outs = {s: Path(o) for s, o in outs.items()}
+
+    def __call__(self, seed: int) -> dict[str, Any]:
+        from agents.harness.experiment import Experiment
+
+        cfg, out = self.configs[seed], self.outs[seed]
+        if out.is_dir() and any(out.iterdir()):
+            k = 1
+            while out.with_name(f"{out.name}.attempt{k}").exists():
+                k += 1
+            out.rename(out.with_name(f"{out.name}.attempt{k}"))
+        print(f"[train.py] train {cfg.algo} on {cfg.env_id} seed {seed} -> {out}", flush=True)
+        exp = Experiment(cfg, out)
+        try:
+            summary = exp.train()
+            if summary.get("interrupted"):
+                from agents.harness.tuning import TrialInterrupted
+
+                raise TrialInterrupted("signal during training")
+            exp.evaluate()
+        finally:
+            exp.close()
+        return run_result(out, cfg.algo)
+
+
+def summary_dir(args: Any, plan: Any) -> Path:
+    """Where the summary across seeds goes: --out, else ``runs/<algo>_<env>_seeds<S..>_<stamp>``."""
+    if args.out is not None:
+        return Path(args.out)
+    from datetime import datetime
+
+    c = plan.configs[0]
+    root = Path(plan.outs[0]).parent
+    return root / f"{c.algo}_{c.env_id}_seeds{'-'.join(str(x.seed) for x in plan.configs)}_{datetime.now():%Y%m%d-%H%M%S}"
+
+
+def seeds_main(args: Any, plan: Any) -> int:
+    """Several seeds as enqueued trials of one study (--workers local processes, --storage shared)."""
+    from agents.harness.tuning import TuneConfig, _safe_url
+
+    c0 = plan.configs[0]
+    where = summary_dir(args, plan)
+    where.mkdir(parents=True, exist_ok=True)
+    seeds = [c.seed for c in plan.configs]
+    tc = TuneConfig(storage_url=args.storage or f"sqlite:///{where.resolve() / 'seeds.db'}",
+                    study_name=args.study_name or f"{c0.algo}_{c0.env_id}_seeds", n_trials=len(seeds),
+                    workers=args.workers, seed=c0.seed, heartbeat_interval_s=args.heartbeat_interval)
+    run = SeedTraining({c.seed: c.replace(progress=False) if args.workers > 1 else c for c in plan.configs}, dict(zip(seeds, plan.outs)))
+    print(f"[train.py] seeds {seeds}: study {tc.study_name!r} on {_safe_url(tc.storage_url)}, {tc.workers} local worker(s)", flush=True)
+    results = run_seeds(tc, seeds, run, SEED_VALUE_KEY)
+    return _finish(results, seeds, where, c0)
+
+
+def write_plan_summary(args: Any, plan: Any) -> int:
+    """After the sequential multi-seed loop: the summary across the seeds' run dirs."""
+    c0 = plan.configs[0]
+    results = {c.seed: run_result(o, c.algo) for c, o in zip(plan.configs, plan.outs) if (Path(o) / "comparison.json").is_file()}
+    return _finish(results, [c.seed for c in plan.configs], summary_dir(args, plan), c0)
+
+
+def _finish(results: Mapping[int, Mapping[str, Any]], seeds: Sequence[int], where: Path, c0: Any) -> int:
+    missing = [s for s in seeds if s not in results]
+    s = write_summary(results, where, title=f"{c0.algo} on {c0.env_id}: summary across seeds", seed=0)
+    m = s["metrics"].get(SEED_VALUE_KEY, {})
+    pct = int(round(100 * s["confidence"]))
+    ci = "n/a" if m.get("ci_low") is None else f"[{m['ci_low']:.1f}, {m['ci_high']:.1f}]"
+    print(f"[train.py] {len(results)} of {len(seeds)} seeds: mission time {m.get('mean') if m.get('mean') is None else round(m['mean'], 1)} min, "
+          f"{pct} % CI {ci}; summary.json, summary.md in {where}", flush=True)
+    if missing:
+        print(f"[train.py] seeds not finished (yet): {missing}", flush=True)
+    return 0 if not missing else 1

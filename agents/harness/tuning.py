@@ -507,6 +507,7 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
                     errors = 0
                 except TrialInterrupted as e:
                     notes["interrupted"] = str(e)
+                    sig.stop = True  # also when the objective caught the signal itself
                 except optuna.exceptions.UpdateFinishedTrialError:
                     state = None  # declared stale meanwhile, see _tell
                 except Exception as e:  # noqa: BLE001 - recorded in the study, re-raised if it repeats
@@ -746,3 +747,242 @@ def write_outputs(study: Any, out_dir: str | Path, to_config: Callable[[dict[str
     status["best_hyperparams.yml"] = str(best) if best else "skipped: no completed trial"
     status.update(write_plots(study, out))
     return status
+
+
+# ---------------------------------------------------------------------------------------------
+# The training objective of train.py --optimize
+# ---------------------------------------------------------------------------------------------
+#: Added to max_time_min for an episode that does not succeed (failure or time limit) [min].
+FAILURE_PENALTY_MIN = 100.0
+#: Offset of the tuning scenario seeds from the comparison's --eval-seed.
+TUNE_SEED_OFFSET = 100_000
+
+
+def tuning_score(episodes: list[dict], max_time_min: float, penalty_min: float = FAILURE_PENALTY_MIN) -> float:
+    """Success-weighted mission time [min], to minimize: the mean over episodes of the mission
+    time if the episode succeeds, else ``max_time_min + penalty_min``."""
+    if not episodes:
+        raise ValueError("tuning_score needs at least one episode")
+    return float(np.mean([e["mission_time_min"] if e["success"] else max_time_min + penalty_min for e in episodes]))
+
+
+def tuning_scenarios(env_id: str, n_episodes: int, seed: int, eval_seed: int, eval_episodes: int,
+                     env_kwargs: Mapping[str, Any] | None = None) -> list[dict]:
+    """``n_episodes`` randomized starts reset with seeds ``seed, seed + 1, ...``, disjoint from the
+    final comparison's (``eval_seed .. eval_seed + eval_episodes - 1``; its paper case is left out
+    too, so no scenario of the comparison is tuned on).
+
+    Raises:
+        ValueError: the seeds overlap the comparison's, or ``n_episodes < 1``.
+    """
+    from agents.harness.evaluation import scenario_set
+
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
+        raise ValueError(f"tuning episodes must be an integer >= 1, got {n_episodes!r}")
+    tune = set(range(seed, seed + n_episodes))
+    comp = set(range(eval_seed, eval_seed + eval_episodes))
+    if tune & comp:
+        raise ValueError(f"tuning seeds {seed}..{seed + n_episodes - 1} overlap the comparison's {eval_seed}..{eval_seed + eval_episodes - 1}")
+    # Episode 0 of scenario_set is the paper's exact case, also in the comparison: drop it.
+    return scenario_set(env_id, n_episodes + 1, seed=seed - 1, env_kwargs=env_kwargs)[1:]
+
+
+class TrainingObjective:
+    """Train ``base`` with one trial's hyperparameters and score it with :func:`tuning_score` on
+    the tuning scenario set (the comparison env kwargs, seeds disjoint from the comparison's).
+
+    ``n_evaluations`` evaluations per trial, evenly spread over the trial's timesteps; all but
+    the last are reported early for the pruner, which may stop the trial (PRUNED). A trial's run
+    dir is ``out/trials/trial_<number>`` (model, config, episodes.csv).
+
+    Args:
+        base: the resolved run config (its ``timesteps`` are per trial).
+        out: the worker's --out.
+        n_evaluations: evaluations per trial (>= 1).
+        tune_episodes: episodes of the tuning scenario set.
+        action_map: also tune the action map's scale.
+    """
+
+    def __init__(self, base: Any, out: str | Path, n_evaluations: int = 2, tune_episodes: int = 5, action_map: bool = False):
+        if n_evaluations < 1:
+            raise ValueError(f"n_evaluations must be >= 1, got {n_evaluations}")
+        self.base = base.replace(progress=False, plots=False)
+        self.out = Path(out)
+        self.n_evaluations = int(n_evaluations)
+        self.action_map = bool(action_map)
+        self.scenarios = tuning_scenarios(base.env_id, tune_episodes, base.eval_seed + TUNE_SEED_OFFSET,
+                                          base.eval_seed, base.eval_episodes, base.eval_env_kwargs)
+
+    def base_flat(self) -> dict[str, Any]:
+        """The base config as a flat zoo entry (what --config reads for one env id)."""
+        c = self.base
+        d: dict[str, Any] = {"n_timesteps": c.timesteps, "n_envs": c.n_envs, "policy": c.policy, "normalize": c.normalize,
+                             **c.action_map.as_flat(), **c.hyperparams,
+                             "env_kwargs": c.env_kwargs, "eval_env_kwargs": c.eval_env_kwargs,
+                             "checkpoint_freq": c.checkpoint_freq, "eval_episodes": c.eval_episodes}
+        if c.action_noise_std:
+            d["action_noise_std"] = c.action_noise_std
+        return d
+
+    def to_config(self, raw: Mapping[str, Any]) -> dict[str, Any]:
+        """Raw trial parameters -> the ``--config`` YAML mapping ``{env_id: flat settings}``."""
+        from agents.harness import hyperparams_opt as hpo
+
+        return hpo.best_config(self.base.algo, self.base.env_id, self.base_flat(), raw)
+
+    def trial_config(self, raw: Mapping[str, Any]) -> Any:
+        """The RunConfig of a trial (UsageError if SB3's checks reject the combination)."""
+        from agents.harness import hyperparams_opt as hpo
+        from agents.harness.config import apply_overrides
+
+        return apply_overrides(self.base, hpo.to_hyperparams(self.base.algo, raw, self.base_flat()))
+
+    def score(self, exp: Any) -> tuple[float, list[dict]]:
+        """The trained policy's tuning score and episodes."""
+        from agents.harness.evaluation import make_eval_env, run_scenarios
+
+        kw = self.base.eval_env_kwargs
+        env = make_eval_env(self.base.env_id, kw)
+        max_time = float(env.unwrapped.params.max_time_min)
+        env.close()
+        eps = run_scenarios(exp.learned_policy(kw), self.base.env_id, kw, self.scenarios, record_history=False).episodes
+        return tuning_score(eps, max_time), eps
+
+    def __call__(self, trial: Any) -> float:
+        import optuna
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        from agents.harness import hyperparams_opt as hpo
+        from agents.harness.config import UsageError
+        from agents.harness.experiment import Experiment
+
+        raw = hpo.sample(self.base.algo, trial, self.base_flat(), self.action_map)
+        try:
+            cfg = self.trial_config(raw)
+        except (UsageError, ValueError) as e:
+            trial.set_user_attr("rejected", str(e)[:2000])
+            raise optuna.TrialPruned(f"rejected: {e}") from None
+        out = self.out / "trials" / f"trial_{trial.number:04d}"
+        exp = Experiment(cfg, out)
+        objective = self
+        every = max(1, cfg.timesteps // self.n_evaluations)
+        state = {"pruned": False, "step": 0}
+
+        class Report(BaseCallback):
+            def _on_step(self) -> bool:
+                if state["step"] < objective.n_evaluations - 1 and self.num_timesteps >= (state["step"] + 1) * every:
+                    value, _ = objective.score(exp)
+                    trial.report(value, state["step"])
+                    state["step"] += 1
+                    if trial.should_prune():
+                        state["pruned"] = True
+                        return False  # stop learning; the trial is PRUNED below
+                return True
+
+        try:
+            summary = exp.train(extra_callbacks=[Report()])
+            if summary.get("interrupted"):
+                # Experiment turned SIGINT/SIGTERM into a saved, shortened run: not a result.
+                raise TrialInterrupted("signal during training")
+            if state["pruned"]:
+                raise optuna.TrialPruned(f"pruned at evaluation {state['step']}")
+            value, eps = self.score(exp)
+        finally:
+            exp.close()
+        trial.report(value, self.n_evaluations - 1)
+        trial.set_user_attr("success_rate", float(np.mean([e["success"] for e in eps])))
+        trial.set_user_attr("mean_mission_time_min", float(np.mean([e["mission_time_min"] for e in eps])))
+        trial.set_user_attr("run_dir", str(out))
+        return value
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line (agents/harness/cli.py hands over here)
+# ---------------------------------------------------------------------------------------------
+def add_arguments(ap: Any) -> None:
+    """The --optimize and multi-seed flags of train.py."""
+    import argparse
+
+    def int_ge(lo: int):
+        def conv(text: str) -> int:
+            try:
+                v = int(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
+            if v < lo:
+                raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {v}")
+            return v
+
+        conv.__name__ = f"integer >= {lo}"
+        return conv
+
+    g = ap.add_argument_group(
+        "hyperparameter search and multi-seed runs (Optuna; needs the tune extra)",
+        "--optimize runs a study of --n-trials trials in total, shared by every worker on --storage; "
+        "several --seed with --workers > 1 or --storage run the seeds as trials of one study, each once.",
+    )
+    g.add_argument("--optimize", action="store_true", help="tune hyperparameters (search spaces: agents/harness/hyperparams_opt.py); --timesteps is per trial")
+    g.add_argument("--n-trials", type=int_ge(1), default=20, help="the study's total of finished trials, over all workers and machines (default 20)")
+    g.add_argument("--storage", default=None, metavar="URL", help="SQLAlchemy URL of the study, e.g. postgresql+psycopg://user@host/db (default: sqlite in --out)")
+    g.add_argument("--study-name", default=None, help="study name (default <algo>_<env>, or <algo>_<env>_seeds); the same name resumes it")
+    g.add_argument("--workers", type=int_ge(1), default=1, help="local worker processes on the study (default 1)")
+    g.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="tpe (seeded from --seed) or random (default tpe)")
+    g.add_argument("--pruner", choices=PRUNERS, default="median", help="pruner of the intermediate evaluations (default median)")
+    g.add_argument("--n-evaluations", type=int_ge(1), default=2, help="evaluations per trial on the tuning scenario set, the last one is the score (default 2)")
+    g.add_argument("--tune-episodes", type=int_ge(1), default=5, help="episodes of the tuning scenario set (seeds disjoint from the comparison's; default 5)")
+    g.add_argument("--tune-action-map", action="store_true", help="also tune the action map's residual_scale / equilibrium_scale")
+    g.add_argument("--heartbeat-interval", type=int_ge(1), default=30, help="seconds between a trial's heartbeats; a worker silent for twice as long is failed and its trial retried (default 30)")
+
+
+def uses_study(args: Any, plan: Any) -> bool:
+    """True if this run goes through a study: --optimize, or several seeds on workers/--storage.
+
+    Raises:
+        ValueError: tuning flags that do not apply to this run.
+    """
+    seeds = len(plan.configs) > 1
+    if args.optimize:
+        if plan.mode != "train":
+            raise ValueError("--optimize trains new runs; it does not combine with --evaluate or --resume")
+        if seeds:
+            raise ValueError(f"--optimize takes a single --seed (it seeds the sampler and every trial's training), got {[c.seed for c in plan.configs]}")
+        return True
+    if seeds and (args.workers > 1 or args.storage is not None):
+        if plan.mode != "train":
+            raise ValueError("several seeds on workers/--storage train new runs; not with --evaluate or --resume")
+        return True
+    if args.storage is not None or args.workers > 1:
+        raise ValueError("--storage and --workers apply to --optimize or to several --seed values")
+    return False
+
+
+def optimize_main(args: Any, plan: Any) -> int:
+    """``train.py --optimize``: run the study with --workers local workers, write the outputs."""
+    cfg0, out = plan.configs[0], Path(plan.outs[0])
+    out.mkdir(parents=True, exist_ok=True)
+    tc = TuneConfig(
+        storage_url=args.storage or default_storage_url(out),
+        study_name=args.study_name or f"{cfg0.algo}_{cfg0.env_id}",
+        n_trials=args.n_trials, direction="minimize", sampler=args.sampler, pruner=args.pruner,
+        n_evaluations=args.n_evaluations, seed=cfg0.seed, workers=args.workers,
+        heartbeat_interval_s=args.heartbeat_interval,
+    )
+    objective = TrainingObjective(cfg0, out, args.n_evaluations, args.tune_episodes, args.tune_action_map)
+    print(f"[train.py] optimize {cfg0.algo} on {cfg0.env_id}: study {tc.study_name!r} on {_safe_url(tc.storage_url)}, "
+          f"{tc.n_trials} trials in total, {tc.workers} local worker(s), {cfg0.timesteps} timesteps per trial; "
+          f"objective: success-weighted mission time [min] on {len(objective.scenarios)} tuning episodes "
+          f"(seeds {objective.scenarios[0]['seed']}..{objective.scenarios[-1]['seed']}; a failure counts "
+          f"max_time_min + {FAILURE_PENALTY_MIN:g}), minimized", flush=True)
+    study, reports = run_study(tc, objective)
+    header = (f"Objective: success-weighted mission time [min] on the tuning scenarios (seeds from "
+              f"{objective.scenarios[0]['seed']}), {cfg0.timesteps} timesteps per trial; n_timesteps below is that budget.")
+    status = write_outputs(study, out, objective.to_config, header)
+    c = study_counts(study)
+    print(f"[train.py] study {tc.study_name!r}: {c.finished} finished trials ({c.failed} failed, {c.running} running); "
+          f"this machine ran {sum(len(r.finished) for r in reports)}", flush=True)
+    if "skipped" not in status["best_hyperparams.yml"]:
+        print(f"[train.py] best trial {study.best_trial.number}: {study.best_value:.2f} min; "
+              f"retrain with: python train.py --config {status['best_hyperparams.yml']}", flush=True)
+    for k, v in status.items():
+        print(f"[train.py]   {k}: {v}", flush=True)
+    return 130 if any(r.interrupted for r in reports) else 0
