@@ -31,7 +31,7 @@ import time
 import traceback
 import warnings
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -65,11 +65,11 @@ class TuneConfig:
         study_name: name of the study in the storage; the same name resumes it.
         n_trials: the study's total of finished (COMPLETE + PRUNED) trials.
         direction: ``minimize`` or ``maximize``.
-        sampler: ``tpe`` (seeded from ``seed`` and the worker index) or ``random``.
+        sampler: ``tpe`` or ``random``, seeded from ``seed`` and the trial number.
         pruner: ``median``, ``halving`` or ``none``.
         n_evaluations: intermediate reports per trial (the objective's business; stored here so
             the pruner's warm-up can be set from it).
-        seed: base seed; worker ``i`` samples with a seed derived from ``(seed, i)``.
+        seed: base seed of the sampler (trial ``n`` samples with a seed derived from ``(seed, n)``).
         workers: local worker processes (spawned).
         heartbeat_interval_s: seconds between a running trial's heartbeats.
         grace_period_s: seconds without a heartbeat after which a trial is stale (default 2x the
@@ -80,8 +80,6 @@ class TuneConfig:
         connect_timeout_s: database connect timeout.
         max_consecutive_errors: a worker whose objective raises this often in a row stops with
             the error (a broken objective must not spin forever).
-        worker_offset: added to the local worker index in the sampler seed (give each machine its
-            own offset, so that their startup trials differ).
         enqueued_only: run only enqueued trials (fixed parameters, e.g. one per seed) and stop when
             none is waiting or running; a parameter set that is already running or done is not run
             again (two machines may both have enqueued it).
@@ -103,7 +101,6 @@ class TuneConfig:
     poll_interval_s: float = 0.5
     connect_timeout_s: int = 5
     max_consecutive_errors: int = 3
-    worker_offset: int = field(default=0)
     enqueued_only: bool = False
 
     def __post_init__(self) -> None:
@@ -244,17 +241,22 @@ def make_storage(cfg: TuneConfig) -> Any:
     raise AssertionError("unreachable")
 
 
-def make_sampler(cfg: TuneConfig, worker_index: int = 0) -> Any:
-    """TPE or random sampler seeded from ``(cfg.seed, worker_offset + worker_index)``.
+def make_sampler(cfg: TuneConfig, trial_number: int = 0) -> Any:
+    """TPE or random sampler for the trial numbered ``trial_number``, seeded from
+    ``(cfg.seed, trial_number)``.
 
-    Each worker gets its own seed, so K workers do not draw the same startup points. Workers on
-    several machines should be given distinct ``worker_offset`` (or distinct seeds).
+    Both samplers keep no state but their random generator (TPE rebuilds its model from the
+    stored trials), so a fresh sampler per trial, seeded by the trial number, makes the search
+    reproducible for a seed and keeps workers on any number of machines from drawing the same
+    points. TPE uses the constant liar, so that running trials repel new suggestions.
     """
     import optuna
 
-    seed = int(np.random.SeedSequence([cfg.seed, cfg.worker_offset + worker_index]).generate_state(1)[0])
+    seed = int(np.random.SeedSequence([cfg.seed, trial_number]).generate_state(1)[0])
     if cfg.sampler == "tpe":
-        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=cfg.n_startup_trials)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.samplers.TPESampler(seed=seed, n_startup_trials=cfg.n_startup_trials, constant_liar=True)
     return optuna.samplers.RandomSampler(seed=seed)
 
 
@@ -270,7 +272,7 @@ def make_pruner(cfg: TuneConfig) -> Any:
     return optuna.pruners.NopPruner()
 
 
-def open_study(cfg: TuneConfig, worker_index: int = 0, storage: Any = None) -> Any:
+def open_study(cfg: TuneConfig, storage: Any = None) -> Any:
     """Create the study or load it (a rerun resumes it).
 
     Raises:
@@ -283,7 +285,7 @@ def open_study(cfg: TuneConfig, worker_index: int = 0, storage: Any = None) -> A
         storage=storage,
         study_name=cfg.study_name,
         direction=cfg.direction,
-        sampler=make_sampler(cfg, worker_index),
+        sampler=make_sampler(cfg),
         pruner=make_pruner(cfg),
         load_if_exists=True,
     )
@@ -473,7 +475,7 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
     from optuna.trial import TrialState
 
     storage = make_storage(cfg)
-    study = open_study(cfg, worker_index, storage)
+    study = open_study(cfg, storage)
     lock = StudyLock(cfg)
     finished: list[int] = []
     errors = 0
@@ -545,6 +547,8 @@ def _next_trial(cfg: TuneConfig, study: Any, storage: Any) -> tuple[Any, bool]:
         return None, c.running == 0
     if not cfg.enqueued_only and c.finished + c.running >= cfg.n_trials:
         return None, False
+    # Under the lock the new trial's number is the number of trials so far.
+    study.sampler = make_sampler(cfg, len(study.get_trials(deepcopy=False)))
     trial = study.ask()
     # With the lock these cannot happen; they guard a storage whose lock is not honoured.
     if cfg.enqueued_only:

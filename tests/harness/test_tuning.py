@@ -84,6 +84,9 @@ def test_two_workers_finish_exactly_n(url):
     by_workers = [n for r in reports for n in r.finished]
     assert sorted(by_workers) == sorted(t.number for t in done)  # no trial counted by two workers
     assert len(reports) == 2
+    # The sampler is seeded per trial number: no two workers draw the same point.
+    points = [tuple(sorted(t.params.items())) for t in done]
+    assert len(set(points)) == len(points)
     # Every unfinished trial is an unused surplus one from a race for the last slot.
     for t in study.get_trials():
         if t not in done:
@@ -326,3 +329,89 @@ def test_search_spaces_and_best_config():
         hpo.sample("dqn", None)
     with pytest.raises(ValueError, match="policy_kwargs"):
         hpo.policy_kwargs_dict("dict(activation_fn=nn.Tanh)")
+
+
+# ---------------------------------------------------------------------------------------------
+# train.py --optimize and multi-seed runs, with real (tiny) training
+# ---------------------------------------------------------------------------------------------
+TINY = ["--env", "TetherDeploy-v0", "--env-kwargs", "max_time_min=12", "--n-envs", "1", "--timesteps", "256",
+        "--eval-episodes", "2", "--no-progress", "--no-plots"]
+
+
+def test_tuning_scenarios_are_disjoint_from_the_comparison():
+    from agents.harness.evaluation import scenario_set
+    from agents.harness.tuning import tuning_scenarios, tuning_score
+
+    tune = tuning_scenarios("TetherDeploy-v0", 4, 112345, 12345, 10)
+    comp = scenario_set("TetherDeploy-v0", 10, seed=12345)
+    assert not {s["seed"] for s in tune} & {s["seed"] for s in comp}
+    assert all(any(v != 0 for v in s["options"]["randomize"].values()) for s in tune)  # no paper case
+    with pytest.raises(ValueError, match="overlap"):
+        tuning_scenarios("TetherDeploy-v0", 4, 12350, 12345, 10)
+    eps = [{"success": True, "mission_time_min": 100.0}, {"success": False, "mission_time_min": 200.0}]
+    assert tuning_score(eps, 200.0, penalty_min=100.0) == 200.0  # (100 + 300) / 2
+
+
+@pytest.mark.slow
+def test_optimize_end_to_end_then_retrain_with_best(tmp_path, capsys):
+    import yaml
+
+    pytest.importorskip("stable_baselines3")
+    from agents.harness import cli
+
+    out = tmp_path / "tune"
+    argv = ["--optimize", "--n-trials", "2", "--n-evaluations", "2", "--tune-episodes", "2", "--pruner", "none", "--out", str(out), *TINY]
+    assert cli.main(argv) == 0
+    study = optuna.load_study(study_name="ppo_TetherDeploy-v0", storage=f"sqlite:///{out / 'study.db'}")
+    done = finished(study)
+    assert len(done) == 2 and all(t.state == TrialState.COMPLETE for t in done)
+    # Every tuning episode of 12 min fails (the deployment takes ~125 min): max_time + penalty.
+    assert all(t.value == pytest.approx(12.0 + tuning.FAILURE_PENALTY_MIN) for t in done)
+    assert all(sorted(t.intermediate_values) == [0, 1] for t in done)
+    rows = (out / "trials.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[1].startswith("0,COMPLETE,")
+    assert (out / "optimization_history.png").is_file()
+    best = yaml.safe_load((out / "best_hyperparams.yml").read_text())["TetherDeploy-v0"]
+    assert best["gamma"] == pytest.approx(1 - study.best_params["one_minus_gamma"])
+    # A rerun resumes the full study: nothing more runs.
+    capsys.readouterr()
+    assert cli.main(argv) == 0
+    assert "this machine ran 0" in capsys.readouterr().out
+    # The best YAML retrains through --config.
+    re_out = tmp_path / "retrain"
+    assert cli.main(["--config", str(out / "best_hyperparams.yml"), "--out", str(re_out), *TINY]) == 0
+    saved = yaml.safe_load((re_out / "config.yaml").read_text())
+    assert saved["hyperparams"]["learning_rate"] == best["learning_rate"]
+    assert saved["hyperparams"]["policy_kwargs"]["net_arch"] == best["policy_kwargs"]["net_arch"]
+
+
+@pytest.mark.slow
+def test_seeds_on_two_workers_write_the_summary(tmp_path):
+    import json
+
+    from agents.harness import cli
+
+    out = tmp_path / "seeds"
+    assert cli.main(["--seed", "0", "1", "--workers", "2", "--out", str(out), *TINY]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == [0, 1]
+    m = summary["metrics"]["mean_mission_time_min"]
+    assert m["n"] == 2 and m["mean"] == 12.0 and m["ci_low"] == m["ci_high"] == 12.0  # every episode hits the limit
+    assert (out / "seed0" / "comparison.json").is_file() and (out / "seed1" / "comparison.json").is_file()
+    assert (out / "learning_curve_seeds.png").is_file() and "mean_return" in (out / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--optimize", "--seed", "0", "1"], "--optimize takes a single --seed"),
+    (["--storage", "sqlite:///x.db"], "--storage and --workers apply to --optimize or to several --seed"),
+    (["--optimize", "--storage", "mongodb://h/db"], "storage URL"),
+    (["--optimize", "--storage", "postgresql+psycopg://nobody@127.0.0.1:1/x"], "cannot reach the database"),
+])
+def test_tuning_flag_errors(tmp_path, capsys, argv, message):
+    pytest.importorskip("stable_baselines3")
+    from agents.harness import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main([*argv, "--out", str(tmp_path / "o"), *TINY])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
