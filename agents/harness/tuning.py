@@ -860,6 +860,7 @@ class TrainingObjective:
         from agents.harness.config import UsageError
         from agents.harness.experiment import Experiment
 
+        cpu0 = time.process_time()
         raw = hpo.sample(self.base.algo, trial, self.base_flat(), self.action_map)
         try:
             cfg = self.trial_config(raw)
@@ -897,6 +898,7 @@ class TrainingObjective:
         trial.set_user_attr("success_rate", float(np.mean([e["success"] for e in eps])))
         trial.set_user_attr("mean_mission_time_min", float(np.mean([e["mission_time_min"] for e in eps])))
         trial.set_user_attr("run_dir", str(out))
+        trial.set_user_attr("cpu_s", round(time.process_time() - cpu0, 3))  # this process's CPU time
         return value
 
 
