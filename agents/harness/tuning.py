@@ -698,6 +698,7 @@ def write_plots(study: Any, out_dir: str | Path) -> dict[str, str]:
     status: dict[str, str] = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        warnings.filterwarnings("ignore", message="Target and region quantiles select the same set of trials")
         for name, fn, need in (
             ("optimization_history.png", optuna.visualization.matplotlib.plot_optimization_history, 1),
             ("param_importances.png", optuna.visualization.matplotlib.plot_param_importances, 2),
