@@ -11,7 +11,6 @@ The action-map knobs (``residual_scale`` / ``equilibrium_scale``) are sampled on
 
 from __future__ import annotations
 
-import ast
 from typing import Any, Callable, Mapping
 
 #: Network sizes by name: hidden layers of the actor and critic (shared spec).
@@ -109,27 +108,15 @@ def sample(algo: str, trial: Any, base: Mapping[str, Any] | None = None, action_
 
 def policy_kwargs_dict(value: Any) -> dict[str, Any]:
     """A config's ``policy_kwargs`` (a dict, or the string ``"dict(net_arch=[64, 64], ...)"`` of
-    the shipped YAML) as a dict of literals.
+    the shipped YAML) as a dict of plain data, parsed as the harness parses it
+    (:func:`agents.harness.config.parse_policy_kwargs`).
 
     Raises:
-        ValueError: anything but ``dict(k=literal, ...)`` / ``{...}`` with literal values.
+        ValueError: not a dict of literals (the harness's UsageError is a ValueError).
     """
-    if value is None:
-        return {}
-    if isinstance(value, Mapping):
-        return dict(value)
-    if not isinstance(value, str):
-        raise ValueError(f"policy_kwargs must be a dict or a 'dict(...)' string, got {value!r}")
-    try:
-        node = ast.parse(value, mode="eval").body
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
-            return {kw.arg: ast.literal_eval(kw.value) for kw in node.keywords if kw.arg is not None}
-        out = ast.literal_eval(node)
-        if isinstance(out, dict):
-            return out
-    except (SyntaxError, ValueError):
-        pass
-    raise ValueError(f"policy_kwargs {value!r}: expected dict(key=literal, ...) with literal values (activation functions by name are not tuned)")
+    from agents.harness.config import parse_policy_kwargs
+
+    return {} if value is None else parse_policy_kwargs(value)
 
 
 def to_hyperparams(algo: str, raw: Mapping[str, Any], base: Mapping[str, Any] | None = None) -> dict[str, Any]:

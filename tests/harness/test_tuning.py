@@ -328,7 +328,7 @@ def test_search_spaces_and_best_config():
     with pytest.raises(ValueError, match="no search space for algorithm 'dqn'"):
         hpo.sample("dqn", None)
     with pytest.raises(ValueError, match="policy_kwargs"):
-        hpo.policy_kwargs_dict("dict(activation_fn=nn.Tanh)")
+        hpo.policy_kwargs_dict("dict(net_arch=make_net())")
 
 
 # ---------------------------------------------------------------------------------------------
