@@ -1,0 +1,220 @@
+"""Tune the rate-tracking law's gains with Optuna (CMA-ES) on training seeds only.
+
+Usage::
+
+    python -m agents.tune_classical --scenario deploy --trials 300 --out runs/classical_deploy
+
+The objective is the success-weighted mission time on a seeded training set of missions (drawn
+from the issue's mission ranges) and randomized starts: each episode scores its mission time
+if it succeeds and ``max_time_min + FAIL_EXTRA_MIN`` if not; the mean is minimized. The episodes
+run on the env's own batched step (:class:`tether_env.envs.tether_vector.TetherBatch`).
+Training seeds start at 1000; the final comparison uses other seeds (see the harness).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, fields
+from types import SimpleNamespace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy
+from tether_env.envs.core import TaskParams, make_params, observe, potential, sample_perturbation, tension_hat_to_action
+from tether_env.envs.tether_vector import TetherBatch
+
+#: Mission ranges of the learned-policy issue, km.
+MISSION_RANGES = {
+    "deploy": {"l0": (0.5, 5.0), "lm": (20.0, 150.0)},
+    "retrieve": {"l0": (20.0, 150.0), "lm": (0.5, 5.0)},
+}
+FAIL_EXTRA_MIN = 100.0
+#: Seeds of the tuning of the classical gains (the learned policies train on 2000.., evaluation uses 12345..).
+TRAIN_SEED = 1000
+
+
+def draw_missions(scenario: str, n: int, seed: int) -> list[tuple[float, float]]:
+    """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first."""
+    rng = np.random.default_rng(seed)
+    r = MISSION_RANGES[scenario]
+    paper = (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
+    out = [paper]
+    for _ in range(n - 1):
+        l0 = math.exp(rng.uniform(math.log(r["l0"][0]), math.log(r["l0"][1])))
+        lm = math.exp(rng.uniform(math.log(r["lm"][0]), math.log(r["lm"][1])))
+        out.append((l0, lm))
+    return out
+
+
+def mission_kwargs(scenario: str, l0_km: float, lm_km: float) -> dict:
+    """Env kwargs of one mission: the success box follows lm (the paper's values at its lm), and
+    the tension ceiling is large enough to stop the initial relative speed v0 within |lm - l0|."""
+    p = make_params(scenario, l0_km=l0_km, lm_km=lm_km)
+    l, ldot, _, thdot, phi, phidot = p.init_physical
+    w = math.radians(1.0) / 60.0  # deg/min -> rad/s
+    v0_m_s = 1000.0 / 60.0 * math.hypot(ldot, l * math.cos(math.radians(phi)) * thdot * 60 * w, l * phidot * 60 * w)
+    t_max = max(p.tension_max_N, p.mass_kg * v0_m_s**2 / (abs(lm_km - l0_km) * 1000.0))
+    kw = {"l0_km": l0_km, "lm_km": lm_km, "tension_max_N": t_max}
+    if scenario == "deploy":
+        kw.update(length_tol_km=0.02 * lm_km, ldot_tol_km_per_min=0.001 * lm_km)
+    else:
+        kw.update(length_tol_km=0.5 * lm_km, ldot_tol_km_per_min=0.1 * lm_km)
+    return kw
+
+
+def batch_params(params: Sequence[TaskParams]) -> SimpleNamespace:
+    """One params object whose mission-dependent fields are ``(N,)`` arrays, for a batch of missions.
+
+    The core batch functions only use arithmetic and comparisons on these fields, so they
+    broadcast over envs. Fields equal across the missions stay scalar.
+    """
+    out = {}
+    for f in fields(TaskParams):
+        vals = [getattr(q, f.name) for q in params]
+        if isinstance(vals[0], (float, int)) and not isinstance(vals[0], bool) and any(v != vals[0] for v in vals):
+            out[f.name] = np.array(vals, dtype=np.float64)
+        else:
+            out[f.name] = vals[0]
+    return SimpleNamespace(**out)
+
+
+def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
+            seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int]]:
+    """Run ``n_starts`` seeded episodes of each mission under the law, all in one batch.
+
+    Returns (success, t_end_min, termination code) per episode, mission-major.
+    """
+    plist = [make_params(scenario, randomize={**(randomize or {}), "l_km": 0.05 * m[0] if randomize else 0.0},
+                         **mission_kwargs(scenario, *m))
+             for m in missions for _ in range(n_starts)]
+    n = len(plist)
+    bp = batch_params(plist)
+    b = TetherBatch(plist[0], n)
+    b.params = bp
+    for i, q in enumerate(plist):
+        rng = np.random.default_rng(seed + i)
+        s = q.initial_state(sample_perturbation(rng, q.randomize))
+        b.state[:, i] = s
+        b.pot[i] = potential(s, q)
+        b.obs[i] = observe(s, 0.0, q)
+    obs0 = b.obs.copy()
+    pol = RateTrackingPolicy(plist[0], gains)
+    pol.params = bp
+    done = np.zeros(n, dtype=bool)
+    res = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
+    closest = np.full(n, np.inf)
+    with np.errstate(all="ignore"):
+        while not done.all():
+            a = tension_hat_to_action(pol.tension_hat(b.obs), bp)
+            _, term, trunc = b.step(a)
+            closest = np.where(done, closest, np.minimum(closest, box_distance(b.state, bp)))
+            new = (term | trunc) & ~done
+            res[0][new] = b.steps[new] * bp.control_interval_min
+            res[1][new] = b.success[new]
+            res[2][new] = b.reason[new]
+            done |= new
+            # Park finished envs at their mission state, so that their (ignored) steps stay benign.
+            b.state[:, done] = 0.0
+            b.state[0, done] = np.broadcast_to(bp.lam_m, (n,))[done]
+            b.obs[done] = obs0[done]
+    return [(bool(res[1][i]), float(res[0][i]), int(res[2][i]), float(closest[i])) for i in range(n)]
+
+
+def box_distance(state: np.ndarray, p) -> np.ndarray:
+    """How far a ``(6, N)`` batch is from the success box: the largest ratio of an error to its
+    tolerance, less 1 (0 inside the box). A shaping term for the tuner only."""
+    lam, dlam, th, _, ph, _ = state
+    th_w = np.remainder(th + np.pi, 2.0 * np.pi) - np.pi
+    r = np.maximum.reduce([np.abs(lam - p.lam_m) / p.tol_lam, np.abs(dlam) / p.tol_dlam,
+                           np.abs(th_w) / p.tol_angle_rad, np.abs(ph) / p.tol_angle_rad])
+    return np.where(np.isfinite(r), np.maximum(r - 1.0, 0.0), np.inf)
+
+
+def score(results: Sequence[tuple[bool, float, int, float]], max_time_min: float) -> float:
+    """Success-weighted mission time, min: t_end on success; otherwise max_time_min + FAIL_EXTRA_MIN
+    plus a shaping term that grows with how far from the box the episode stayed (so the
+    optimizer sees progress before the first success)."""
+    return float(np.mean([t if ok else max_time_min + FAIL_EXTRA_MIN * (0.5 + 0.5 * min(1.0, math.log1p(d) / 3.0))
+                          for ok, t, _, d in results]))
+
+
+#: Search box of each gain: (low, high, log scale).
+SEARCH_SPACE = {
+    "theta_max_deg": (5.0, 80.0, False),
+    "c": (0.1, 20.0, True),
+    "k_p": (0.1, 30.0, True),
+    "k_v": (0.1, 20.0, True),
+    "u_out": (0.05, 20.0, True),
+    "u_in": (0.05, 5.0, True),
+    "k_d": (0.3, 50.0, True),
+    "g_phi": (0.0, 2.0, False),
+    "k_x": (0.0, 3.0, False),
+}
+
+
+def training_set(scenario: str, n_missions: int, seed: int) -> tuple[list[tuple[float, float]], dict]:
+    """The tuning missions and the reset half-widths (l_km relative to l0: 5 %)."""
+    missions = draw_missions(scenario, n_missions, seed)
+    rand = {"theta_deg": 5.0, "thetadot_deg_per_min": 0.5, "phi_deg": 5.0,
+            "phidot_deg_per_min": 5.0 if scenario == "deploy" else 0.5}
+    return missions, rand
+
+
+def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int) -> tuple[float, float]:
+    res = run_law(gains, scenario, missions, n_starts, seed, rand)
+    p = make_params(scenario)
+    return score(res, p.max_time_min), float(np.mean([r[0] for r in res]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m agents.tune_classical", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", choices=("deploy", "retrieve"), required=True)
+    ap.add_argument("--trials", type=int, default=200, help="CMA-ES trials (default 200)")
+    ap.add_argument("--missions", type=int, default=12, help="training missions per trial (paper case first)")
+    ap.add_argument("--starts", type=int, default=2, help="randomized starts per mission")
+    ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
+    ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
+    ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
+    args = ap.parse_args(argv)
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    missions, rand = training_set(args.scenario, args.missions, args.seed)
+    x0 = asdict(RateTrackingGains())
+    sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
+    study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
+                                study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)
+    t0 = time.time()
+
+    def objective(trial):
+        kw = {k: trial.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in SEARCH_SPACE.items()}
+        val, succ = objective_value(RateTrackingGains(**kw), args.scenario, missions, rand, args.starts, args.seed)
+        trial.set_user_attr("success_rate", succ)
+        return val
+
+    study.enqueue_trial(x0)
+    for i in range(args.trials):
+        study.optimize(objective, n_trials=1)
+        if i % 10 == 0 or i == args.trials - 1:
+            b = study.best_trial
+            print(f"[{time.time() - t0:7.1f} s] trial {i}: best {b.value:.2f} min-score, success "
+                  f"{b.user_attrs['success_rate']:.2f}, {b.params}", flush=True)
+    best = RateTrackingGains(**study.best_trial.params)
+    print(json.dumps({"scenario": args.scenario, "score": study.best_value, "gains": asdict(best)}))
+    if args.write:
+        from tether_env.atomic import write_text_atomic
+
+        data = json.loads(GAINS_FILE.read_text()) if GAINS_FILE.exists() else {}
+        data[args.scenario] = {"gains": asdict(best), "score_min": study.best_value, "trials": args.trials,
+                               "missions": args.missions, "starts": args.starts, "seed": args.seed}
+        write_text_atomic(GAINS_FILE, json.dumps(data, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
