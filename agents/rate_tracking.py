@@ -12,9 +12,10 @@ The law is a cascade of three loops, each on a quantity the dynamics make natura
    ``Theta'' = -2 q u - 3/2 sin 2 Theta`` with ``q = 1 + Theta'``. Asking for
    ``Theta'' = -k_p (Theta - Theta_ref) - k_v Theta'`` gives the commanded log rate
    ``u_cmd = [k_p (Theta - Theta_ref) + k_v Theta' - 3/2 sin 2 Theta] / (2 q)``, clipped to
-   ``[-u_in, u_out]``. In a retrieval it is modulated by the out-of-plane term of
-   :class:`agents.LengthRatePolicy` (``g (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps)``), which
-   averages the out-of-plane pumping away (Eq. 1c).
+   ``[-u_in, u_out]``. It is modulated by the out-of-plane term of :class:`agents.LengthRatePolicy`
+   (``g_phi (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps)``): reeling in when phi' = 0 and paying
+   out when |phi'| is largest drains the out-of-plane libration energy (Eq. 1c), which the
+   deployment's initial phi' leaves large and a retrieval pumps up.
 3. **Log rate -> tension.** ``T_hat = F_free + k_d (Lambda' - Lambda u_cmd)``, where ``F_free`` is
    the tension-free radial acceleration of Eq. (1a) (:func:`tether_env.dynamics.radial_accel_free`):
    the tension that makes ``Lambda'' = k_d (Lambda u_cmd - Lambda')``. The env clips it to its
@@ -56,7 +57,7 @@ class RateTrackingGains:
         u_out: largest commanded pay-out log rate Lambda'/Lambda.
         u_in: largest commanded reel-in log rate (magnitude).
         k_d: rate-loop gain (T_hat per unit Lambda' error).
-        g_phi: out-of-plane modulation depth (retrievals only; 0 turns it off).
+        g_phi: out-of-plane modulation depth (0 turns it off).
         k_x: direct log-length feedback added to the commanded rate (capture near the end).
     """
 
@@ -87,13 +88,12 @@ Q_MIN = 0.2
 PHI_EPS = 3e-4
 
 
-def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, retrieving: Any, g: RateTrackingGains) -> np.ndarray:
+def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGains) -> np.ndarray:
     """Nondimensional tension of the rate-tracking law for a ``(6, N)`` batch of states.
 
     Args:
         state: ``(Lambda, Lambda', Theta, Theta', phi, phi')`` rows, nondimensional, radians.
         lam_m: mission length Lambda_m, scalar or ``(N,)``.
-        retrieving: bool, scalar or ``(N,)``: l0 > lm (turns the out-of-plane modulation on).
         g: the gains.
 
     Returns:
@@ -107,7 +107,7 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, retrieving: Any, g:
     q = np.maximum(1.0 + dth, Q_MIN)
     u = (g.k_p * (th_w - th_ref) + g.k_v * dth - 1.5 * np.sin(2.0 * th_w)) / (2.0 * q) - g.k_x * x
     a, b = dph * dph, 4.0 * ph * ph
-    u = u + np.where(retrieving, g.g_phi * (a - b) / (a + b + PHI_EPS), 0.0)
+    u = u + g.g_phi * (a - b) / (a + b + PHI_EPS)
     u = np.clip(u, -g.u_in, g.u_out)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
     return free + g.k_d * (dlam - lam * u)
@@ -141,7 +141,7 @@ class RateTrackingPolicy(TensionLawPolicy):
     def tension_hat(self, obs: np.ndarray) -> np.ndarray:
         p = self.params
         state = state_from_obs(obs, p)
-        t = rate_tracking_tension_hat(state.reshape(6, -1), p.lam_m, p.l0_km > p.lm_km, self.gains)
+        t = rate_tracking_tension_hat(state.reshape(6, -1), p.lam_m, self.gains)
         return t.reshape(state.shape[1:])
 
     def gains_dict(self) -> dict[str, float]:
