@@ -17,15 +17,14 @@ import argparse
 import json
 import math
 import time
-from dataclasses import asdict, fields
-from types import SimpleNamespace
+from dataclasses import asdict
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy
-from tether_env.envs.core import TaskParams, make_params, observe, potential, sample_perturbation, tension_hat_to_action
+from tether_env.envs.core import TaskParams, make_params
 from tether_env.envs.tether_vector import TetherBatch
 
 #: Mission ranges of the learned-policy issue, km.
@@ -51,78 +50,42 @@ def draw_missions(scenario: str, n: int, seed: int) -> list[tuple[float, float]]
     return out
 
 
-def mission_kwargs(scenario: str, l0_km: float, lm_km: float) -> dict:
-    """Env kwargs of one mission: the success box follows lm (the paper's values at its lm), and
-    the tension ceiling is large enough to stop the initial relative speed v0 within |lm - l0|."""
-    p = make_params(scenario, l0_km=l0_km, lm_km=lm_km)
-    l, ldot, _, thdot, phi, phidot = p.init_physical
-    w = math.radians(1.0) / 60.0  # deg/min -> rad/s
-    v0_m_s = 1000.0 / 60.0 * math.hypot(ldot, l * math.cos(math.radians(phi)) * thdot * 60 * w, l * phidot * 60 * w)
-    t_max = max(p.tension_max_N, p.mass_kg * v0_m_s**2 / (abs(lm_km - l0_km) * 1000.0))
-    kw = {"l0_km": l0_km, "lm_km": lm_km, "tension_max_N": t_max}
-    if scenario == "deploy":
-        kw.update(length_tol_km=0.02 * lm_km, ldot_tol_km_per_min=0.001 * lm_km)
-    else:
-        kw.update(length_tol_km=0.5 * lm_km, ldot_tol_km_per_min=0.1 * lm_km)
-    return kw
-
-
-def batch_params(params: Sequence[TaskParams]) -> SimpleNamespace:
-    """One params object whose mission-dependent fields are ``(N,)`` arrays, for a batch of missions.
-
-    The core batch functions only use arithmetic and comparisons on these fields, so they
-    broadcast over envs. Fields equal across the missions stay scalar.
-    """
-    out = {}
-    for f in fields(TaskParams):
-        vals = [getattr(q, f.name) for q in params]
-        if isinstance(vals[0], (float, int)) and not isinstance(vals[0], bool) and any(v != vals[0] for v in vals):
-            out[f.name] = np.array(vals, dtype=np.float64)
-        else:
-            out[f.name] = vals[0]
-    return SimpleNamespace(**out)
+def family_params(scenario: str, randomize: dict | None = None) -> TaskParams:
+    """The env's family of missions over the issue's ranges (the rule sets box, limits and tension)."""
+    r = MISSION_RANGES[scenario]
+    return make_params(scenario, l0_range_km=r["l0"], lm_range_km=r["lm"], randomize=randomize)
 
 
 def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
-            seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int]]:
-    """Run ``n_starts`` seeded episodes of each mission under the law, all in one batch.
+            seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int, float]]:
+    """Run ``n_starts`` seeded episodes of each mission under the law, all in one env batch.
 
-    Returns (success, t_end_min, termination code) per episode, mission-major.
+    Returns ``(success, t_end_min, termination code, closest box distance)`` per episode,
+    mission-major. Episodes run on the env's own batched step (missions set as
+    ``options["mission"]`` would).
     """
-    plist = [make_params(scenario, randomize={**(randomize or {}), "l_km": 0.05 * m[0] if randomize else 0.0},
-                         **mission_kwargs(scenario, *m))
-             for m in missions for _ in range(n_starts)]
-    n = len(plist)
-    bp = batch_params(plist)
-    b = TetherBatch(plist[0], n)
-    b.params = bp
-    for i, q in enumerate(plist):
-        rng = np.random.default_rng(seed + i)
-        s = q.initial_state(sample_perturbation(rng, q.randomize))
-        b.state[:, i] = s
-        b.pot[i] = potential(s, q)
-        b.obs[i] = observe(s, 0.0, q)
-    obs0 = b.obs.copy()
-    pol = RateTrackingPolicy(plist[0], gains)
-    pol.params = bp
-    done = np.zeros(n, dtype=bool)
-    res = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
+    fam = family_params(scenario, randomize)
+    ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
+    n = len(ms)
+    b = TetherBatch(fam, n)
+    b.seed_envs(list(range(n)), [seed + i for i in range(n)])
+    b.reset_envs(np.arange(n), missions=ms)
+    pol = RateTrackingPolicy(fam, gains)
+    alive = np.ones(n, dtype=bool)
+    t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
     closest = np.full(n, np.inf)
     with np.errstate(all="ignore"):
-        while not done.all():
-            a = tension_hat_to_action(pol.tension_hat(b.obs), bp)
-            _, term, trunc = b.step(a)
-            closest = np.where(done, closest, np.minimum(closest, box_distance(b.state, bp)))
-            new = (term | trunc) & ~done
-            res[0][new] = b.steps[new] * bp.control_interval_min
-            res[1][new] = b.success[new]
-            res[2][new] = b.reason[new]
-            done |= new
-            # Park finished envs at their mission state, so that their (ignored) steps stay benign.
-            b.state[:, done] = 0.0
-            b.state[0, done] = np.broadcast_to(bp.lam_m, (n,))[done]
-            b.obs[done] = obs0[done]
-    return [(bool(res[1][i]), float(res[0][i]), int(res[2][i]), float(closest[i])) for i in range(n)]
+        while alive.any():
+            idx = np.flatnonzero(alive)
+            a = pol.predict(b.obs[idx])[0][:, 0]
+            _, term, trunc = b.step(a, idx)
+            closest[idx] = np.minimum(closest[idx], box_distance(b.state[:, idx], b.mp.take(idx)))
+            end = idx[term | trunc]
+            t_end[end] = b.steps[end] * fam.control_interval_min
+            ok[end] = b.success[end]
+            reason[end] = b.reason[end]
+            alive[end] = False
+    return [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
 
 
 def box_distance(state: np.ndarray, p) -> np.ndarray:
@@ -145,23 +108,22 @@ def score(results: Sequence[tuple[bool, float, int, float]], max_time_min: float
 
 #: Search box of each gain: (low, high, log scale).
 SEARCH_SPACE = {
-    "theta_max_deg": (5.0, 80.0, False),
-    "c": (0.1, 20.0, True),
-    "k_p": (0.1, 30.0, True),
-    "k_v": (0.1, 20.0, True),
-    "u_out": (0.05, 20.0, True),
-    "u_in": (0.05, 5.0, True),
-    "k_d": (0.3, 50.0, True),
+    "c": (0.02, 5.0, True),
+    "taper": (1.2, 20.0, True),
+    "k_theta": (-2.0, 2.0, False),
+    "k_dtheta": (-2.0, 2.0, False),
     "g_phi": (0.0, 2.0, False),
-    "k_x": (0.0, 3.0, False),
+    "eps": (1e-5, 1e-1, True),
+    "u_max": (0.1, 20.0, True),
+    "k_d": (0.3, 50.0, True),
 }
 
 
 def training_set(scenario: str, n_missions: int, seed: int) -> tuple[list[tuple[float, float]], dict]:
     """The tuning missions and the reset half-widths (l_km relative to l0: 5 %)."""
     missions = draw_missions(scenario, n_missions, seed)
-    rand = {"theta_deg": 5.0, "thetadot_deg_per_min": 0.5, "phi_deg": 5.0,
-            "phidot_deg_per_min": 5.0 if scenario == "deploy" else 0.5}
+    rand = {"l_km": 0.05 if scenario == "deploy" else 2.0, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
+            "phi_deg": 5.0, "phidot_deg_per_min": 5.0 if scenario == "deploy" else 0.5}
     return missions, rand
 
 
@@ -185,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     missions, rand = training_set(args.scenario, args.missions, args.seed)
-    x0 = asdict(RateTrackingGains())
+    x0 = asdict(RateTrackingGains(c=0.3 if args.scenario == "deploy" else 0.25))
     sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
                                 study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)

@@ -13,7 +13,7 @@ import math
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -274,7 +274,7 @@ def make_params(
     if dt > t_max:
         raise ValueError(f"control_interval_min ({dt}) must not exceed max_time_min ({t_max})")
     t_lo = _nonneg("tension_min_N", tension_min_N)
-    rule = mission_defaults(l0, lm, mass, omega)
+    rule = mission_defaults(l0, lm, mass, omega, (init[1], init[3], init[4], init[5]))
     t_hi = _positive("tension_max_N", pick(tension_max_N, rule["tension_max_N"]))
     if t_hi <= t_lo:
         raise ValueError(f"tension_max_N ({t_hi}) must exceed tension_min_N ({t_lo})")
@@ -351,15 +351,26 @@ MISSION_FIELDS = (
 _MISSION_CACHE_SIZE = 1024
 
 
-def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: float) -> dict[str, float]:
+def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: float,
+                     init_rates: Sequence[float] = (0.0, 0.0, 0.0, 0.0)) -> dict[str, float]:
     """The rule by which the success box, the failure limits and the tension range follow a mission.
 
     Deploying (l0 < lm): ``length_tol_km = 2 lm / 100``, ``ldot_tol_km_per_min = 0.1 lm / 100``;
     retrieving: ``length_tol_km = 0.5 lm / 1``, ``ldot_tol_km_per_min = 0.1 lm / 1`` (the paper's
     box, 2 km and 0.1 km/min at lm = 100 km, 0.5 km and 0.1 km/min at lm = 1 km, scaled with lm).
-    ``l_min_km = 0.1 min(l0, lm)``, ``l_max_km = 1.5 max(l0, lm)``, and ``tension_max_N`` = 5 x the
-    radial-equilibrium tension ``3 m Omega^2 max(l0, lm)`` (km -> m). Lengths in km, rates in km/min.
+    ``l_min_km = 0.1 min(l0, lm)``, ``l_max_km = 1.5 max(l0, lm)``, and ``tension_max_N`` = the
+    larger of 5 x the radial-equilibrium tension ``3 m Omega^2 max(l0, lm)`` (km -> m) and the
+    stopping tension ``m v0^2 / |lm - l0|``, which takes the initial speed relative to the main body
+    ``v0`` to rest within the mission's length change, so the initial payout can always be stopped
+    before the overrun limit. At the paper's deployment v0 = 273 m/s and the stopping tension is
+    75 N, below 5 x 41.6 N = 208 N, so the paper's ceiling is unchanged; deploying 5 -> 20 km with
+    the paper's rates it is 1.6 kN. Lengths in km, rates in km/min.
+
+    ``init_rates``: ``(ldot0_km_per_min, thetadot0_deg_per_min, phi0_deg, phidot0_deg_per_min)``.
     """
+    ldot, thdot, phi, phidot = init_rates
+    to_km_s = math.radians(1.0) / 60.0 * l0_km  # deg/min at l0 -> km/s
+    v0_m_s = 1000.0 * math.hypot(ldot / 60.0, thdot * to_km_s * math.cos(math.radians(phi)), phidot * to_km_s)
     lm_ref, tol_l, tol_v = _BOX_AT_PAPER[l0_km < lm_km]
     scale = lm_km / lm_ref
     return {
@@ -367,7 +378,8 @@ def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: fl
         "ldot_tol_km_per_min": tol_v * scale,
         "l_min_km": 0.1 * min(l0_km, lm_km),
         "l_max_km": 1.5 * max(l0_km, lm_km),
-        "tension_max_N": 5.0 * 3.0 * mass_kg * omega_rad_s**2 * max(l0_km, lm_km) * 1000.0,
+        "tension_max_N": max(5.0 * 3.0 * mass_kg * omega_rad_s**2 * max(l0_km, lm_km) * 1000.0,
+                             mass_kg * v0_m_s**2 / (abs(lm_km - l0_km) * 1000.0)),
     }
 
 
@@ -420,7 +432,8 @@ def _build_mission(p: TaskParams, l0: float, lm: float) -> TaskParams:
             raise ValueError(f"{name} must be in [{lo_lim:g}, {hi_lim:g}] km (the observation carries ln l), got {v!r}")
     if l0 == lm:
         raise ValueError(f"l0_km and lm_km must differ (Lambda = l/|l0 - lm|), both are {l0}")
-    rule = mission_defaults(l0, lm, p.mass_kg, p.omega_rad_s)
+    ip = p.init_physical
+    rule = mission_defaults(l0, lm, p.mass_kg, p.omega_rad_s, (ip[1], ip[3], ip[4], ip[5]))
     vals = {k: (getattr(p, k) if k in p.fixed_keys else rule[k]) for k in MISSION_KEYS}
     mp = replace(p, l0_km=l0, lm_km=lm, init_physical=(l0, *p.init_physical[1:]), l0_range_km=None,
                  lm_range_km=None, **vals)
