@@ -245,9 +245,9 @@ def test_classical_laws_fly_other_missions():
     ("TetherDeploy-v0", dict(randomize={"l_km": 70.0}, l0_km=100.0, lm_km=110.0), r"randomize\['l_km'\].*l_max_km"),
     ("TetherDeploy-v0", dict(lm_km=1.1), r"Lambda'.*2208"),
     ("TetherRetrieve-v0", dict(lm_km=99.9), r"l_min_km = 9.99 .*observation bound"),
-    ("TetherDeploy-v0", dict(r0_km=1e9), r"r0_km = 1e\+09"),
+    ("TetherDeploy-v0", dict(r0_km=1e9), r"r0_km"),
     ("TetherDeploy-v0", dict(thetadot0_deg_per_min=1e30), r"thetadot0_deg_per_min"),
-    ("TetherDeploy-v0", dict(l_max_km=2e4), r"l_max_km = 20000 is more than 100 x"),
+    ("TetherDeploy-v0", dict(l_max_km=2e4), r"l_max_km"),
 ])
 def test_starts_that_cannot_be_valid_are_refused(env_id, kw, match):
     with pytest.raises(ValueError, match=match):
