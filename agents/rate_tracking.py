@@ -3,8 +3,9 @@
 The law commands a logarithmic reel rate ``u_ref = Lambda'_ref / Lambda`` and tracks it with the
 tension. With ``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying, > 0 retrieving)::
 
-    u_ref = clip(-c clip(x / ln(taper), -1, 1) + k_theta sin Theta + k_dtheta Theta'
-                 + g_phi (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps),  -u_max, u_max)
+    u_ref = clip(-c f + k_theta sin Theta + k_dtheta Theta'
+                 + g_phi (1 - phi_fade (1 - |f|)) (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps),
+                 -u_max, u_max),      f = clip(x / ln(taper), -1, 1)
     T_hat = F_free + k_d (Lambda' - Lambda u_ref)
 
 * ``-c clip(x / ln taper)``: far from the mission length the tether is reeled at the constant log
@@ -60,6 +61,8 @@ class RateTrackingGains:
         eps: rad^2 floor of the out-of-plane modulation's denominator.
         u_max: largest commanded |log rate|.
         k_d: rate-loop gain, T_hat per unit Lambda' error.
+        phi_fade: in [0, 1]: how much of the out-of-plane modulation fades out at the mission
+            length (depth ``g_phi (1 - phi_fade (1 - |f|))``); 1 lets the length settle there.
     """
 
     c: float = 0.3
@@ -70,6 +73,7 @@ class RateTrackingGains:
     eps: float = 3e-4
     u_max: float = 5.0
     k_d: float = 5.0
+    phi_fade: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -80,6 +84,8 @@ class RateTrackingGains:
                 raise ValueError(f"RateTrackingGains.{f.name} must be >= 0, got {v!r}")
         if self.taper <= 1.0:
             raise ValueError(f"RateTrackingGains.taper must be > 1, got {self.taper!r}")
+        if self.phi_fade > 1.0:
+            raise ValueError(f"RateTrackingGains.phi_fade must be in [0, 1], got {self.phi_fade!r}")
         if self.eps <= 0.0 or self.u_max <= 0.0:
             raise ValueError(f"RateTrackingGains.eps and u_max must be > 0, got {self.eps!r}, {self.u_max!r}")
 
@@ -98,7 +104,8 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     lam, dlam, th, dth, ph, dph = state
     f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
     a, b = dph * dph, 4.0 * ph * ph
-    u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + g.g_phi * (a - b) / (a + b + g.eps)
+    depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
+    u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
     return free + g.k_d * (dlam - lam * u)

@@ -116,6 +116,7 @@ SEARCH_SPACE = {
     "eps": (1e-5, 1e-1, True),
     "u_max": (0.1, 20.0, True),
     "k_d": (0.3, 50.0, True),
+    "phi_fade": (0.0, 1.0, False),
 }
 
 
@@ -147,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     missions, rand = training_set(args.scenario, args.missions, args.seed)
-    x0 = asdict(RateTrackingGains(c=0.3 if args.scenario == "deploy" else 0.25))
+    x0 = asdict(RateTrackingGains(c=0.5 if args.scenario == "deploy" else 0.25,
+                                  phi_fade=1.0 if args.scenario == "deploy" else 0.0))
     sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
                                 study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)

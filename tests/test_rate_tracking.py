@@ -1,0 +1,95 @@
+"""The tuned rate-tracking law (agents.rate_tracking) and the stopping-tension rule of the missions."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tether_env  # noqa: F401
+from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, load_tuned_gains, rate_tracking_tension_hat
+from tether_env import dynamics
+from tether_env.envs.core import make_params, mission_defaults, params_for_mission, state_and_mission_from_obs
+
+
+def _states(rng, n):
+    return np.stack([rng.uniform(0.05, 2.0, n), rng.normal(0, 0.3, n), rng.uniform(-1, 1, n),
+                     rng.normal(0, 0.3, n), rng.uniform(-0.5, 0.5, n), rng.normal(0, 0.5, n)])
+
+
+def test_law_makes_the_rate_error_decay_at_rate_k_d():
+    # T_hat = F_free + k_d (Lambda' - Lambda u_ref) gives Lambda'' = k_d (Lambda u_ref - Lambda') by Eq. (1a).
+    rng = np.random.default_rng(0)
+    s = _states(rng, 50)
+    g = RateTrackingGains(c=0.4, taper=2.5, k_theta=0.3, k_dtheta=0.2, g_phi=0.5, k_d=7.0, phi_fade=0.5)
+    lam_m = 0.7
+    t_hat = rate_tracking_tension_hat(s, lam_m, g)
+    lam, dlam, th, dth, ph, dph = s
+    ddlam, _, _ = dynamics.accelerations(lam, dlam, dth, dph, np.sin(th), np.cos(th), np.sin(ph), np.cos(ph), t_hat)
+    f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1, 1)
+    a, b = dph**2, 4 * ph**2
+    u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + g.g_phi * (1 - g.phi_fade * (1 - abs(f))) * (a - b) / (a + b + g.eps)
+    u = np.clip(u, -g.u_max, g.u_max)
+    np.testing.assert_allclose(ddlam, g.k_d * (lam * u - dlam), rtol=1e-12, atol=1e-12)
+
+
+def test_law_rests_at_the_mission_state():
+    # At the mission state the law asks for the radial-equilibrium tension 3 Lambda_m.
+    g = load_tuned_gains("deploy")
+    s = np.array([[0.7], [0.0], [0.0], [0.0], [0.0], [0.0]])
+    assert rate_tracking_tension_hat(s, 0.7, g)[0] == pytest.approx(3 * 0.7, rel=1e-12)
+
+
+def test_policy_reads_each_rows_mission():
+    fam = make_params("retrieve", l0_range_km=(20.0, 150.0), lm_range_km=(0.5, 5.0))
+    env = gym.make_vec("TetherRetrieve-v0", num_envs=4, l0_range_km=(20.0, 150.0), lm_range_km=(0.5, 5.0))
+    obs, _ = env.reset(seed=3)
+    pol = RateTrackingPolicy(env)
+    a, _ = pol.predict(obs)
+    assert a.shape == (4, 1) and a.dtype == np.float32 and np.isfinite(a).all()
+    for i in range(4):  # each row alone gives the same action
+        ai, _ = pol.predict(obs[i])
+        assert ai[0] == pytest.approx(a[i, 0], abs=1e-6)
+    state, mp = state_and_mission_from_obs(obs, fam)
+    assert len(set(np.round(mp.lam_m, 6))) == 4
+
+
+def test_policy_handles_a_collapse_observation():
+    env = gym.make("TetherRetrieve-v0")
+    obs, _ = env.reset(seed=0)
+    obs = obs.copy()
+    obs[0] = 0.0
+    a, _ = RateTrackingPolicy(env).predict(obs)
+    assert np.isfinite(a).all()
+
+
+@pytest.mark.parametrize("bad", [dict(c=-1.0), dict(taper=1.0), dict(eps=0.0), dict(u_max=0.0), dict(phi_fade=1.5),
+                                 dict(k_d=float("nan")), dict(c="0.3"), dict(g_phi=True)])
+def test_bad_gains_are_refused(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        RateTrackingGains(**bad)
+
+
+def test_tuned_gains_ship_for_both_scenarios():
+    with pytest.raises(ValueError, match="scenario"):
+        load_tuned_gains("orbit")
+    for sc in ("deploy", "retrieve"):
+        assert isinstance(load_tuned_gains(sc), RateTrackingGains)
+
+
+def test_stopping_tension_lets_the_initial_payout_stop_before_the_mission_length():
+    # The ceiling is at least m v0^2 / |lm - l0|: constant full tension stops v0 within |lm - l0| / 2.
+    fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    for l0, lm in [(5.0, 20.0), (0.5, 20.0), (5.0, 150.0), (2.0, 40.0)]:
+        mp = params_for_mission(fam, l0, lm)
+        _, ldot, _, thdot, phi, phidot = mp.init_physical
+        w = math.radians(1.0) / 60.0 * l0 * 1000.0  # deg/min -> m/s at l0
+        v0 = math.hypot(ldot * 1000.0 / 60.0, thdot * w * math.cos(math.radians(phi)), phidot * w)
+        stop_m = mp.mass_kg * v0**2 / (2.0 * mp.tension_max_N)
+        assert stop_m <= 0.5 * abs(lm - l0) * 1000.0 * (1 + 1e-12)
+    # The paper's cases keep the 5 x 3 m Omega^2 l ceiling.
+    for sc in ("deploy", "retrieve"):
+        p = make_params(sc)
+        assert p.tension_max_N == pytest.approx(5 * 3 * p.mass_kg * p.omega_rad_s**2 * 100.0 * 1000.0, rel=1e-12)
+    rule = mission_defaults(5.0, 20.0, 100.0, make_params("deploy").omega_rad_s, (15.6, 0.0, 0.0, 286.0))
+    assert rule["tension_max_N"] == pytest.approx(1604.2, rel=1e-4)
