@@ -1,0 +1,145 @@
+"""The strongest classical reference: a tuned rate-tracking tension law for both envs.
+
+The law commands a logarithmic reel rate ``u_ref = Lambda'_ref / Lambda`` and tracks it with the
+tension. With ``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying, > 0 retrieving)::
+
+    u_ref = clip(-c f + k_theta sin Theta + k_dtheta Theta'
+                 + g_phi (1 - phi_fade (1 - |f|)) (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps),
+                 -u_max, u_max),      f = clip(x / ln(taper), -1, 1)
+    T_hat = F_free + k_d (Lambda' - Lambda u_ref)
+
+* ``-c clip(x / ln taper)``: far from the mission length the tether is reeled at the constant log
+  rate ``c`` (per radian of orbit); within a factor ``taper`` of it the rate tapers to zero
+  linearly in ln l (as in :class:`agents.LengthRatePolicy`). Reeling in at ``u = -c`` holds the
+  in-plane angle near the steady Coriolis lead ``1/2 asin(4c/3)`` of Eq. (1b).
+* ``k_theta sin Theta``: from Eq. (1b), ``Theta'' = -2 (1 + Theta') u - 3/2 sin 2 Theta``: a log
+  rate that grows with Theta pushes Theta back, so paying out less while the tether trails (and
+  more on the forward swing) keeps the libration small while the length changes.
+* ``k_dtheta Theta'``: the planar libration energy obeys ``dW/dtau = -4 u (Theta'^2 + Theta')``
+  (physics notes), so ``u`` in phase with Theta' drains it.
+* ``g_phi`` term: reeling in when phi' = 0 and paying out when |phi'| is largest drains the
+  out-of-plane libration (Eq. 1c), which the deployment's initial phi' leaves large and a
+  retrieval pumps up as 1/l.
+* ``F_free``: the tension-free radial acceleration of Eq. (1a)
+  (:func:`tether_env.dynamics.radial_accel_free`), so that ``Lambda'' = k_d (Lambda u_ref - Lambda')``
+  wherever the tension range allows; the env clips the tension (a tether cannot push).
+
+Each row of a batch uses its own mission (read from the observation). The gains are tuned per
+scenario by :mod:`agents.tune_classical` (Optuna CMA-ES) on training seeds only, disjoint from
+the final comparison's; the tuned values ship in ``agents/rate_tracking_gains.json`` and are the
+defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.mission_function import TensionLawPolicy, find_task_params
+from tether_env.dynamics import radial_accel_free
+
+__all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains", "GAINS_FILE"]
+
+GAINS_FILE = Path(__file__).with_name("rate_tracking_gains.json")
+
+
+@dataclass(frozen=True)
+class RateTrackingGains:
+    """Gains of :func:`rate_tracking_tension_hat`; nondimensional, rates per radian of orbit.
+
+    Attributes:
+        c: reel log rate far from the mission length, |Lambda'/Lambda|.
+        taper: length ratio over which the rate tapers to zero (> 1).
+        k_theta: in-plane angle feedback on the log rate, per unit sin Theta.
+        k_dtheta: in-plane rate feedback, per unit Theta'.
+        g_phi: out-of-plane modulation depth (0 turns it off).
+        eps: rad^2 floor of the out-of-plane modulation's denominator.
+        u_max: largest commanded |log rate|.
+        k_d: rate-loop gain, T_hat per unit Lambda' error.
+        phi_fade: in [0, 1]: how much of the out-of-plane modulation fades out at the mission
+            length (depth ``g_phi (1 - phi_fade (1 - |f|))``); 1 lets the length settle there.
+    """
+
+    c: float = 0.3
+    taper: float = 3.0
+    k_theta: float = 0.0
+    k_dtheta: float = 0.0
+    g_phi: float = 0.6
+    eps: float = 3e-4
+    u_max: float = 5.0
+    k_d: float = 5.0
+    phi_fade: float = 0.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"RateTrackingGains.{f.name} must be a finite number, got {v!r}")
+            if f.name not in ("k_theta", "k_dtheta") and v < 0:
+                raise ValueError(f"RateTrackingGains.{f.name} must be >= 0, got {v!r}")
+        if self.taper <= 1.0:
+            raise ValueError(f"RateTrackingGains.taper must be > 1, got {self.taper!r}")
+        if self.phi_fade > 1.0:
+            raise ValueError(f"RateTrackingGains.phi_fade must be in [0, 1], got {self.phi_fade!r}")
+        if self.eps <= 0.0 or self.u_max <= 0.0:
+            raise ValueError(f"RateTrackingGains.eps and u_max must be > 0, got {self.eps!r}, {self.u_max!r}")
+
+
+def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGains) -> np.ndarray:
+    """Nondimensional tension of the rate-tracking law (module docstring).
+
+    Args:
+        state: ``(6, ...)`` nondimensional states ``(Lambda, Lambda', Theta, Theta', phi, phi')``, rad.
+        lam_m: mission length Lambda_m, scalar or broadcastable to ``state[0]``.
+        g: the gains.
+
+    Returns:
+        T_hat of the shape of ``state[0]``, unclipped (the env clips to its tension range).
+    """
+    lam, dlam, th, dth, ph, dph = state
+    f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
+    a, b = dph * dph, 4.0 * ph * ph
+    depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
+    u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
+    u = np.clip(u, -g.u_max, g.u_max)
+    free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
+    return free + g.k_d * (dlam - lam * u)
+
+
+def load_tuned_gains(scenario: str) -> RateTrackingGains:
+    """The shipped tuned gains of ``"deploy"`` or ``"retrieve"`` (the class defaults if none ship)."""
+    if scenario not in ("deploy", "retrieve"):
+        raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
+    if GAINS_FILE.exists():
+        data = json.loads(GAINS_FILE.read_text())
+        if scenario in data:
+            return RateTrackingGains(**data[scenario]["gains"])
+    return RateTrackingGains()
+
+
+class RateTrackingPolicy(TensionLawPolicy):
+    """The tuned rate-tracking law (module docstring) as a policy with SB3's ``predict``.
+
+    Args:
+        env: a tether env (possibly wrapped or vectorized), an SB3 VecEnv, or its TaskParams.
+        gains: the gains; None takes the tuned ones shipped for the env's scenario.
+    """
+
+    def __init__(self, env: Any, gains: RateTrackingGains | None = None):
+        self.params = find_task_params(env)
+        if gains is None:
+            gains = load_tuned_gains(self.params.scenario)
+        if not isinstance(gains, RateTrackingGains):
+            raise ValueError(f"gains must be a RateTrackingGains, got {gains!r}")
+        self.gains = gains
+
+    def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
+        return rate_tracking_tension_hat(state, mission.lam_m, self.gains)
+
+    def gains_dict(self) -> dict[str, float]:
+        return asdict(self.gains)
