@@ -20,6 +20,10 @@ tension. With ``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying,
 * ``g_phi`` term: reeling in when phi' = 0 and paying out when |phi'| is largest drains the
   out-of-plane libration (Eq. 1c), which the deployment's initial phi' leaves large and a
   retrieval pumps up as 1/l.
+* ``brake_frac``: deploying, a tether faster than the law asks coasts (zero tension) until it
+  meets the braking curve that full tension (scaled by ``brake_frac``) would follow to stop at
+  the mission length: the least early tension, hence the least out-of-plane swing
+  (``benchmarks/deploy_feasibility.py``).
 * ``F_free``: the tension-free radial acceleration of Eq. (1a)
   (:func:`tether_env.dynamics.radial_accel_free`), so that ``Lambda'' = k_d (Lambda u_ref - Lambda')``
   wherever the tension range allows; the env clips the tension (a tether cannot push).
@@ -74,6 +78,7 @@ class RateTrackingGains:
     u_max: float = 5.0
     k_d: float = 5.0
     phi_fade: float = 0.0
+    brake_frac: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -84,19 +89,23 @@ class RateTrackingGains:
                 raise ValueError(f"RateTrackingGains.{f.name} must be >= 0, got {v!r}")
         if self.taper <= 1.0:
             raise ValueError(f"RateTrackingGains.taper must be > 1, got {self.taper!r}")
-        if self.phi_fade > 1.0:
-            raise ValueError(f"RateTrackingGains.phi_fade must be in [0, 1], got {self.phi_fade!r}")
+        for name in ("phi_fade", "brake_frac"):
+            if getattr(self, name) > 1.0:
+                raise ValueError(f"RateTrackingGains.{name} must be in [0, 1], got {getattr(self, name)!r}")
         if self.eps <= 0.0 or self.u_max <= 0.0:
             raise ValueError(f"RateTrackingGains.eps and u_max must be > 0, got {self.eps!r}, {self.u_max!r}")
 
 
-def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGains) -> np.ndarray:
+def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGains,
+                              tension_max_hat: Any = None) -> np.ndarray:
     """Nondimensional tension of the rate-tracking law (module docstring).
 
     Args:
         state: ``(6, ...)`` nondimensional states ``(Lambda, Lambda', Theta, Theta', phi, phi')``, rad.
         lam_m: mission length Lambda_m, scalar or broadcastable to ``state[0]``.
         g: the gains.
+        tension_max_hat: the mission's largest T_hat (scalar or broadcastable); needed only for
+            ``brake_frac`` > 0.
 
     Returns:
         T_hat of the shape of ``state[0]``, unclipped (the env clips to its tension range).
@@ -108,7 +117,14 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
-    return free + g.k_d * (dlam - lam * u)
+    t_hat = free + g.k_d * (dlam - lam * u)
+    if g.brake_frac > 0.0 and tension_max_hat is not None:
+        # Coast along the braking curve: every early newton shortens the tether and adds to the
+        # out-of-plane swing (h = Lambda^2 phi' is carried, Eq. 1c), so brake as late as it may.
+        v_brake = np.sqrt(2.0 * g.brake_frac * tension_max_hat * np.maximum(lam_m - lam, 0.0))
+        coast = (dlam > lam * u) & (dlam < v_brake)
+        t_hat = np.where(coast, 0.0, t_hat)
+    return t_hat
 
 
 def load_tuned_gains(scenario: str) -> RateTrackingGains:
@@ -139,7 +155,7 @@ class RateTrackingPolicy(TensionLawPolicy):
         self.gains = gains
 
     def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
-        return rate_tracking_tension_hat(state, mission.lam_m, self.gains)
+        return rate_tracking_tension_hat(state, mission.lam_m, self.gains, mission.tension_max_hat)
 
     def gains_dict(self) -> dict[str, float]:
         return asdict(self.gains)

@@ -117,6 +117,7 @@ SEARCH_SPACE = {
     "u_max": (0.1, 20.0, True),
     "k_d": (0.3, 50.0, True),
     "phi_fade": (0.0, 1.0, False),
+    "brake_frac": (0.0, 1.0, False),
 }
 
 
@@ -142,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--starts", type=int, default=2, help="randomized starts per mission")
     ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
+    ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
     args = ap.parse_args(argv)
     import optuna
@@ -150,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     missions, rand = training_set(args.scenario, args.missions, args.seed)
     x0 = asdict(RateTrackingGains(c=0.5 if args.scenario == "deploy" else 0.25,
                                   phi_fade=1.0 if args.scenario == "deploy" else 0.0))
+    if args.x0:
+        x0.update(json.loads(args.x0))
     sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
                                 study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)
