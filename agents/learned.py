@@ -37,6 +37,7 @@ __all__ = [
     "ResidualMixer",
     "RunFiles",
     "algo_class",
+    "base_law",
     "detect_algo",
     "env_scenario",
     "find_run_files",
@@ -72,7 +73,8 @@ class ResidualMixer:
     """Maps a learned action in [-1, 1] to the env's tension action, for policies trained that way.
 
     ``mode="residual"`` (config key ``residual_scale``): residual control on a base law (config key
-    ``residual_base``: the mission-function law, default, or :class:`agents.length_rate.LengthRatePolicy`),
+    ``residual_base``, one of :data:`BASES`: the mission-function law (default),
+    :class:`agents.length_rate.LengthRatePolicy` or ``agents.rate_tracking.RateTrackingPolicy``),
     ``T_hat = T_base(obs) + scale * 3 Lambda * a``.
     ``mode="equilibrium"`` (config key ``equilibrium_scale``): tension in units of the local
     radial-equilibrium tension, ``T_hat = 3 Lambda (1 + scale * a)``, so the policy's
@@ -81,56 +83,77 @@ class ResidualMixer:
 
     ``3 Lambda`` is the nondimensional tension that holds the tether at rest on the local vertical
     at its current length. The result is mapped to the env's action and clipped, like the
-    baseline's. Only observation entries 0 (``l_over_lref``) and 2 (``dLambda``) are read, so
-    observations with more entries work too.
+    baseline's. Every method takes the env's full observation (``OBS_DIM`` entries) and reads each
+    row's own mission from it (``tether_env.envs.core.mission_params_from_obs`` on ``params``, the
+    env's family of missions): Lambda, the feature scales, the base law and the tension range are
+    the row's, so one mixer serves a batch of envs flying different missions.
     """
 
-    #: Base laws a residual policy can be trained on (config key ``residual_base``).
-    BASES = ("mission_function", "length_rate")
+    #: Base laws a residual policy can be trained on (config key ``residual_base``), as
+    #: ``(module, class)``; each is built as ``cls(params)`` and must have ``tension_hat(obs)``.
+    #: ``agents.rate_tracking`` is imported only when asked for (it may be absent).
+    BASE_LAWS = {
+        "mission_function": ("agents.mission_function", "MissionFunctionPolicy"),
+        "length_rate": ("agents.length_rate", "LengthRatePolicy"),
+        "rate_tracking": ("agents.rate_tracking", "RateTrackingPolicy"),
+    }
+    BASES = tuple(BASE_LAWS)
     MODES = ("residual", "equilibrium", "plain")
     #: Extra observation features appended when ``features`` (config key ``obs_features``).
     N_FEATURES = 2
 
     def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False,
                  base: str = "mission_function"):
-        from agents.length_rate import LengthRatePolicy
-        from agents.mission_function import MissionFunctionPolicy
-
         if mode not in self.MODES:
             raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
-        if base not in self.BASES:
-            raise ValueError(f"residual_base must be one of {self.BASES}, got {base!r}")
-        self.base = MissionFunctionPolicy(params) if base == "mission_function" else LengthRatePolicy(params)
+        self.base = base_law(base, params)
+        self.base_name = base
         self.params = self.base.params
         self.scale = float(scale)
         self.mode = mode
         self.features = bool(features)
 
-    def augment(self, raw_obs: np.ndarray) -> np.ndarray:
-        """``obs`` plus ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)`` (when ``features``)."""
+    def _mission(self, obs: np.ndarray):
+        from tether_env.envs.core import mission_params_from_obs
+
+        return mission_params_from_obs(obs, self.params)
+
+    def feature_columns(self, raw_obs: np.ndarray) -> np.ndarray:
+        """``(..., N_FEATURES)`` float32: ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)``,
+        each row with its own mission."""
         obs = np.asarray(raw_obs, dtype=np.float32)
-        if not self.features:
-            return obs
-        p = self.params
-        lam = np.maximum(obs[..., 0].astype(np.float64) * p.lam_ref, 1e-9)
-        f1 = np.log(lam / p.lam_m) / math.log(max(p.l0_km, p.lm_km) / min(p.l0_km, p.lm_km))
+        mp = self._mission(obs)
+        lam = np.maximum(obs[..., 0].astype(np.float64) * mp.lam_ref, 1e-9)
+        f1 = np.log(lam / mp.lam_m) / np.log(np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
         f2 = np.arcsinh(np.clip(obs[..., 2].astype(np.float64) / lam, -1e6, 1e6))
-        return np.concatenate([obs, np.stack([f1, f2], axis=-1).astype(np.float32)], axis=-1)
+        return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
+
+    def augment(self, raw_obs: np.ndarray, net_obs: np.ndarray | None = None) -> np.ndarray:
+        """The network's input: ``net_obs`` (default ``raw_obs``) plus :meth:`feature_columns` of
+        ``raw_obs`` when ``features``. ``net_obs`` is the observation cut to what a model was trained
+        on (:class:`LearnedPolicy`); the features always come from the full ``raw_obs``."""
+        obs = np.asarray(raw_obs, dtype=np.float32)
+        net = obs if net_obs is None else np.asarray(net_obs, dtype=np.float32)
+        if not self.features:
+            return net
+        return np.concatenate([net, self.feature_columns(obs)], axis=-1)
 
     def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray) -> np.ndarray:
-        """The env action ``(..., 1)`` for the learned action at observation ``raw_obs``."""
+        """The env action ``(..., 1)`` for the learned action at the full env observation ``raw_obs``."""
         from tether_env.envs.core import tension_hat_to_action
 
         obs = np.asarray(raw_obs, dtype=np.float64)
         a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
-        t_eq = 3.0 * obs[..., 0] * self.params.lam_ref
         if self.mode == "plain":
             return a.astype(np.float32)[..., None]
+        mp = self._mission(raw_obs)
+        t_eq = 3.0 * obs[..., 0] * mp.lam_ref  # 3 Lambda of each row's mission
         if self.mode == "residual":
             t_hat = self.base.tension_hat(obs) + self.scale * t_eq * a
         else:
             t_hat = t_eq * (1.0 + self.scale * a)
-        return tension_hat_to_action(t_hat, self.params).astype(np.float32)[..., None]
+        with np.errstate(over="ignore"):  # a huge law tension clips to full tension
+            return tension_hat_to_action(t_hat, mp).astype(np.float32)[..., None]
 
     @classmethod
     def from_config(cls, params: Any, cfg: dict) -> "ResidualMixer | None":
@@ -143,6 +166,24 @@ class ResidualMixer:
         if feats:
             return cls(params, 0.0, "plain", feats)
         return None
+
+
+def base_law(name: str, env: Any):
+    """The classical law ``name`` (one of :data:`ResidualMixer.BASES`) built on ``env`` (an env or
+    its TaskParams); ValueError naming the law if it is unknown or its module is missing."""
+    import importlib
+
+    if name not in ResidualMixer.BASE_LAWS:
+        raise ValueError(f"residual_base must be one of {ResidualMixer.BASES}, got {name!r}")
+    mod, cls = ResidualMixer.BASE_LAWS[name]
+    try:
+        module = importlib.import_module(mod)
+    except ModuleNotFoundError as e:
+        if e.name != mod:
+            raise
+        raise ValueError(f"residual_base {name!r} needs the module {mod}, which is not available in this "
+                         f"checkout; choose one of {ResidualMixer.BASES} that is") from None
+    return getattr(module, cls)(env)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,9 +293,10 @@ class LearnedPolicy:
             VecNormalize) or None when the model was trained on raw observations.
         name: label for tables and plots.
         residual: the policy's :class:`ResidualMixer`, or None.
-        obs_dim: the number of env observation entries the model was trained on; a longer
-            observation (an env that appends entries) is cut to its first ``obs_dim``. None: use
-            the observation as given.
+        obs_dim: the number of env observation entries the model was trained on; the network
+            gets a longer observation (an env that appends entries) cut to its first ``obs_dim``,
+            while the action map (its base law, features and tension range) gets the full one.
+            None: use the observation as given.
     """
 
     def __init__(self, model: Any, obs_norm: Any = None, name: str = "learned",
@@ -275,19 +317,19 @@ class LearnedPolicy:
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
+        full = batch  # the env's observation: the action map and base law read it whole
         if self.obs_dim is not None:
             if batch.shape[-1] < self.obs_dim:
                 raise ValueError(f"observation has {batch.shape[-1]} entries; this policy needs at least {self.obs_dim}")
             batch = batch[..., : self.obs_dim]
-        raw = batch
         if self.residual is not None:
-            batch = self.residual.augment(batch)
+            batch = self.residual.augment(full, batch)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
             batch = self.obs_norm.normalize_obs(batch).astype(np.float32)
         action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
         action = np.asarray(action, dtype=np.float32).reshape(batch.shape[0], -1)
         if self.residual is not None:
-            action = self.residual.combine(raw, action)
+            action = self.residual.combine(full, action)
         return (action[0] if single else action), state
 
 

@@ -59,7 +59,7 @@ SPECIAL_KEYS = {
     "eval_episodes": "default --eval-episodes",
     "residual_scale": "learn a residual on a base law: T = T_law + scale * 3 Lambda * a (0/absent: plain policy)",
     "equilibrium_scale": "act in units of the local equilibrium tension: T = 3 Lambda (1 + scale * a) (0/absent: plain policy)",
-    "residual_base": "the law under residual_scale: mission_function (default) or length_rate",
+    "residual_base": "the law under residual_scale: mission_function (default), length_rate or rate_tracking",
     "obs_features": "append ln(l/lm)/ln(l_max/l_min) and asinh(Lambda'/Lambda) to the policy's observation",
     "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
 }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -12,7 +13,7 @@ pytest.importorskip("stable_baselines3")
 from agents.harness.evaluation import EvalResult, HISTORY_KEYS
 from agents.harness.plots import ground_tracks, policy_styles, time_histories
 from agents.learned import LearnedPolicy, ResidualMixer, load_learned_policy
-from tether_env.envs.core import make_params
+from tether_env.envs.core import OBS_DIM, make_params
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -56,19 +57,38 @@ class _Echo:
         return obs[:, :1], state
 
 
-def test_longer_observations_are_cut_to_what_the_model_knows():
+def _env_obs(env_id: str, n: int, seed: int = 0, **kw) -> np.ndarray:
+    """``n`` real observations (OBS_DIM entries) of one env, a few steps into an episode."""
+    env = gym.make(env_id, **kw)
+    obs, _ = env.reset(seed=seed)
+    rows = []
+    for _ in range(n):
+        obs, *_ = env.step(np.array([0.0], np.float32))
+        rows.append(obs)
+    env.close()
+    return np.stack(rows)
+
+
+def test_longer_observations_are_cut_for_the_network_only():
+    """A model trained on 9 entries gets the env's first 9 plus the features of the full
+    observation; the base law and the tension range read the full observation."""
     p = make_params("retrieve")
     mixer = ResidualMixer(p, 0.2, "residual", features=True, base="length_rate")
     model = _Echo(9 + mixer.N_FEATURES)
     pol = LearnedPolicy(model, None, residual=mixer, obs_dim=9)
-    obs9 = np.random.default_rng(0).uniform(0.1, 0.5, (3, 9)).astype(np.float32)
-    obs11 = np.concatenate([obs9, np.ones((3, 2), np.float32)], axis=1)  # an env with two more entries
-    a9, _ = pol.predict(obs9)
-    a11, _ = pol.predict(obs11)
-    np.testing.assert_array_equal(a9, a11)
+    obs = _env_obs("TetherRetrieve-v0", 3)
+    assert obs.shape == (3, OBS_DIM) and OBS_DIM > 9
+    a, _ = pol.predict(obs)
     assert model.seen.shape == (3, 11)
+    np.testing.assert_array_equal(model.seen[:, :9], obs[:, :9])
+    np.testing.assert_array_equal(model.seen[:, 9:], mixer.feature_columns(obs))
+    np.testing.assert_array_equal(a, mixer.combine(obs, obs[:, :1]))  # _Echo acts with entry 0
+    a1, _ = pol.predict(obs[1])
+    np.testing.assert_array_equal(a1, a[1])
     with pytest.raises(ValueError, match="at least 9"):
-        pol.predict(obs9[:, :5])
+        pol.predict(obs[:, :5])
+    with pytest.raises(ValueError, match="last dimension 11"):  # the base law needs the whole observation
+        pol.predict(obs[:, :9])
 
 
 def test_shipped_models_know_their_observation_length():
