@@ -51,8 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
             "Hyperparameters come from tether_env/hyperparams/<algo>.yml (rl-zoo3 style, keyed by env id);\n"
             "--config replaces that file, --hyperparams overrides single keys. With --resume/--evaluate the run's\n"
             "saved config.yaml is the base instead. The comparison evaluates the trained policy (deterministic),\n"
-            "MissionFunctionPolicy and LengthRatePolicy in the same env on the paper's exact case plus seeded\n"
-            "randomized initial states (agents/harness/evaluation.py: EVAL_RANDOMIZE).\n"
+            "MissionFunctionPolicy, LengthRatePolicy and RateTrackingPolicy (when agents.rate_tracking exists) on\n"
+            "three sets (agents/harness/evaluation.py): paper (the exact case), randomized (seeds 12345..,\n"
+            "EVAL_RANDOMIZE) and missions (seeds 54321.., MISSION_RANGES); training uses the run's --seed (small\n"
+            "ints), classical tuning 1000..\n"
             "Outputs (in --out): model.zip, vecnormalize.npz, replay_buffer.pkl (off-policy), config.yaml,\n"
             "command.txt, episodes.csv, train_summary.json, checkpoint/, comparison.json/.md and figures."
         ),
@@ -67,16 +69,24 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--eval-env-kwargs", nargs="*", metavar="KEY=VALUE", default=None,
         help="env kwargs of the comparison env (all policies), e.g. l0_km=2 lm_km=15 for another mission; default: "
-        "the training kwargs without 'randomize' (or the config's eval_env_kwargs when --env-kwargs is not given). "
-        "Give the flag with no values for the env's defaults.",
+        "the training kwargs without 'randomize', 'l0_range_km', 'lm_range_km' (or the config's eval_env_kwargs "
+        "when --env-kwargs is not given). The paper and randomized sets fly its nominal mission (l0_km, lm_km); "
+        "the mission set draws from its l0_range_km/lm_range_km if given, else from the standard ranges "
+        "(deploy l0 0.5-5 km, lm 20-150 km; retrieve the reverse). Give the flag with no values for the env's defaults.",
     )
     ap.add_argument("--timesteps", type=_int_ge(0), default=None, help="training timesteps per seed; with --resume: additional ones (default: config n_timesteps)")
     ap.add_argument("--n-envs", type=_int_ge(1), default=None, help="parallel training envs (default: config n_envs)")
     ap.add_argument("--seed", type=_int_ge(0), nargs="+", default=[0], help="training seed(s) >= 0; one run per seed, in --out/seed<S> when several (default 0)")
     ap.add_argument("--config", type=Path, default=None, help="hyperparameter YAML keyed by env id (default: the shipped tether_env/hyperparams/<algo>.yml)")
     ap.add_argument("--hyperparams", nargs="+", metavar="KEY=VALUE", default=None, help="override single hyperparameters, e.g. learning_rate=1e-4 'policy_kwargs=dict(net_arch=[64,64])'")
-    ap.add_argument("--eval-episodes", type=_int_ge(1), default=None, help="comparison episodes: the paper's case + N-1 randomized (default: config eval_episodes or 10)")
-    ap.add_argument("--eval-seed", type=_int_ge(0), default=None, help="base seed of the evaluation scenario set (default 12345)")
+    ap.add_argument("--eval-episodes", type=_int_ge(1), default=None, help="episodes of the randomized set: the exact case + N-1 randomized (default: config eval_episodes or 10)")
+    ap.add_argument("--eval-sets", default=None, metavar="SET[,SET...]",
+                    help="evaluation sets of the comparison, comma-separated: paper (the exact case), randomized "
+                    "(--eval-episodes starts, seeds 12345..), missions (--eval-missions missions drawn from the "
+                    "mission ranges, seeds 54321..); default: config eval_sets or all three")
+    ap.add_argument("--eval-missions", type=_int_ge(1), default=None, help="missions in the mission set (default: config eval_missions or 40)")
+    ap.add_argument("--eval-mission-seed", type=_int_ge(0), default=None, help="base reset seed of the mission set (default 54321)")
+    ap.add_argument("--eval-seed", type=_int_ge(0), default=None, help="base reset seed of the randomized set (default 12345)")
     ap.add_argument("--out", type=Path, default=None, help="output dir (default runs/<algo>_<env>_seed<S>_<YYYYmmdd-HHMMSS>); with several seeds, one subdir per seed")
     ap.add_argument("--force", action="store_true", help="allow writing into an existing non-empty --out")
     ap.add_argument("--tensorboard", type=Path, default=None, help="tensorboard log dir (needs the tensorboard package)")
@@ -181,12 +191,14 @@ def resolve(args: argparse.Namespace) -> Plan:
     if cli_eval_kw is not None:
         eval_kwargs = cli_eval_kw
     elif cli_env_kw:
-        eval_kwargs = {k: v for k, v in env_kwargs.items() if k != "randomize"}
+        # The comparison flies fixed missions: the training draws (start widths, mission ranges) stay out.
+        eval_kwargs = {k: v for k, v in env_kwargs.items() if k not in ("randomize", "l0_range_km", "lm_range_km")}
     else:
         eval_kwargs = cfg.eval_env_kwargs
     changes: dict[str, Any] = dict(env_kwargs=env_kwargs, eval_env_kwargs=eval_kwargs)
     for flag, fld in (("timesteps", "timesteps"), ("n_envs", "n_envs"), ("eval_episodes", "eval_episodes"),
-                      ("checkpoint_freq", "checkpoint_freq"), ("eval_seed", "eval_seed")):
+                      ("checkpoint_freq", "checkpoint_freq"), ("eval_seed", "eval_seed"), ("eval_sets", "eval_sets"),
+                      ("eval_missions", "eval_missions"), ("eval_mission_seed", "eval_mission_seed")):
         if getattr(args, flag) is not None:
             changes[fld] = getattr(args, flag)
     if mode != "train" or args.seed != [0] or saved is None:

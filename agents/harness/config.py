@@ -57,6 +57,8 @@ SPECIAL_KEYS = {
     "eval_env_kwargs": "env kwargs of the comparison (default: the training env kwargs without 'randomize')",
     "checkpoint_freq": "timesteps between checkpoints",
     "eval_episodes": "default --eval-episodes",
+    "eval_sets": "default --eval-sets: a list (or comma-separated string) of paper, randomized, missions",
+    "eval_missions": "default --eval-missions (size of the mission set)",
     "residual_scale": "learn a residual on a base law: T = T_law + scale * 3 Lambda * a (0/absent: plain policy)",
     "equilibrium_scale": "act in units of the local equilibrium tension: T = 3 Lambda (1 + scale * a) (0/absent: plain policy)",
     "residual_base": "the law under residual_scale: mission_function (default), length_rate or rate_tracking",
@@ -412,8 +414,11 @@ class RunConfig:
         action_map: the policy's action map.
         action_noise_std: std of the Gaussian action noise (off-policy; 0: none).
         checkpoint_freq: timesteps between checkpoints.
-        eval_episodes: comparison episodes (the paper's case + N-1 randomized).
-        eval_seed: base seed of the comparison's scenario set.
+        eval_episodes: episodes of the randomized set (the nominal exact case + N-1 randomized).
+        eval_seed: base reset seed of the randomized set (12345: disjoint from training's and tuning's).
+        eval_sets: the evaluation sets of the comparison (``agents.harness.evaluation.EVAL_SET_NAMES``).
+        eval_missions: missions in the mission set.
+        eval_mission_seed: base reset seed of the mission set (54321).
         device, torch_threads, verbose, progress, plots, tensorboard_log: how to run (not what).
     """
 
@@ -432,6 +437,9 @@ class RunConfig:
     checkpoint_freq: int = 50_000
     eval_episodes: int = 10
     eval_seed: int = 12345
+    eval_sets: tuple[str, ...] = ("paper", "randomized", "missions")
+    eval_missions: int = 40
+    eval_mission_seed: int = 54321
     device: str = "cpu"
     torch_threads: int = 1
     verbose: int = 0
@@ -458,6 +466,14 @@ class RunConfig:
         s("checkpoint_freq", _pos_int("checkpoint_freq", self.checkpoint_freq))
         s("eval_episodes", _pos_int("eval_episodes", self.eval_episodes))
         s("eval_seed", _pos_int("eval_seed", self.eval_seed, 0))
+        s("eval_missions", _pos_int("eval_missions", self.eval_missions))
+        s("eval_mission_seed", _pos_int("eval_mission_seed", self.eval_mission_seed, 0))
+        from agents.harness.evaluation import parse_eval_sets
+
+        try:
+            s("eval_sets", parse_eval_sets(self.eval_sets))
+        except ValueError as e:
+            raise UsageError(f"eval_sets: {e}") from None
         s("torch_threads", _pos_int("torch_threads", self.torch_threads))
         s("verbose", _pos_int("verbose", self.verbose, 0))
         if self.policy != "MlpPolicy":
@@ -497,6 +513,7 @@ class RunConfig:
             "n_envs": self.n_envs, "policy": self.policy, "normalize": self.normalize,
             "env_kwargs": self.env_kwargs, "eval_env_kwargs": self.eval_env_kwargs,
             "checkpoint_freq": self.checkpoint_freq, "eval_episodes": self.eval_episodes, "eval_seed": self.eval_seed,
+            "eval_sets": list(self.eval_sets), "eval_missions": self.eval_missions, "eval_mission_seed": self.eval_mission_seed,
             "hyperparams": self.hyperparams, **self.action_map.as_flat(),
         }
         if self.action_noise_std:
@@ -583,7 +600,8 @@ def load_zoo_config(algo: str, env_id: str, path: Path | None = None) -> dict[st
 _SPECIAL_TO_FIELD = {
     "n_timesteps": "timesteps", "n_envs": "n_envs", "policy": "policy", "normalize": "normalize",
     "env_kwargs": "env_kwargs", "eval_env_kwargs": "eval_env_kwargs", "checkpoint_freq": "checkpoint_freq",
-    "eval_episodes": "eval_episodes", "action_noise_std": "action_noise_std",
+    "eval_episodes": "eval_episodes", "action_noise_std": "action_noise_std", "eval_sets": "eval_sets",
+    "eval_missions": "eval_missions",
 }
 
 

@@ -1,11 +1,21 @@
-"""The evaluation protocol: a fixed, seeded scenario set and a lockstep run of a policy over it.
+"""The evaluation protocol: seeded evaluation sets and a lockstep run of a policy over each.
 
-* :func:`scenario_set`: the paper's exact case first, then initial states perturbed uniformly within
-  :data:`EVAL_RANDOMIZE` (documented ranges; the length width scales with the mission's start length).
-* :func:`evaluate_scenarios`: per-episode metrics of a policy on those scenarios (deterministic).
-* :func:`run_scenarios`: the same plus the paper case's time history, for the figures.
+Three sets (:data:`EVAL_SET_NAMES`, built by :func:`eval_sets`), each run in one vector env
+(``gymnasium.make_vec``, all episodes stepped in lockstep):
 
-No step limit is imposed here: the env ends its own episodes (it truncates at ``max_time_min``).
+* ``paper``: the eval env's nominal mission from its exact initial state (the paper's case by
+  default), one episode (:func:`paper_set`).
+* ``randomized``: :func:`scenario_set`: the nominal exact case first, then initial states perturbed
+  uniformly within :data:`EVAL_RANDOMIZE` (the length width scales with the mission's start length),
+  reset seeds ``12345 + i`` (:func:`randomized_set`).
+* ``missions``: missions drawn log-uniformly by the env itself from :data:`MISSION_RANGES` (its
+  ``l0_range_km`` / ``lm_range_km``), each with a start perturbed within :func:`mission_randomize`,
+  reset seeds ``54321 + i`` (:func:`mission_set`; default 40 missions).
+
+The seeds (:data:`EVAL_SEEDS`, :data:`SEED_POLICY`) are disjoint from training's (the run's
+``--seed s``, env ``i`` of the training VecEnv gets ``s + i``: small integers) and from the
+classical-gain tuning's (1000..). No step limit is imposed here: the env ends its own episodes
+(it truncates at ``max_time_min``).
 """
 
 from __future__ import annotations
@@ -21,7 +31,11 @@ import tether_env  # noqa: F401  (registers the env ids)
 from agents.learned import env_scenario
 from tether_env.envs.core import RANDOMIZE_KEYS, make_params
 
-__all__ = ["EVAL_RANDOMIZE", "HISTORY_KEYS", "EvalResult", "evaluate_scenarios", "make_eval_env", "run_scenarios", "scenario_set"]
+__all__ = [
+    "DEFAULT_EVAL_MISSIONS", "EVAL_RANDOMIZE", "EVAL_SEEDS", "EVAL_SET_NAMES", "HISTORY_KEYS", "MISSION_RANGES",
+    "SEED_POLICY", "EvalResult", "EvalSet", "eval_sets", "evaluate_scenarios", "make_eval_env", "mission_randomize",
+    "mission_set", "paper_set", "parse_eval_sets", "randomized_set", "run_scenarios", "run_set", "scenario_set",
+]
 
 #: Half-widths of the uniform perturbations of the randomized evaluation episodes (all but the
 #: first, which is the paper's exact case). Deployment keeps ldot0 (15.6 km/min) and phidot0
@@ -96,6 +110,146 @@ def make_eval_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> g
     return gym.make(env_id, **dict(env_kwargs or {}))
 
 
+# ---------------------------------------------------------------------------------------------
+# The evaluation sets
+# ---------------------------------------------------------------------------------------------
+EVAL_SET_NAMES = ("paper", "randomized", "missions")
+
+#: Base reset seeds of the evaluation sets (episode i gets base + i). The paper set has no random
+#: draw (all widths 0, no mission range); its seed is the randomized set's.
+EVAL_SEEDS = {"paper": 12345, "randomized": 12345, "missions": 54321}
+
+#: Which seeds what uses; the evaluation seeds are disjoint from the others.
+SEED_POLICY = (
+    "training: the run's --seed s, env i of the training VecEnv reset with s + i (small integers); "
+    "classical-gain tuning (agents.tune_classical): seeds 1000..; evaluation: randomized set 12345.. "
+    "(episode 0 the exact case), mission set 54321.."
+)
+
+#: The mission ranges of issue 9 (log-uniform draws by the env: ``l0_range_km`` / ``lm_range_km``).
+MISSION_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "deploy": {"l0_range_km": (0.5, 5.0), "lm_range_km": (20.0, 150.0)},
+    "retrieve": {"l0_range_km": (20.0, 150.0), "lm_range_km": (0.5, 5.0)},
+}
+#: Default size of the mission set.
+DEFAULT_EVAL_MISSIONS = 40
+#: Env kwargs that choose the mission (the paper/randomized sets drop the ranges, the mission set all four).
+_MISSION_KW = ("l0_km", "lm_km", "l0_range_km", "lm_range_km")
+_RANGE_KW = ("l0_range_km", "lm_range_km")
+
+
+@dataclass
+class EvalSet:
+    """One evaluation set: the env kwargs of its vector env and one scenario (seed, options) per episode."""
+
+    name: str
+    env_kwargs: dict[str, Any]
+    scenarios: list[dict]
+    seed: int
+    randomize: dict[str, float]
+    description: str
+
+    def info(self) -> dict[str, Any]:
+        """The set's description for ``comparison.json`` (plain data)."""
+        return {
+            "description": self.description,
+            "env_kwargs": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.env_kwargs.items()},
+            "n_episodes": len(self.scenarios),
+            "seeds": [int(self.scenarios[0]["seed"]), int(self.scenarios[-1]["seed"])],
+            "randomize": dict(self.randomize),
+        }
+
+
+def parse_eval_sets(names: Any) -> tuple[str, ...]:
+    """``"paper,randomized"`` or a list of names -> a tuple of :data:`EVAL_SET_NAMES` (in that order,
+    no repeats); ValueError naming a bad or missing entry."""
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",")]
+    if not isinstance(names, (list, tuple)) or not names:
+        raise ValueError(f"eval sets must be a non-empty list of {EVAL_SET_NAMES}, got {names!r}")
+    bad = [n for n in names if n not in EVAL_SET_NAMES]
+    if bad:
+        raise ValueError(f"unknown eval set(s) {bad}; choose from {', '.join(EVAL_SET_NAMES)} (comma-separated)")
+    return tuple(n for n in EVAL_SET_NAMES if n in names)
+
+
+def _check_seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+def paper_set(env_id: str, env_kwargs: Mapping[str, Any] | None = None, seed: int = EVAL_SEEDS["paper"]) -> EvalSet:
+    """One episode: the eval env's nominal mission (``l0_km``, ``lm_km``; the paper's by default) from
+    its exact initial state (no draw, so ``seed`` changes nothing). Mission ranges in ``env_kwargs``
+    are dropped."""
+    kw = {k: v for k, v in _env_kw(env_kwargs).items() if k not in _RANGE_KW}
+    seed = _check_seed(seed)
+    sc = scenario_set(env_id, 1, seed=seed, env_kwargs=kw)
+    return EvalSet("paper", kw, sc, seed, dict(sc[0]["options"]["randomize"]),
+                   "the nominal mission of the eval env kwargs (the paper's by default) from its exact initial state")
+
+
+def randomized_set(env_id: str, n_episodes: int, seed: int = EVAL_SEEDS["randomized"],
+                   env_kwargs: Mapping[str, Any] | None = None) -> EvalSet:
+    """:func:`scenario_set` (the exact case + ``n_episodes - 1`` perturbed starts) on the nominal
+    mission; mission ranges in ``env_kwargs`` are dropped."""
+    kw = {k: v for k, v in _env_kw(env_kwargs).items() if k not in _RANGE_KW}
+    widths = eval_randomize(env_id, kw)
+    sc = scenario_set(env_id, n_episodes, seed=_check_seed(seed), ranges=widths)
+    return EvalSet("randomized", kw, sc, int(seed), widths,
+                   f"episode 0 the nominal exact case, then {len(sc) - 1} starts perturbed uniformly within the "
+                   "half-widths, reset seeds seed + i")
+
+
+def mission_randomize(env_id: str, ranges: Mapping[str, tuple[float, float]]) -> dict[str, float]:
+    """Start half-widths of the mission set: :data:`EVAL_RANDOMIZE`, with ``l_km`` scaled to the
+    shortest start length of the range (10 % of it), so that every mission of the range can take them."""
+    sc = env_scenario(env_id)
+    widths = dict(EVAL_RANDOMIZE[sc])
+    widths["l_km"] *= float(ranges["l0_range_km"][0]) / make_params(sc).l0_km
+    return widths
+
+
+def mission_set(env_id: str, n_missions: int = DEFAULT_EVAL_MISSIONS, seed: int = EVAL_SEEDS["missions"],
+                env_kwargs: Mapping[str, Any] | None = None) -> EvalSet:
+    """``n_missions`` missions the env draws itself, log-uniformly over ``l0_range_km`` /
+    ``lm_range_km`` (``env_kwargs``' own ranges where given, else :data:`MISSION_RANGES`), each from
+    a start perturbed within :func:`mission_randomize`, reset seeds ``seed + i``. ``l0_km`` and
+    ``lm_km`` of ``env_kwargs`` are dropped (the nominal mission is not drawn); its other kwargs stay."""
+    if isinstance(n_missions, bool) or not isinstance(n_missions, (int, np.integer)) or n_missions < 1:
+        raise ValueError(f"need at least one mission, got {n_missions!r}")
+    seed = _check_seed(seed)
+    given = _env_kw(env_kwargs)
+    ranges = {**MISSION_RANGES[env_scenario(env_id)],
+              **{k: tuple(given[k]) for k in _RANGE_KW if given.get(k) is not None}}
+    kw = {**{k: v for k, v in given.items() if k not in _MISSION_KW and k != "randomize"}, **ranges}
+    widths = mission_randomize(env_id, ranges)
+    zero = {k: 0.0 for k in RANDOMIZE_KEYS}
+    sc = [{"seed": seed + i, "options": {"randomize": {**zero, **widths}}} for i in range(int(n_missions))]
+    return EvalSet("missions", kw, sc, seed, widths,
+                   f"{int(n_missions)} missions drawn log-uniformly by the env over l0_range_km x lm_range_km, "
+                   "starts perturbed uniformly within the half-widths, reset seeds seed + i")
+
+
+def eval_sets(env_id: str, env_kwargs: Mapping[str, Any] | None, names: Any = EVAL_SET_NAMES,
+              n_episodes: int = 10, n_missions: int = DEFAULT_EVAL_MISSIONS, seed: int = EVAL_SEEDS["randomized"],
+              mission_seed: int = EVAL_SEEDS["missions"]) -> dict[str, EvalSet]:
+    """The evaluation sets ``names`` (see the module docstring) for the eval env ``env_kwargs``."""
+    out: dict[str, EvalSet] = {}
+    for n in parse_eval_sets(names):
+        if n == "paper":
+            out[n] = paper_set(env_id, env_kwargs, seed)  # seed: the randomized set's episode 0 is this one
+        elif n == "randomized":
+            out[n] = randomized_set(env_id, n_episodes, seed, env_kwargs)
+        else:
+            out[n] = mission_set(env_id, n_missions, mission_seed, env_kwargs)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Running a policy over a set
+# ---------------------------------------------------------------------------------------------
 def _finite_or_none(x: float) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
@@ -109,67 +263,104 @@ class EvalResult:
     history: dict[str, list] = field(default_factory=dict)
 
 
+def _options_key(options: Mapping[str, Any] | None) -> str:
+    import json
+
+    return json.dumps(options or {}, sort_keys=True, default=repr)
+
+
 def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None, scenarios: list[dict],
                   record_history: bool = True) -> EvalResult:
-    """Run ``policy`` (deterministic) once per scenario, all episodes stepped in lockstep (one batch per step).
+    """Run ``policy`` (deterministic) once per scenario, in one vector env of ``len(scenarios)`` envs
+    stepped in lockstep (one ``predict`` on the rows still running per step).
 
-    Per episode: ``seed``, ``paper_case``, ``success``, ``termination_reason``, ``t_end_min``,
-    ``mission_time_min`` (the time of success; an episode that does not succeed -- failure or
-    time limit -- counts as the env's ``max_time_min``), ``final_mission_function`` (the paper's M
-    at the last state), ``final_abs_theta_deg``, ``final_abs_phi_deg``, ``final_length_error_km``
-    (``|l - lm|``), ``peak_tension_N``, ``return`` (undiscounted).
+    Env ``i`` is reset with ``scenarios[i]["seed"]`` and ``["options"]`` (``randomize``, ``mission``),
+    so it runs the episode ``gymnasium.make(env_id, **env_kwargs).reset(seed=..., options=...)`` would.
+    Per episode: ``seed``, ``paper_case`` (episode 0 with every width 0 and no mission draw),
+    ``l0_km``, ``lm_km`` (its mission), ``success``, ``termination_reason``, ``t_end_min``,
+    ``mission_time_min`` (the time of success; an episode that does not succeed -- failure or time
+    limit -- counts as the env's ``max_time_min``), ``final_mission_function`` (the paper's M at the
+    last state), ``final_abs_theta_deg``, ``final_abs_phi_deg``, ``final_length_error_km``
+    (``|l - lm|``), ``peak_tension_N``, ``return`` (undiscounted). ``history``: episode 0's
+    :data:`HISTORY_KEYS` at every step (with ``record_history``).
     """
     if not scenarios:
         raise ValueError("scenarios is empty; make them with scenario_set(env_id, n_episodes)")
     kw = _env_kw(env_kwargs)
-    envs = [make_eval_env(env_id, kw) for _ in scenarios]
+    n = len(scenarios)
+    venv = gym.make_vec(env_id, num_envs=n, **kw)
     try:
-        p = envs[0].unwrapped.params
-        n = len(envs)
-        obs = np.zeros((n, envs[0].observation_space.shape[0]), dtype=np.float32)
-        infos: list[dict] = [{} for _ in range(n)]
-        for i, (env, sc) in enumerate(zip(envs, scenarios)):
-            obs[i], infos[i] = env.reset(seed=sc["seed"], options=sc.get("options"))
+        fam = venv.unwrapped.tether_params
+        seeds = [int(sc["seed"]) for sc in scenarios]
+        # One reset per distinct options dict (the vector env takes one per call), masked to its envs.
+        groups: dict[str, list[int]] = {}
+        for i, sc in enumerate(scenarios):
+            groups.setdefault(_options_key(sc.get("options")), []).append(i)
+        obs = info = None
+        for g, (_, idx) in enumerate(groups.items()):
+            options = dict(scenarios[idx[0]].get("options") or {})
+            if g > 0:
+                mask = np.zeros(n, dtype=bool)
+                mask[idx] = True
+                options["reset_mask"] = mask
+            obs, info = venv.reset(seed=seeds, options=options)
+        obs = np.array(obs, dtype=np.float32)
         ret = np.zeros(n)
         peak = np.zeros(n)
         done = np.zeros(n, dtype=bool)
-        hist: dict[str, list] = {k: [infos[0][k]] for k in HISTORY_KEYS} if record_history else {}
+        final: dict[str, np.ndarray] = {k: np.array(info[k], copy=True) for k in _FINAL_KEYS}
+        hist: dict[str, list] = {k: [float(info[k][0])] for k in HISTORY_KEYS} if record_history else {}
+        act = np.zeros((n, 1), dtype=np.float32)
         while not done.all():
             idx = np.flatnonzero(~done)
-            act, _ = policy.predict(obs[idx], deterministic=True)
-            act = np.asarray(act, dtype=np.float32).reshape(len(idx), -1)
-            for j, i in enumerate(idx):
-                o, r, term, trunc, info = envs[i].step(act[j])
-                obs[i] = o
-                ret[i] += r
-                peak[i] = max(peak[i], info["tension_N"])
-                infos[i] = info
-                if i == 0 and record_history:
-                    for k in HISTORY_KEYS:
-                        hist[k].append(info[k])
-                if term or trunc:
-                    done[i] = True
+            a, _ = policy.predict(obs[idx], deterministic=True)
+            act[:] = 0.0
+            act[idx] = np.asarray(a, dtype=np.float32).reshape(len(idx), -1)
+            o, r, term, trunc, info = venv.step(act)
+            obs[idx] = o[idx]
+            ret[idx] += r[idx]
+            peak[idx] = np.maximum(peak[idx], info["tension_N"][idx])
+            for k in _FINAL_KEYS:
+                final[k][idx] = info[k][idx]
+            if record_history and not done[0]:
+                for k in HISTORY_KEYS:
+                    hist[k].append(float(info[k][0]))
+            done[idx] |= (term | trunc)[idx]
     finally:
-        for env in envs:
-            env.close()
+        venv.close()
     episodes = []
-    for i, info in enumerate(infos):
-        success = bool(info["is_success"])
+    for i in range(n):
+        success = bool(final["is_success"][i])
+        opts = scenarios[i].get("options") or {}
+        exact = "mission" not in opts and not fam.has_mission_range and not any(
+            (opts.get("randomize") or fam.randomize).values())
         episodes.append({
-            "seed": scenarios[i]["seed"],
-            "paper_case": i == 0,
+            "seed": seeds[i],
+            "paper_case": i == 0 and exact,
+            "l0_km": float(final["l0_km"][i]),
+            "lm_km": float(final["lm_km"][i]),
             "success": success,
-            "termination_reason": info["termination_reason"],
-            "t_end_min": float(info["t_min"]),
-            "mission_time_min": float(info["t_min"]) if success else float(p.max_time_min),
-            "final_mission_function": _finite_or_none(info["mission_function"]),
-            "final_abs_theta_deg": _finite_or_none(abs(info["theta_deg"])),
-            "final_abs_phi_deg": _finite_or_none(abs(info["phi_deg"])),
-            "final_length_error_km": _finite_or_none(abs(info["l_km"] - p.lm_km)),
+            "termination_reason": str(final["termination_reason"][i]),
+            "t_end_min": float(final["t_min"][i]),
+            "mission_time_min": float(final["t_min"][i]) if success else float(fam.max_time_min),
+            "final_mission_function": _finite_or_none(final["mission_function"][i]),
+            "final_abs_theta_deg": _finite_or_none(abs(final["theta_deg"][i])),
+            "final_abs_phi_deg": _finite_or_none(abs(final["phi_deg"][i])),
+            "final_length_error_km": _finite_or_none(abs(final["l_km"][i] - final["lm_km"][i])),
             "peak_tension_N": float(peak[i]),
             "return": float(ret[i]),
         })
     return EvalResult(episodes, hist)
+
+
+#: Info keys kept at each episode's last step.
+_FINAL_KEYS = ("t_min", "l_km", "theta_deg", "phi_deg", "mission_function", "is_success", "termination_reason",
+               "l0_km", "lm_km")
+
+
+def run_set(policy: Any, env_id: str, evalset: EvalSet, record_history: bool = True) -> EvalResult:
+    """:func:`run_scenarios` of ``policy`` on one :class:`EvalSet`."""
+    return run_scenarios(policy, env_id, evalset.env_kwargs, evalset.scenarios, record_history)
 
 
 def evaluate_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None, scenarios: list[dict]) -> list[dict]:

@@ -21,7 +21,6 @@ from typing import Any, Mapping
 import numpy as np
 
 from agents.harness.config import RunConfig, UsageError, resume_changes, torch_policy_kwargs
-from agents.harness.evaluation import eval_randomize, make_eval_env, run_scenarios, scenario_set
 from agents.harness.report import build_comparison, write_comparison
 from agents.harness.rundir import save_run, write_command, write_text
 from agents.learned import (
@@ -239,46 +238,79 @@ class Experiment:
     # -- evaluate ------------------------------------------------------------------------------
     def evaluate(self, policy: Any = None, n_episodes: int | None = None, seed: int | None = None,
                  env_kwargs: Mapping[str, Any] | None = None, write: bool = True, plots: bool | None = None,
-                 name: str | None = None) -> dict[str, Any]:
-        """Compare ``policy`` (default: the trained model) with the mission-function law and the
-        length-rate reference on the scenario set; returns the comparison (``comparison.json``'s
-        content: per policy ``success_rate``, ``mean_mission_time_min`` [min], ...).
+                 name: str | None = None, sets: Any = None, n_missions: int | None = None,
+                 mission_seed: int | None = None) -> dict[str, Any]:
+        """Compare ``policy`` (default: the trained model) with the classical laws on the evaluation
+        sets; returns the comparison (``comparison.json``'s content, see
+        :func:`agents.harness.report.build_comparison`).
 
-        ``write``: write comparison.json/.md (and the figures if ``plots``, default ``cfg.plots``).
+        The policies: ``mission_function`` (the paper's law), ``policy`` under its name,
+        ``length_rate`` and ``rate_tracking`` (``agents.rate_tracking.RateTrackingPolicy``, when that
+        module exists; else listed in ``policies_skipped``). The sets (default ``cfg.eval_sets``):
+        ``paper``, ``randomized`` (``n_episodes``, ``seed``), ``missions`` (``n_missions``,
+        ``mission_seed``), see :mod:`agents.harness.evaluation`. When both ``paper`` and
+        ``randomized`` run, the paper set's episode is the randomized set's episode 0 (the same env,
+        seed and zero widths), not run twice. Each set runs in one vector env per policy.
+
+        ``write``: write comparison.json/.md (and the figures of the paper case if ``plots``,
+        default ``cfg.plots``).
         """
-        from agents.length_rate import LengthRatePolicy
-        from agents.mission_function import MissionFunctionPolicy
+        from agents.harness.evaluation import SEED_POLICY, eval_sets, make_eval_env, run_set
+        from agents.learned import base_law
 
         cfg = self.cfg
         kw = dict(cfg.eval_env_kwargs if env_kwargs is None else env_kwargs)
-        n = cfg.eval_episodes if n_episodes is None else n_episodes
-        s = cfg.eval_seed if seed is None else seed
         if policy is None:
             policy = self.learned_policy(kw)
         name = name or getattr(policy, "name", cfg.algo)
-        scenarios = scenario_set(cfg.env_id, n, seed=s, env_kwargs=kw)
-        probe = make_eval_env(cfg.env_id, kw)
-        baseline, reference = MissionFunctionPolicy(probe), LengthRatePolicy(probe)
-        probe.close()
-        results = {
-            "mission_function": run_scenarios(baseline, cfg.env_id, kw, scenarios),
-            name: run_scenarios(policy, cfg.env_id, kw, scenarios),
-            # A classical reference beside the baseline (agents/length_rate.py).
-            "length_rate": run_scenarios(reference, cfg.env_id, kw, scenarios),
-        }
-        comp = build_comparison(cfg.env_id, kw, n, s, eval_randomize(cfg.env_id, kw),
-                                {k: r.episodes for k, r in results.items()})
+        built = eval_sets(cfg.env_id, kw, cfg.eval_sets if sets is None else sets,
+                          n_episodes=cfg.eval_episodes if n_episodes is None else n_episodes,
+                          n_missions=cfg.eval_missions if n_missions is None else n_missions,
+                          seed=cfg.eval_seed if seed is None else seed,
+                          mission_seed=cfg.eval_mission_seed if mission_seed is None else mission_seed)
+        skipped: dict[str, str] = {}
+        results: dict[str, dict[str, Any]] = {}
+        for set_name, es in built.items():
+            if set_name == "paper" and "randomized" in built and _same_first_episode(es, built["randomized"]):
+                continue  # filled in from the randomized set's episode 0 below
+            probe = make_eval_env(cfg.env_id, es.env_kwargs)
+            try:
+                laws = {"mission_function": base_law("mission_function", probe), name: policy,
+                        "length_rate": base_law("length_rate", probe)}
+                try:
+                    laws["rate_tracking"] = base_law("rate_tracking", probe)
+                except ValueError as e:
+                    skipped["rate_tracking"] = str(e)
+            finally:
+                probe.close()
+            # The history (for the figures) is the exact case's: episode 0 of the paper/randomized sets.
+            hist = set_name in ("paper", "randomized")
+            results[set_name] = {k: run_set(pol, cfg.env_id, es, record_history=hist) for k, pol in laws.items()}
+        if "paper" in built and "paper" not in results:
+            from agents.harness.evaluation import EvalResult
+
+            results["paper"] = {k: EvalResult([r.episodes[0]], r.history) for k, r in results["randomized"].items()}
+        results = {k: results[k] for k in built}  # the sets in their documented order
+        comp = build_comparison(cfg.env_id, kw, {k: es.info() for k, es in built.items()},
+                                {k: {p: r.episodes for p, r in res.items()} for k, res in results.items()},
+                                seed_policy=SEED_POLICY, skipped=skipped)
         if write:
             self.out.mkdir(parents=True, exist_ok=True)
             print(write_comparison(self.out, comp), flush=True)
-            if cfg.plots if plots is None else plots:
+            fig_set = next((k for k in ("paper", "randomized") if k in results), None)
+            if (cfg.plots if plots is None else plots) and fig_set is not None:
                 from agents.harness.plots import make_plots
 
                 try:
-                    make_plots(results, comp, self.out, cfg.env_id, name)
+                    make_plots(results[fig_set], comp, self.out, cfg.env_id, name)
                 except Exception as e:  # noqa: BLE001 - a figure must not lose the comparison
                     print(f"[train.py] warning: plotting failed: {e!r}", file=sys.stderr)
         return comp
+
+
+def _same_first_episode(a: Any, b: Any) -> bool:
+    """Do two evaluation sets start with the same episode (env kwargs, seed and options)?"""
+    return a.env_kwargs == b.env_kwargs and a.scenarios[0] == b.scenarios[0]
 
 
 def _main_thread() -> bool:

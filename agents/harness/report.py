@@ -11,7 +11,7 @@ import numpy as np
 from agents.harness.config import _plain
 from agents.harness.rundir import write_text
 
-__all__ = ["METRICS", "build_comparison", "comparison_markdown", "summarize", "write_comparison"]
+__all__ = ["METRICS", "MISSION_TIME_DEFINITION", "build_comparison", "comparison_markdown", "summarize", "write_comparison"]
 
 #: Metric name -> per-episode key. Each appears in comparison.json as ``mean_<name>`` and
 #: ``std_<name>`` (population std over the episodes); ``success_rate`` and
@@ -27,16 +27,22 @@ METRICS = (
     "return",
 )
 
-MISSION_TIME_DEFINITION = "time of success; failures and time-limit truncations count as max_time_min"
+MISSION_TIME_DEFINITION = (
+    "mission_time_min is the time of success; failures and time-limit truncations count as max_time_min. "
+    "success_weighted_mission_time_min = mean over all episodes of that (= mean_mission_time_min: a policy "
+    "cannot look fast by failing); mean_mission_time_successes_min = mean over the successful episodes only"
+)
 
 
 def summarize(episodes: list[dict]) -> dict[str, Any]:
     """Mean and std of every metric in :data:`METRICS` over the episodes, plus the episodes.
 
-    Keys: ``n_episodes``, ``success_rate`` (fraction of episodes that succeed, 0..1),
-    ``mean_<m>``/``std_<m>`` for each metric (``mean_success_rate`` equals ``success_rate``;
-    ``mean_mission_time_min`` in minutes), ``mean_mission_time_successes_min`` and ``episodes``.
-    A metric that is None in every episode has mean and std None.
+    Keys: ``n_episodes``, ``n_successes``, ``success_rate`` (fraction of episodes that succeed,
+    0..1), ``mean_<m>``/``std_<m>`` for each metric (``mean_success_rate`` equals ``success_rate``;
+    ``mean_mission_time_min`` in minutes), ``mean_mission_time_successes_min`` (successful episodes
+    only; None without one), ``success_weighted_mission_time_min`` (all episodes, failures at
+    ``max_time_min``; see :data:`MISSION_TIME_DEFINITION`) and ``episodes``. A metric that is None
+    in every episode has mean and std None.
     """
     if not episodes:
         raise ValueError("summarize needs at least one episode")
@@ -51,28 +57,57 @@ def summarize(episodes: list[dict]) -> dict[str, Any]:
         out[f"std_{m}"] = float(arr.std()) if arr.size else None
     out["success_rate"] = out["mean_success_rate"]
     succ = [e["mission_time_min"] for e in episodes if e["success"]]
+    out["n_successes"] = len(succ)
     out["mean_mission_time_successes_min"] = float(np.mean(succ)) if succ else None
+    out["success_weighted_mission_time_min"] = out["mean_mission_time_min"]
     out["episodes"] = episodes
     return out
 
 
-def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], n_episodes: int, seed: int,
-                     randomize: Mapping[str, float], episodes_by_policy: Mapping[str, list[dict]]) -> dict[str, Any]:
-    """The ``comparison.json`` document."""
-    return {
+def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[str, Mapping[str, Any]],
+                     episodes: Mapping[str, Mapping[str, list[dict]]], seed_policy: str = "",
+                     skipped: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``comparison.json`` document.
+
+    Args:
+        env_id, env_kwargs: the eval env.
+        sets: set name -> its description (:meth:`agents.harness.evaluation.EvalSet.info`).
+        episodes: set name -> policy name -> per-episode metrics.
+        seed_policy: which seeds training, tuning and evaluation use.
+        skipped: policy name -> why it is not in the comparison.
+
+    Layout: ``sets.<set>`` = the set's description plus ``policies.<policy>`` = :func:`summarize`.
+    The top level keeps the randomized set's ``n_episodes``, ``seed``, ``randomize`` and
+    ``policies`` (per policy ``success_rate``, ``mean_mission_time_min``, ...); without a randomized
+    set, ``policies`` is the first set's (``policies_set`` names it).
+    """
+    if not sets:
+        raise ValueError("build_comparison needs at least one evaluation set")
+    out_sets: dict[str, Any] = {}
+    for name, info in sets.items():
+        out_sets[name] = {**_plain(dict(info)), "policies": {p: summarize(eps) for p, eps in episodes[name].items()}}
+    top = "randomized" if "randomized" in out_sets else next(iter(out_sets))
+    t = out_sets[top]
+    comp = {
         "env_id": env_id,
         "env_kwargs": _plain(env_kwargs),
-        "n_episodes": n_episodes,
-        "seed": seed,
-        "randomize": dict(randomize),
+        "n_episodes": t["n_episodes"],
+        "seed": t["seeds"][0],
+        "randomize": t["randomize"],
         "mission_time_definition": MISSION_TIME_DEFINITION,
-        "policies": {name: summarize(eps) for name, eps in episodes_by_policy.items()},
+        "seed_policy": seed_policy,
+        "policies_set": top,
+        "policies": t["policies"],
+        "sets": out_sets,
     }
+    if skipped:
+        comp["policies_skipped"] = dict(skipped)
+    return comp
 
 
 _LABELS = {
     "success_rate": ("success rate", "{:.2f}"),
-    "mission_time_min": ("mission time [min]", "{:.1f}"),
+    "mission_time_min": ("success-weighted mission time [min]", "{:.1f}"),
     "final_mission_function": ("final M", "{:.3g}"),
     "final_abs_theta_deg": ("final abs Theta [deg]", "{:.2f}"),
     "final_abs_phi_deg": ("final abs phi [deg]", "{:.2f}"),
@@ -82,36 +117,56 @@ _LABELS = {
 }
 
 
-def comparison_markdown(comp: Mapping[str, Any]) -> str:
-    """``comparison.json`` as a Markdown table (mean +- std, one column per policy)."""
-    names = list(comp["policies"])
-    lines = [
-        f"# Comparison on {comp['env_id']}",
-        "",
-        f"env kwargs: `{comp.get('env_kwargs', {})}`; {comp['n_episodes']} episodes: the paper's exact case "
-        f"+ {comp['n_episodes'] - 1} randomized (half-widths `{comp.get('randomize', {})}`, seeds "
-        f"{comp.get('seed', '')}..), deterministic policies.",
-        "",
-        "| metric | " + " | ".join(names) + " |",
-        "|---|" + "---|" * len(names),
-    ]
+def _set_table(s: Mapping[str, Any]) -> list[str]:
+    pols = s["policies"]
+    names = list(pols)
+    single = s["n_episodes"] == 1
+    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for m in METRICS:
         label, fmt = _LABELS[m]
         cells = []
         for n in names:
-            pol = comp["policies"][n]
-            mu, sd = pol[f"mean_{m}"], pol[f"std_{m}"]
-            cells.append("n/a" if mu is None else f"{fmt.format(mu)} ± {fmt.format(sd)}")
+            mu, sd = pols[n][f"mean_{m}"], pols[n][f"std_{m}"]
+            cells.append("n/a" if mu is None else (fmt.format(mu) if single else f"{fmt.format(mu)} ± {fmt.format(sd)}"))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    cells = []
+        if m == "success_rate":
+            lines.append("| successes | " + " | ".join(f"{pols[n]['n_successes']}/{pols[n]['n_episodes']}" for n in names) + " |")
+            lines.append("| mean mission time of successes [min] | " + " | ".join(
+                "n/a" if pols[n]["mean_mission_time_successes_min"] is None else f"{pols[n]['mean_mission_time_successes_min']:.1f}"
+                for n in names) + " |")
+    ends = []
     for n in names:
-        e0 = comp["policies"][n]["episodes"][0]
-        cells.append(f"{e0['termination_reason']} at {e0['t_end_min']:.1f} min, R={e0['return']:.2f}")
-    lines.append("| paper case | " + " | ".join(cells) + " |")
-    lines += [
+        e0 = pols[n]["episodes"][0]
+        ends.append(f"{e0['termination_reason'] or 'running'} at {e0['t_end_min']:.1f} min, R={e0['return']:.2f}")
+    lines.append(f"| episode 0 ({'exact case' if pols[names[0]]['episodes'][0].get('paper_case') else 'seed ' + str(s['seeds'][0])}) | "
+                 + " | ".join(ends) + " |")
+    return lines
+
+
+def comparison_markdown(comp: Mapping[str, Any]) -> str:
+    """``comparison.json`` as Markdown: one table per evaluation set (mean ± std, one column per policy)."""
+    lines = [
+        f"# Comparison on {comp['env_id']}",
         "",
-        "Mission time is the time of success; an episode that fails or hits the time limit counts "
-        "as max_time_min. Final values are at the episode's last state.",
+        f"Eval env kwargs: `{comp.get('env_kwargs', {})}`; deterministic policies. Seeds: {comp.get('seed_policy', '')}",
+        "",
+    ]
+    if comp.get("policies_skipped"):
+        lines += [f"Not compared: {', '.join(f'{k} ({v})' for k, v in comp['policies_skipped'].items())}.", ""]
+    for name, s in comp["sets"].items():
+        lines += [
+            f"## {name}: {s['n_episodes']} episode{'s' if s['n_episodes'] != 1 else ''}",
+            "",
+            f"{s.get('description', '')}; env kwargs `{s.get('env_kwargs', {})}`, reset seeds {s['seeds'][0]}.."
+            f"{s['seeds'][1]}, start half-widths `{s.get('randomize', {})}`.",
+            "",
+            *_set_table(s),
+            "",
+        ]
+    lines += [
+        "Mission time is the time of success; an episode that fails or hits the time limit counts as "
+        "max_time_min (the success-weighted mission time); the mean of successes leaves those out. Final "
+        "values are at the episode's last state.",
     ]
     return "\n".join(lines) + "\n"
 

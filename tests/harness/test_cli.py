@@ -38,9 +38,19 @@ METRIC_KEYS = [
 ]
 
 
-def _check_comparison(d: Path, algo: str, n_episodes: int) -> dict:
+#: The classical laws of every comparison; rate_tracking once agents.rate_tracking is on the branch.
+CLASSICAL = {"mission_function", "length_rate"} | (
+    {"rate_tracking"} if importlib.util.find_spec("agents.rate_tracking") is not None else set())
+#: Keep the CLI tests fast: the mission set has its own test (test_eval_sets.py).
+FAST_SETS = ["--eval-sets", "paper,randomized"]
+
+
+def _check_comparison(d: Path, algo: str, n_episodes: int, sets=("paper", "randomized")) -> dict:
     comp = json.loads((d / "comparison.json").read_text())
-    assert set(comp["policies"]) == {"mission_function", algo, "length_rate"}
+    assert set(comp["policies"]) == CLASSICAL | {algo}
+    assert list(comp["sets"]) == list(sets)
+    assert comp["sets"]["randomized"]["policies"] == comp["policies"]
+    assert comp["sets"]["paper"]["policies"][algo]["episodes"] == comp["policies"][algo]["episodes"][:1]
     for pol in comp["policies"].values():
         for m in METRIC_KEYS:
             assert f"mean_{m}" in pol and f"std_{m}" in pol
@@ -54,7 +64,7 @@ def test_ppo_deploy_command_as_documented(tmp_path):
     out = tmp_path / "ppo"
     rc = train.main(
         ["--algo", "ppo", "--env", "TetherDeploy-v0", "--timesteps", "2048", "--n-envs", "4", "--seed", "0",
-         "--eval-episodes", "2", "--out", str(out), "--no-progress"]
+         "--eval-episodes", "2", "--out", str(out), "--no-progress", *FAST_SETS]
     )
     assert rc == 0
     comp = _check_comparison(out, "ppo", 2)
@@ -70,7 +80,8 @@ def test_ppo_deploy_command_as_documented(tmp_path):
     a2, _ = pol.predict(np.stack([obs0] * 3))
     assert a1.shape == (1,) and a2.shape == (3, 1)
     out2 = tmp_path / "ev"
-    assert train.main(["--evaluate", str(out), "--eval-episodes", "2", "--out", str(out2), "--no-progress", "--no-plots"]) == 0
+    assert train.main(["--evaluate", str(out), "--eval-episodes", "2", "--out", str(out2), "--no-progress", "--no-plots",
+                       *FAST_SETS]) == 0
     comp2 = json.loads((out2 / "comparison.json").read_text())
     assert comp2["policies"] == comp["policies"]
 
@@ -79,7 +90,7 @@ def test_sac_train_save_resume(tmp_path):
     out = tmp_path / "sac"
     args = ["--algo", "sac", "--env", "TetherRetrieve-v0", "--env-kwargs", "max_time_min=10", "--n-envs", "2",
             "--hyperparams", "learning_starts=100", "batch_size=64", "--eval-episodes", "2", "--no-progress", "--no-plots",
-            "--checkpoint-freq", "200"]
+            "--checkpoint-freq", "200", *FAST_SETS]
     assert train.main([*args, "--timesteps", "600", "--out", str(out)]) == 0
     _check_comparison(out, "sac", 2)
     assert (out / "replay_buffer.pkl").is_file() and (out / "checkpoint" / "model.zip").is_file()
@@ -162,7 +173,7 @@ def test_sigint_saves_model_and_comparison(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "train.py"), "--algo", "ppo", "--env", "TetherRetrieve-v0", "--timesteps", "10000000",
          "--env-kwargs", "max_time_min=10", "--n-envs", "2", "--eval-episodes", "1", "--out", str(out), "--no-progress",
-         "--no-plots"],
+         "--no-plots", *FAST_SETS],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT,
     )
     lines = []

@@ -22,7 +22,7 @@ from agents.harness.experiment import Experiment
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["--env", "TetherRetrieve-v0", "--env-kwargs", "max_time_min=10", "--n-envs", "2", "--eval-episodes", "1",
-         "--no-progress", "--no-plots"]
+         "--eval-sets", "paper,randomized", "--no-progress", "--no-plots"]
 
 
 def test_sigterm_saves_model_and_comparison(tmp_path):
@@ -115,7 +115,7 @@ def test_progress_total_is_what_learn_runs():
 def test_evaluate_another_mission(tmp_path):
     out = tmp_path / "ev"
     assert cli.main(["--evaluate", str(ROOT / "models" / "ppo_TetherDeploy-v0"), "--eval-env-kwargs", "l0_km=2", "lm_km=15",
-                     "--eval-episodes", "2", "--out", str(out), "--no-plots"]) == 0
+                     "--eval-episodes", "2", "--eval-sets", "paper,randomized", "--out", str(out), "--no-plots"]) == 0
     comp = json.loads((out / "comparison.json").read_text())
     assert comp["env_kwargs"] == {"l0_km": 2, "lm_km": 15}
     assert comp["randomize"]["l_km"] == pytest.approx(0.2)  # 10 % of this mission's l0
