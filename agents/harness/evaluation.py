@@ -1,7 +1,8 @@
 """The evaluation protocol: seeded evaluation sets and a lockstep run of a policy over each.
 
-Three sets (:data:`EVAL_SET_NAMES`, built by :func:`eval_sets`), each run in one vector env
-(``gymnasium.make_vec``, all episodes stepped in lockstep):
+Three sets (:data:`EVAL_SET_NAMES`, built by :func:`eval_sets`), all episodes of a set stepped in
+lockstep with one batched ``predict`` per step (:func:`run_scenarios`; one env per episode, or one
+vector env with ``backend="vector"``):
 
 * ``paper``: the eval env's nominal mission from its exact initial state (the paper's case by
   default), one episode (:func:`paper_set`).
@@ -270,12 +271,18 @@ def _options_key(options: Mapping[str, Any] | None) -> str:
 
 
 def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None, scenarios: list[dict],
-                  record_history: bool = True) -> EvalResult:
-    """Run ``policy`` (deterministic) once per scenario, in one vector env of ``len(scenarios)`` envs
-    stepped in lockstep (one ``predict`` on the rows still running per step).
+                  record_history: bool = True, backend: str = "envs") -> EvalResult:
+    """Run ``policy`` (deterministic) once per scenario, all episodes stepped in lockstep with one
+    ``predict`` per step on the rows still running.
 
     Env ``i`` is reset with ``scenarios[i]["seed"]`` and ``["options"]`` (``randomize``, ``mission``),
     so it runs the episode ``gymnasium.make(env_id, **env_kwargs).reset(seed=..., options=...)`` would.
+    ``backend``: ``"envs"`` (default) steps one ``gymnasium.make`` env per episode; ``"vector"`` one
+    ``gymnasium.make_vec`` env of ``len(scenarios)`` envs. Both give the same episodes (the vector env
+    matches the single env); the single envs' scalar step is the faster of the two for the sets used
+    here (2-40 episodes: 0.4-1.0 s against 0.5-1.5 s of CPU per policy and set at 30 min), the vector
+    env for large sets of short tethers.
+
     Per episode: ``seed``, ``paper_case`` (episode 0 with every width 0 and no mission draw),
     ``l0_km``, ``lm_km`` (its mission), ``success``, ``termination_reason``, ``t_end_min``,
     ``mission_time_min`` (the time of success; an episode that does not succeed -- failure or time
@@ -286,48 +293,34 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
     """
     if not scenarios:
         raise ValueError("scenarios is empty; make them with scenario_set(env_id, n_episodes)")
+    if backend not in ("envs", "vector"):
+        raise ValueError(f"backend must be 'envs' or 'vector', got {backend!r}")
     kw = _env_kw(env_kwargs)
     n = len(scenarios)
-    venv = gym.make_vec(env_id, num_envs=n, **kw)
+    stepper = _VectorStepper(env_id, kw, scenarios) if backend == "vector" else _EnvsStepper(env_id, kw, scenarios)
     try:
-        fam = venv.unwrapped.tether_params
-        seeds = [int(sc["seed"]) for sc in scenarios]
-        # One reset per distinct options dict (the vector env takes one per call), masked to its envs.
-        groups: dict[str, list[int]] = {}
-        for i, sc in enumerate(scenarios):
-            groups.setdefault(_options_key(sc.get("options")), []).append(i)
-        obs = info = None
-        for g, (_, idx) in enumerate(groups.items()):
-            options = dict(scenarios[idx[0]].get("options") or {})
-            if g > 0:
-                mask = np.zeros(n, dtype=bool)
-                mask[idx] = True
-                options["reset_mask"] = mask
-            obs, info = venv.reset(seed=seeds, options=options)
-        obs = np.array(obs, dtype=np.float32)
+        fam = stepper.family
+        obs, info = stepper.obs, stepper.info
         ret = np.zeros(n)
         peak = np.zeros(n)
         done = np.zeros(n, dtype=bool)
         final: dict[str, np.ndarray] = {k: np.array(info[k], copy=True) for k in _FINAL_KEYS}
         hist: dict[str, list] = {k: [float(info[k][0])] for k in HISTORY_KEYS} if record_history else {}
-        act = np.zeros((n, 1), dtype=np.float32)
         while not done.all():
             idx = np.flatnonzero(~done)
             a, _ = policy.predict(obs[idx], deterministic=True)
-            act[:] = 0.0
-            act[idx] = np.asarray(a, dtype=np.float32).reshape(len(idx), -1)
-            o, r, term, trunc, info = venv.step(act)
-            obs[idx] = o[idx]
-            ret[idx] += r[idx]
-            peak[idx] = np.maximum(peak[idx], info["tension_N"][idx])
+            o, r, end, info = stepper.step(idx, np.asarray(a, dtype=np.float32).reshape(len(idx), -1))
+            obs[idx] = o
+            ret[idx] += r
+            peak[idx] = np.maximum(peak[idx], info["tension_N"])
             for k in _FINAL_KEYS:
-                final[k][idx] = info[k][idx]
+                final[k][idx] = info[k]
             if record_history and not done[0]:
                 for k in HISTORY_KEYS:
                     hist[k].append(float(info[k][0]))
-            done[idx] |= (term | trunc)[idx]
+            done[idx] |= end
     finally:
-        venv.close()
+        stepper.close()
     episodes = []
     for i in range(n):
         success = bool(final["is_success"][i])
@@ -335,7 +328,7 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
         exact = "mission" not in opts and not fam.has_mission_range and not any(
             (opts.get("randomize") or fam.randomize).values())
         episodes.append({
-            "seed": seeds[i],
+            "seed": int(scenarios[i]["seed"]),
             "paper_case": i == 0 and exact,
             "l0_km": float(final["l0_km"][i]),
             "lm_km": float(final["lm_km"][i]),
@@ -351,6 +344,78 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
             "return": float(ret[i]),
         })
     return EvalResult(episodes, hist)
+
+
+#: Info keys the run reads (each episode's last step, the history, the peak tension).
+_INFO_KEYS = tuple(dict.fromkeys(("tension_N", "t_min", "l_km", "theta_deg", "phi_deg", "mission_function",
+                                  "is_success", "termination_reason", "l0_km", "lm_km", *HISTORY_KEYS)))
+
+
+class _EnvsStepper:
+    """One ``gymnasium.make`` env per scenario; ``step(idx, actions)`` steps envs ``idx`` once each."""
+
+    def __init__(self, env_id: str, kw: dict[str, Any], scenarios: list[dict]):
+        self.envs = [make_eval_env(env_id, kw) for _ in scenarios]
+        self.family = self.envs[0].unwrapped.params
+        rows, infos = [], []
+        for env, sc in zip(self.envs, scenarios):
+            o, info = env.reset(seed=sc["seed"], options=sc.get("options"))
+            rows.append(o)
+            infos.append(info)
+        self.obs = np.array(rows, dtype=np.float32)
+        self.info = self._stack(infos)
+
+    @staticmethod
+    def _stack(infos: list[dict]) -> dict[str, np.ndarray]:
+        return {k: np.array([inf[k] for inf in infos], dtype=object if k == "termination_reason" else None)
+                for k in _INFO_KEYS}
+
+    def step(self, idx: np.ndarray, actions: np.ndarray):
+        rows, rews, ends, infos = [], [], [], []
+        for j, i in enumerate(idx):
+            o, r, term, trunc, info = self.envs[i].step(actions[j])
+            rows.append(o)
+            rews.append(r)
+            ends.append(term or trunc)
+            infos.append(info)
+        return np.array(rows, dtype=np.float32), np.array(rews, dtype=np.float64), np.array(ends), self._stack(infos)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class _VectorStepper:
+    """One ``gymnasium.make_vec`` env over the scenarios; finished envs' autoresets are ignored."""
+
+    def __init__(self, env_id: str, kw: dict[str, Any], scenarios: list[dict]):
+        n = len(scenarios)
+        self.venv = gym.make_vec(env_id, num_envs=n, **kw)
+        self.family = self.venv.unwrapped.tether_params
+        seeds = [int(sc["seed"]) for sc in scenarios]
+        # One reset per distinct options dict (the vector env takes one per call), masked to its envs.
+        groups: dict[str, list[int]] = {}
+        for i, sc in enumerate(scenarios):
+            groups.setdefault(_options_key(sc.get("options")), []).append(i)
+        for g, idx in enumerate(groups.values()):
+            options = dict(scenarios[idx[0]].get("options") or {})
+            if g > 0:
+                mask = np.zeros(n, dtype=bool)
+                mask[idx] = True
+                options["reset_mask"] = mask
+            obs, info = self.venv.reset(seed=seeds, options=options)
+        self.obs = np.array(obs, dtype=np.float32)
+        self.info = {k: np.array(info[k]) for k in _INFO_KEYS}
+        self.n = n
+
+    def step(self, idx: np.ndarray, actions: np.ndarray):
+        act = np.zeros((self.n, 1), dtype=np.float32)
+        act[idx] = actions
+        o, r, term, trunc, info = self.venv.step(act)
+        return o[idx], r[idx], (term | trunc)[idx], {k: np.asarray(info[k])[idx] for k in _INFO_KEYS}
+
+    def close(self) -> None:
+        self.venv.close()
 
 
 #: Info keys kept at each episode's last step.

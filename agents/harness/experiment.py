@@ -250,7 +250,8 @@ class Experiment:
         ``paper``, ``randomized`` (``n_episodes``, ``seed``), ``missions`` (``n_missions``,
         ``mission_seed``), see :mod:`agents.harness.evaluation`. When both ``paper`` and
         ``randomized`` run, the paper set's episode is the randomized set's episode 0 (the same env,
-        seed and zero widths), not run twice. Each set runs in one vector env per policy.
+        seed and zero widths), not run twice. All episodes of a set run in lockstep, one batched
+        ``predict`` per step (:func:`agents.harness.evaluation.run_scenarios`).
 
         ``write``: write comparison.json/.md (and the figures of the paper case if ``plots``,
         default ``cfg.plots``).

@@ -96,14 +96,16 @@ def test_parse_eval_sets_and_config():
         mission_set("TetherDeploy-v0", 0)
 
 
+@pytest.mark.parametrize("backend", ["envs", "vector"])
 @pytest.mark.parametrize("env_id", ["TetherDeploy-v0", "TetherRetrieve-v0"])
-def test_vector_run_matches_single_envs(env_id):
-    """One vector env over the set gives each episode a single gym.make env gives (missions included)."""
+def test_lockstep_run_matches_single_envs(env_id, backend):
+    """The lockstep run (single envs or one vector env) gives each episode a lone gym.make env gives
+    (missions included)."""
     sets = eval_sets(env_id, {"max_time_min": 8}, names="randomized,missions", n_episodes=3, n_missions=3)
     for es in sets.values():
         fam = gym.make(env_id, **es.env_kwargs)
         for pol in (MissionFunctionPolicy(fam), LengthRatePolicy(fam)):
-            got = run_set(pol, env_id, es).episodes
+            got = run_scenarios(pol, env_id, es.env_kwargs, es.scenarios, backend=backend).episodes
             ref = _single_env_episodes(pol, env_id, es.env_kwargs, es.scenarios)
             for g, r in zip(got, ref):
                 assert (g["success"], g["t_end_min"], g["termination_reason"], g["l0_km"], g["lm_km"]) == (
@@ -124,7 +126,10 @@ def test_run_scenarios_resets_each_options_group():
           {"seed": 5, "options": {"randomize": zero, "mission": {"l0_km": 50.0, "lm_km": 2.0}}}]
     kw = {"max_time_min": 3}
     pol = MissionFunctionPolicy(gym.make(env_id, **kw))
-    got = run_scenarios(pol, env_id, kw, sc).episodes
+    got = run_scenarios(pol, env_id, kw, sc, backend="vector").episodes
+    alone = run_scenarios(pol, env_id, kw, sc).episodes
+    assert [{k: v for k, v in e.items() if k != "return"} for e in got] == [
+        {k: v for k, v in e.items() if k != "return"} for e in alone]
     ref = _single_env_episodes(pol, env_id, kw, sc)
     assert [(e["l0_km"], e["lm_km"]) for e in got] == [(100.0, 1.0), (100.0, 1.0), (50.0, 2.0)]
     assert [e["return"] for e in got] == pytest.approx([r["ret"] for r in ref], rel=1e-12)

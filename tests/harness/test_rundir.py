@@ -113,7 +113,12 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
 
     import tether_env  # noqa: F401
 
-    vn = VecNormalize(DummyVecEnv([lambda: gym.make("TetherDeploy-v0")]))
+    def env9():  # the shipped model's 9-entry observation (the env has since appended ln l0, ln lm)
+        env = gym.make("TetherDeploy-v0")
+        space = env.observation_space
+        return gym.wrappers.TransformObservation(env, lambda o: o[:9], gym.spaces.Box(space.low[:9], space.high[:9]))
+
+    vn = VecNormalize(DummyVecEnv([env9]))
     stats = ObsNormalizer.load(files.vecnormalize)
     stats.apply_to(vn)
     vn.save(str(run / "vecnormalize.pkl"))
