@@ -138,7 +138,7 @@ def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_s
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m agents.tune_classical", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", choices=("deploy", "retrieve"), required=True)
-    ap.add_argument("--trials", type=int, default=200, help="CMA-ES trials (default 200)")
+    ap.add_argument("--trials", type=int, default=200, help="CMA-ES trials to add (default 200; 0 with --storage and --write: write the stored study's best)")
     ap.add_argument("--missions", type=int, default=12, help="training missions per trial (paper case first)")
     ap.add_argument("--starts", type=int, default=2, help="randomized starts per mission")
     ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
@@ -165,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         trial.set_user_attr("success_rate", succ)
         return val
 
-    study.enqueue_trial(x0)
+    if not study.trials:
+        study.enqueue_trial(x0)
     for i in range(args.trials):
         study.optimize(objective, n_trials=1)
         if i % 10 == 0 or i == args.trials - 1:
@@ -178,8 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         from tether_env.atomic import write_text_atomic
 
         data = json.loads(GAINS_FILE.read_text()) if GAINS_FILE.exists() else {}
-        data[args.scenario] = {"gains": asdict(best), "score_min": study.best_value, "trials": args.trials,
-                               "missions": args.missions, "starts": args.starts, "seed": args.seed}
+        n_done = sum(t.state.name == "COMPLETE" for t in study.trials)
+        data[args.scenario] = {"gains": asdict(best), "score_min": study.best_value,
+                               "training_success_rate": study.best_trial.user_attrs["success_rate"],
+                               "trials": n_done, "missions": args.missions, "starts": args.starts, "seed": args.seed,
+                               "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
         write_text_atomic(GAINS_FILE, json.dumps(data, indent=2) + "\n")
     return 0
 

@@ -8,56 +8,60 @@
 #   eval_env_kwargs  the comparison env, for both policies (default: env_kwargs without randomize)
 #   residual_scale   the policy acts as a residual on a base law:
 #                    T_hat = T_base + residual_scale * 3 Lambda * a
-#   residual_base    that law: mission_function (default) or length_rate
+#   residual_base    that law: mission_function (default), length_rate or rate_tracking
 #   equilibrium_scale  the policy acts in units of the local equilibrium tension:
 #                    T_hat = 3 Lambda (1 + equilibrium_scale * a)
 #   checkpoint_freq, eval_episodes, action_noise_std (off-policy only)
 # residual_scale / equilibrium_scale are part of the policy (agents.learned.ResidualMixer), not of
 # the env: the comparison env is the plain TetherDeploy-v0 / TetherRetrieve-v0.
 
+# Both envs train on the issue's mission distribution (l0, lm drawn log-uniformly at each reset)
+# with randomized starts, as a small residual on the tuned rate-tracking law
+# (agents/rate_tracking.py): T_hat = T_rate_tracking + residual_scale * 3 Lambda * a. The
+# comparison runs every policy in the same envs (0.1-min hold; paper case, randomized set,
+# mission set: agents/harness/evaluation.py).
 TetherDeploy-v0:
   n_timesteps: 300000
-  n_envs: 4
+  n_envs: 16
   policy: MlpPolicy
   normalize: true
-  residual_scale: 1.0
-  n_steps: 512
-  batch_size: 256
-  gamma: 0.995
-  gae_lambda: 0.95
-  n_epochs: 10
-  learning_rate: 3.0e-4
-  ent_coef: 0.0
-  clip_range: 0.2
-  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
-  env_kwargs:
-    randomize: {l_km: 0.1, ldot_km_per_min: 0.3, theta_deg: 5, thetadot_deg_per_min: 0.5, phi_deg: 5, phidot_deg_per_min: 5}
-  eval_env_kwargs: {}
-
-TetherRetrieve-v0:
-  n_timesteps: 400000
-  n_envs: 8
-  policy: MlpPolicy
-  normalize: true
-  # A residual on the damped length-rate reference (agents/length_rate.py):
-  # T_hat = T_ref + 0.2 * 3 Lambda * a.
-  residual_scale: 0.2
-  residual_base: length_rate
+  residual_scale: 0.3
+  residual_base: rate_tracking
   obs_features: true
-  n_steps: 512
-  batch_size: 256
-  # A long horizon: the success bonus comes ~250 min in (500 steps of 0.5 min); with
-  # gamma = 0.995 PPO drifted away from the base law.
+  n_steps: 256
+  batch_size: 512
   gamma: 0.999
   gae_lambda: 0.98
-  n_epochs: 10
+  n_epochs: 5
   learning_rate: 1.0e-4
   ent_coef: 0.0
   clip_range: 0.2
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
-  # Training env: a 0.5-min hold (shorter episodes) and randomized starts like the evaluation's.
-  # The comparison runs all policies in the default env (0.1-min hold).
   env_kwargs:
-    control_interval_min: 0.5
-    randomize: {l_km: 10, ldot_km_per_min: 0.05, theta_deg: 5, thetadot_deg_per_min: 0.5, phi_deg: 5, phidot_deg_per_min: 0.5}
+    l0_range_km: [0.5, 5.0]
+    lm_range_km: [20.0, 150.0]
+    randomize: {l_km: 0.05, ldot_km_per_min: 0.3, theta_deg: 5, thetadot_deg_per_min: 0.5, phi_deg: 5, phidot_deg_per_min: 5}
+  eval_env_kwargs: {}
+
+TetherRetrieve-v0:
+  n_timesteps: 300000
+  n_envs: 16
+  policy: MlpPolicy
+  normalize: true
+  residual_scale: 0.3
+  residual_base: rate_tracking
+  obs_features: true
+  n_steps: 256
+  batch_size: 512
+  gamma: 0.999
+  gae_lambda: 0.98
+  n_epochs: 5
+  learning_rate: 1.0e-4
+  ent_coef: 0.0
+  clip_range: 0.2
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
+  env_kwargs:
+    l0_range_km: [20.0, 150.0]
+    lm_range_km: [0.5, 5.0]
+    randomize: {l_km: 2.0, ldot_km_per_min: 0.05, theta_deg: 5, thetadot_deg_per_min: 0.5, phi_deg: 5, phidot_deg_per_min: 0.5}
   eval_env_kwargs: {}
