@@ -144,7 +144,11 @@ def test_mission_rule_and_explicit_values():
     env.reset(seed=0, options={"mission": {"l0_km": 2.0, "lm_km": 50.0}})
     mp = env.unwrapped.mission_params
     assert (mp.length_tol_km, mp.ldot_tol_km_per_min, mp.l_min_km, mp.l_max_km) == pytest.approx((1.0, 0.05, 0.2, 75.0))
-    assert mp.tension_max_N == pytest.approx(15.0 * mp.mass_kg * mp.omega_rad_s**2 * 50e3)
+    # The larger of 5 x 3 m Omega^2 max(l0, lm) and the stopping tension m v0^2 / |lm - l0| (here the latter).
+    v0_m_s = math.hypot(15.6e3 / 60.0, math.radians(286.0) / 60.0 * 2.0e3)
+    assert mp.tension_max_N == pytest.approx(max(15.0 * mp.mass_kg * mp.omega_rad_s**2 * 50e3,
+                                                 mp.mass_kg * v0_m_s**2 / 48e3), rel=1e-12)
+    assert mp.tension_max_N > 15.0 * mp.mass_kg * mp.omega_rad_s**2 * 50e3
     assert mp.init_physical[1:] == env.unwrapped.params.init_physical[1:]  # the paper's physical rates
     assert core.params_for_mission(env.unwrapped.params, 2.0, 50.0) is mp  # cached
     r = core.params_for_mission(core.make_params("retrieve"), 50.0, 5.0)
