@@ -75,7 +75,10 @@ class ResidualMixer:
     ``mode="residual"`` (config key ``residual_scale``): residual control on a base law (config key
     ``residual_base``, one of :data:`BASES`: the mission-function law (default),
     :class:`agents.length_rate.LengthRatePolicy` or ``agents.rate_tracking.RateTrackingPolicy``),
-    ``T_hat = T_base(obs) + scale * 3 Lambda * a``.
+    ``T_hat = T_base(obs) + scale * U * a``, with the unit ``U`` (config key ``residual_units``)
+    ``3 Lambda`` (``"equilibrium"``, default) or, with ``"law"``, ``max(T_base, 3 Lambda)`` where
+    T_base is first clipped to the env's tension range: a residual as large as the law's applied
+    tension, so that it can also cut the law's full braking (e.g. at the start of a deployment).
     ``mode="equilibrium"`` (config key ``equilibrium_scale``): tension in units of the local
     radial-equilibrium tension, ``T_hat = 3 Lambda (1 + scale * a)``, so the policy's
     resolution shrinks with the tether (at 1 km that tension is 2 N of a 1040 N range).
@@ -99,13 +102,17 @@ class ResidualMixer:
     }
     BASES = tuple(BASE_LAWS)
     MODES = ("residual", "equilibrium", "plain")
+    UNITS = ("equilibrium", "law")
     #: Extra observation features appended when ``features`` (config key ``obs_features``).
     N_FEATURES = 2
 
     def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False,
-                 base: str = "mission_function"):
+                 base: str = "mission_function", units: str = "equilibrium"):
         if mode not in self.MODES:
             raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
+        if units not in self.UNITS:
+            raise ValueError(f"residual_units must be one of {self.UNITS}, got {units!r}")
+        self.units = units
         self.base = base_law(base, params)
         self.base_name = base
         self.params = self.base.params
@@ -149,7 +156,13 @@ class ResidualMixer:
         mp = self._mission(raw_obs)
         t_eq = 3.0 * obs[..., 0] * mp.lam_ref  # 3 Lambda of each row's mission
         if self.mode == "residual":
-            t_hat = self.base.tension_hat(obs) + self.scale * t_eq * a
+            t_base = self.base.tension_hat(obs)
+            if self.units == "equilibrium":
+                unit = t_eq
+            else:  # the law's tension as the env would apply it, so that the residual can cut it
+                t_base = np.clip(t_base, mp.tension_min_hat, mp.tension_max_hat)
+                unit = np.maximum(t_base, t_eq)
+            t_hat = t_base + self.scale * unit * a
         else:
             t_hat = t_eq * (1.0 + self.scale * a)
         with np.errstate(over="ignore"):  # a huge law tension clips to full tension
@@ -160,7 +173,8 @@ class ResidualMixer:
         """The mixer a config's action-map keys ask for, or None for a plain policy."""
         feats = bool(cfg.get("obs_features"))
         if cfg.get("residual_scale"):
-            return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base") or "mission_function")
+            return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base") or "mission_function",
+                       cfg.get("residual_units") or "equilibrium")
         if cfg.get("equilibrium_scale"):
             return cls(params, cfg["equilibrium_scale"], "equilibrium", feats)
         if feats:

@@ -62,6 +62,7 @@ SPECIAL_KEYS = {
     "residual_scale": "learn a residual on a base law: T = T_law + scale * 3 Lambda * a (0/absent: plain policy)",
     "equilibrium_scale": "act in units of the local equilibrium tension: T = 3 Lambda (1 + scale * a) (0/absent: plain policy)",
     "residual_base": "the law under residual_scale: mission_function (default), length_rate or rate_tracking",
+    "residual_units": "the unit of a residual: equilibrium (3 Lambda, default) or law (the larger of the clipped base tension and 3 Lambda)",
     "obs_features": "append ln(l/lm)/ln(l_max/l_min) and asinh(Lambda'/Lambda) to the policy's observation",
     "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
 }
@@ -334,6 +335,7 @@ class ActionMapConfig:
     residual_base: str = "mission_function"
     equilibrium_scale: float = 0.0
     obs_features: bool = False
+    residual_units: str = "equilibrium"
 
     def __post_init__(self) -> None:
         from agents.learned import ResidualMixer
@@ -349,6 +351,10 @@ class ActionMapConfig:
         if base not in ResidualMixer.BASES:
             raise UsageError(f"residual_base must be one of {ResidualMixer.BASES}, got {base!r}")
         object.__setattr__(self, "residual_base", base)
+        units = self.residual_units or "equilibrium"
+        if units not in ResidualMixer.UNITS:
+            raise UsageError(f"residual_units must be one of {ResidualMixer.UNITS}, got {units!r}")
+        object.__setattr__(self, "residual_units", units)
         if not isinstance(self.obs_features, bool):
             raise UsageError(f"obs_features must be true or false, got {self.obs_features!r}")
 
@@ -363,6 +369,8 @@ class ActionMapConfig:
             out["residual_scale"] = self.residual_scale
             if self.residual_base != "mission_function":
                 out["residual_base"] = self.residual_base
+            if self.residual_units != "equilibrium":
+                out["residual_units"] = self.residual_units
         if self.equilibrium_scale:
             out["equilibrium_scale"] = self.equilibrium_scale
         if self.obs_features:
@@ -528,7 +536,8 @@ class RunConfig:
         d = dict(d)
         for k in _INFO_KEYS:
             d.pop(k, None)
-        am = {k: d.pop(k) for k in ("residual_scale", "residual_base", "equilibrium_scale", "obs_features") if k in d}
+        am = {k: d.pop(k) for k in ("residual_scale", "residual_base", "residual_units", "equilibrium_scale", "obs_features")
+              if k in d}
         kw: dict[str, Any] = {}
         if "n_timesteps" in d:
             kw["timesteps"] = d.pop("n_timesteps")
@@ -640,7 +649,7 @@ def resume_changes(saved: RunConfig, new: RunConfig) -> dict[str, Any]:
         raise UsageError(f"--resume: the run was trained on {saved.env_id}; it cannot continue on {new.env_id}")
     refused = []
     if new.action_map != saved.action_map:
-        refused.append("the action map (residual_scale/residual_base/equilibrium_scale/obs_features)")
+        refused.append("the action map (residual_scale/residual_base/residual_units/equilibrium_scale/obs_features)")
     if bool(new.normalize) != bool(saved.normalize):
         refused.append("normalize on/off")
     if new.policy != saved.policy:

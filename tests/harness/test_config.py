@@ -22,7 +22,10 @@ def test_yaml_round_trip_and_shipped_configs():
     cfg = from_zoo("ppo", "TetherRetrieve-v0", load_zoo_config("ppo", "TetherRetrieve-v0"))
     assert RunConfig.from_yaml(cfg.to_yaml()) == cfg
     assert cfg.hyperparams["policy_kwargs"] == {"net_arch": [64, 64], "log_std_init": -2.0}
-    assert cfg.action_map.residual_base == "length_rate" and cfg.action_map.obs_features
+    assert cfg.action_map.residual_base == "rate_tracking" and cfg.action_map.obs_features
+    assert cfg.env_kwargs["l0_range_km"] == [20.0, 150.0] and cfg.env_kwargs["lm_range_km"] == [0.5, 5.0]
+    dep = from_zoo("ppo", "TetherDeploy-v0", load_zoo_config("ppo", "TetherDeploy-v0"))
+    assert dep.action_map.residual_units == "law" and RunConfig.from_yaml(dep.to_yaml()) == dep
     for d in ("ppo_TetherDeploy-v0", "ppo_TetherRetrieve-v0"):
         saved = RunConfig.from_yaml(ROOT / "models" / d / "config.yaml")
         assert RunConfig.from_yaml(saved.to_yaml()) == saved

@@ -7,8 +7,9 @@
 #   env_kwargs       training env kwargs (--env-kwargs are merged over these)
 #   eval_env_kwargs  the comparison env, for both policies (default: env_kwargs without randomize)
 #   residual_scale   the policy acts as a residual on a base law:
-#                    T_hat = T_base + residual_scale * 3 Lambda * a
+#                    T_hat = T_base + residual_scale * U * a, U per residual_units
 #   residual_base    that law: mission_function (default), length_rate or rate_tracking
+#   residual_units   equilibrium (3 Lambda, default) or law (the law's applied tension, >= 3 Lambda)
 #   equilibrium_scale  the policy acts in units of the local equilibrium tension:
 #                    T_hat = 3 Lambda (1 + equilibrium_scale * a)
 #   checkpoint_freq, eval_episodes, action_noise_std (off-policy only)
@@ -25,18 +26,19 @@ TetherDeploy-v0:
   n_envs: 16
   policy: MlpPolicy
   normalize: true
-  residual_scale: 0.3
+  residual_scale: 0.8
   residual_base: rate_tracking
+  residual_units: law
   obs_features: true
   n_steps: 256
   batch_size: 512
   gamma: 0.999
   gae_lambda: 0.98
-  n_epochs: 5
-  learning_rate: 1.0e-4
+  n_epochs: 10
+  learning_rate: 3.0e-4
   ent_coef: 0.0
   clip_range: 0.2
-  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-2.0)"
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
   env_kwargs:
     l0_range_km: [0.5, 5.0]
     lm_range_km: [20.0, 150.0]
