@@ -140,3 +140,20 @@ def test_rate_tracking_base_real(env_id):
 
     assert isinstance(mixer.base, RateTrackingPolicy)
     np.testing.assert_array_equal(mixer.combine(obs, np.zeros((3, 1))), mixer.base.predict(obs)[0])
+
+
+def test_law_units_let_the_residual_cut_full_braking():
+    # At the deployment's start the law asks for far more than the ceiling: a 3-Lambda residual cannot
+    # lower the applied tension, a residual in units of the law's applied tension can.
+    import gymnasium as gym
+    from agents.learned import ResidualMixer
+
+    env = gym.make_vec("TetherDeploy-v0", num_envs=3, l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    obs, _ = env.reset(seed=0)
+    eq = ResidualMixer(env, 0.8, "residual", False, "rate_tracking", "equilibrium")
+    law = ResidualMixer(env, 0.8, "residual", False, "rate_tracking", "law")
+    cut = -np.ones(3)
+    assert (eq.combine(obs, cut) == 1.0).all() and (law.combine(obs, np.zeros(3)) == 1.0).all()
+    np.testing.assert_allclose(law.combine(obs, cut)[:, 0], -0.6, atol=1e-6)  # 0.2 of the ceiling
+    with pytest.raises(ValueError, match="residual_units"):
+        ResidualMixer(env, 0.8, "residual", False, "rate_tracking", "newtons")
