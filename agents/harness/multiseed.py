@@ -207,18 +207,27 @@ def write_summary(results: Mapping[int, Mapping[str, Any]], out_dir: str | Path,
 # ---------------------------------------------------------------------------------------------
 # train.py --seed S1 S2 ... (agents/harness/cli.py hands over here)
 # ---------------------------------------------------------------------------------------------
+#: Per evaluation set, the learned policy's metrics that a summary across seeds reports as ``<set>_<metric>``.
+SET_METRICS = ("success_rate", "success_weighted_mission_time_min", "mean_mission_time_successes_min", "mean_return")
+
 #: The study value of a seed trial: the learned policy's mean mission time [min] on the comparison.
 SEED_VALUE_KEY = "mean_mission_time_min"
 
 
 def run_result(out: str | Path, algo: str) -> dict[str, Any]:
     """A finished run's ``{"metrics", "curve"}``: every ``mean_<metric>`` of the learned policy in
-    ``comparison.json`` (plus ``success_rate``), and the binned training curve of ``episodes.csv``."""
+    ``comparison.json`` (plus ``success_rate``), its :data:`SET_METRICS` on each evaluation set
+    (``<set>_<metric>``), and the binned training curve of ``episodes.csv``."""
     out = Path(out)
     comp = json.loads((out / "comparison.json").read_text())
     pol = comp["policies"][algo]
     metrics = {k: pol[k] for k in pol if k.startswith("mean_") and (pol[k] is None or isinstance(pol[k], (int, float)))}
     metrics["success_rate"] = pol.get("success_rate", pol.get("mean_success_rate"))
+    for set_name, st in comp.get("sets", {}).items():  # the paper case, randomized and mission sets
+        sp = st.get("policies", {}).get(algo, {})
+        for k in SET_METRICS:
+            if isinstance(sp.get(k), (int, float)):
+                metrics[f"{set_name}_{k}"] = sp[k]
     curve: list[list[float]] = []
     ep = out / "episodes.csv"
     if ep.is_file():
