@@ -1,29 +1,40 @@
 algo: ppo
 env_id: TetherRetrieve-v0
 seed: 0
-n_timesteps: 1500000
-n_envs: 8
+n_timesteps: 800000
+n_envs: 16
 policy: MlpPolicy
 normalize: true
 env_kwargs:
-  control_interval_min: 0.5
-  a2: 10
+  l0_range_km:
+  - 20.0
+  - 150.0
+  lm_range_km:
+  - 0.5
+  - 5.0
   randomize:
-    l_km: 10
+    l_km: 2.0
     ldot_km_per_min: 0.05
     theta_deg: 5
     thetadot_deg_per_min: 0.5
     phi_deg: 5
     phidot_deg_per_min: 0.5
 eval_env_kwargs: {}
-checkpoint_freq: 200000
+checkpoint_freq: 50000
 eval_episodes: 10
+eval_seed: 12345
+eval_sets:
+- paper
+- randomized
+- missions
+eval_missions: 40
+eval_mission_seed: 54321
 hyperparams:
-  n_steps: 512
-  batch_size: 256
+  n_steps: 256
+  batch_size: 512
   gamma: 0.999
   gae_lambda: 0.98
-  n_epochs: 10
+  n_epochs: 5
   learning_rate: 0.0001
   ent_coef: 0.0
   clip_range: 0.2
@@ -32,8 +43,14 @@ hyperparams:
     - 64
     - 64
     log_std_init: -2.0
-residual_scale: 0.2
-residual_base: length_rate
-equilibrium_scale: 1.5
+residual_scale: 0.3
+residual_base: rate_tracking
 obs_features: true
-vec_env: tether_env.sb3.make_vec_env
+device: cpu
+torch_threads: 1
+verbose: 0
+progress: false
+plots: true
+tensorboard_log: null
+obs_dim: 11
+vec_env: tether_env.sb3.TetherSB3VecEnv
