@@ -64,6 +64,7 @@ class Report:
     starts: int = 0  # resets
     constructed: int = 0  # envs built (refusals not counted)
     refused_kwargs: int = 0
+    refused_options: int = 0  # resets refused with a ValueError for their randomize widths
     reasons: Counter = field(default_factory=Counter)
     findings: list[Finding] = field(default_factory=list)
 
@@ -75,7 +76,7 @@ class Report:
         return (f"fuzz soak: {self.single_steps} single-env steps, {self.vector_steps} vector steps "
                 f"({self.vector_env_steps} env-steps), {self.starts} starts, {self.episodes} episodes ended "
                 f"{dict(sorted(self.reasons.items()))}, {self.constructed} envs built, {self.refused_kwargs} kwarg "
-                f"sets refused; "
+                f"sets and {self.refused_options} reset widths refused; "
                 f"{len(self.findings)} findings {dict(sorted(kinds.items()))}")
 
 
@@ -246,7 +247,13 @@ def _run_single_episode(rep: Report, rng, env, where: str, ctx: dict[str, Any], 
     rep.starts += 1
     try:
         obs, info = env.reset(seed=ctx["seed"], options=ctx["options"])
-    except Exception as exc:  # noqa: BLE001 - every exception is a finding
+    except ValueError as exc:
+        if not (ctx["options"] or {}).get("randomize"):
+            rep.add("exception", where, f"reset: {type(exc).__name__}: {exc}", **ctx)
+        else:  # widths that cannot give a valid start are refused with a clear error: a clean answer
+            rep.refused_options += 1
+        return False
+    except Exception as exc:  # noqa: BLE001 - every other exception is a finding
         rep.add("exception", where, f"reset: {type(exc).__name__}: {exc}", **ctx)
         return False
     _check_obs(rep, where, obs, env.observation_space, {**ctx, "step": 0})
@@ -352,6 +359,12 @@ def _run_vector(rep: Report, rng, venv, where: str, ctx: dict[str, Any], until: 
                 rctx = {**ctx, "step": k, "reset_mask": mask.tolist(), "options": {k_: v for k_, v in opts.items() if k_ != "reset_mask"}}
                 try:
                     obs, info = venv.reset(options=opts)
+                except ValueError as exc:
+                    if "randomize" in opts:  # refused widths: a clean answer; the env is not used again
+                        rep.refused_options += 1
+                    else:
+                        rep.add("exception", where, f"partial reset: {type(exc).__name__}: {exc}", **rctx)
+                    return
                 except Exception as exc:  # noqa: BLE001
                     rep.add("exception", where, f"partial reset: {type(exc).__name__}: {exc}", **rctx)
                     return

@@ -506,8 +506,16 @@ def check_start(mp: TaskParams, widths: Mapping[str, float], name: str = "random
             f"|Lambda'| = |l_dot| / (|l0 - lm| Omega) up to {dlam:.4g} at reset {where}, Omega = {w_min:.4g} rad/min "
             f"(r0_km = {mp.r0_km:g}), beyond the observation bound {OBS_HIGH[2]:g}"
         )
+    from tether_env.dynamics import RATE_MAX
+
     for key, rate0, j in (("thetadot_deg_per_min", thd0, 5), ("phidot_deg_per_min", phd0, 7)):
-        v = math.asinh((abs(rate0) + w[key]) * d2r / w_min)
+        rate = (abs(rate0) + w[key]) * d2r / w_min
+        if not rate < RATE_MAX:  # the integrator ends any state past it as non_finite
+            raise ValueError(
+                f"{key.replace('_deg_per_min', '0_deg_per_min')} = {rate0:g} with {name}[{key!r}] = {w[key]:g} gives a "
+                f"rate of {rate:.4g} per radian of orbit at reset {where}, beyond the integrator's limit {RATE_MAX:g}"
+            )
+        v = math.asinh(rate)
         if not v <= OBS_HIGH[j]:
             raise ValueError(
                 f"{key.replace('_deg_per_min', '0_deg_per_min')} = {rate0:g} with {name}[{key!r}] = {w[key]:g} gives asinh(rate / Omega) = "
