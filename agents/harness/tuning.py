@@ -908,20 +908,7 @@ class TrainingObjective:
 # ---------------------------------------------------------------------------------------------
 def add_arguments(ap: Any) -> None:
     """The --optimize and multi-seed flags of train.py."""
-    import argparse
-
-    def int_ge(lo: int):
-        def conv(text: str) -> int:
-            try:
-                v = int(text)
-            except ValueError:
-                raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
-            if v < lo:
-                raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {v}")
-            return v
-
-        conv.__name__ = f"integer >= {lo}"
-        return conv
+    from agents.harness.cli import _int_ge as int_ge  # the CLI's own integer flags
 
     g = ap.add_argument_group(
         "hyperparameter search and multi-seed runs (Optuna; needs the tune extra)",
