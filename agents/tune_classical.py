@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m agents.tune_classical --scenario deploy --trials 300 --out runs/classical_deploy
+    python -m agents.tune_classical --scenario deploy --trials 300 --storage sqlite:///runs/classical_deploy.db --write
 
 The objective is the success-weighted mission time on a seeded training set of missions (drawn
 from the issue's mission ranges) and randomized starts: each episode scores its mission time
@@ -24,36 +24,31 @@ from typing import Sequence
 import numpy as np
 
 from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy
-from tether_env.envs.core import TaskParams, make_params
+from tether_env.envs.core import MISSION_RANGES_KM, TaskParams, make_params
 from tether_env.envs.tether_vector import TetherBatch
 
-#: Mission ranges of the learned-policy issue, km.
-MISSION_RANGES = {
-    "deploy": {"l0": (0.5, 5.0), "lm": (20.0, 150.0)},
-    "retrieve": {"l0": (20.0, 150.0), "lm": (0.5, 5.0)},
-}
 FAIL_EXTRA_MIN = 100.0
-#: Seeds of the tuning of the classical gains (the learned policies train on 2000.., evaluation uses 12345..).
+#: Seeds of the tuning of the classical gains (learned policies train on small seeds, evaluation uses 12345.., 54321..).
 TRAIN_SEED = 1000
 
 
 def draw_missions(scenario: str, n: int, seed: int) -> list[tuple[float, float]]:
     """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first."""
     rng = np.random.default_rng(seed)
-    r = MISSION_RANGES[scenario]
+    r = MISSION_RANGES_KM[scenario]
     paper = (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
     out = [paper]
     for _ in range(n - 1):
-        l0 = math.exp(rng.uniform(math.log(r["l0"][0]), math.log(r["l0"][1])))
-        lm = math.exp(rng.uniform(math.log(r["lm"][0]), math.log(r["lm"][1])))
+        l0 = math.exp(rng.uniform(math.log(r["l0_km"][0]), math.log(r["l0_km"][1])))
+        lm = math.exp(rng.uniform(math.log(r["lm_km"][0]), math.log(r["lm_km"][1])))
         out.append((l0, lm))
     return out
 
 
 def family_params(scenario: str, randomize: dict | None = None) -> TaskParams:
     """The env's family of missions over the issue's ranges (the rule sets box, limits and tension)."""
-    r = MISSION_RANGES[scenario]
-    return make_params(scenario, l0_range_km=r["l0"], lm_range_km=r["lm"], randomize=randomize)
+    r = MISSION_RANGES_KM[scenario]
+    return make_params(scenario, l0_range_km=r["l0_km"], lm_range_km=r["lm_km"], randomize=randomize)
 
 
 def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,

@@ -30,7 +30,7 @@ import numpy as np
 
 import tether_env  # noqa: F401  (registers the env ids)
 from agents.learned import env_scenario
-from tether_env.envs.core import RANDOMIZE_KEYS, make_params
+from tether_env.envs.core import MISSION_RANGES_KM, RANDOMIZE_KEYS, make_params
 
 __all__ = [
     "DEFAULT_EVAL_MISSIONS", "EVAL_RANDOMIZE", "EVAL_SEEDS", "EVAL_SET_NAMES", "HISTORY_KEYS", "MISSION_RANGES",
@@ -129,8 +129,7 @@ SEED_POLICY = (
 
 #: The mission ranges of issue 9 (log-uniform draws by the env: ``l0_range_km`` / ``lm_range_km``).
 MISSION_RANGES: dict[str, dict[str, tuple[float, float]]] = {
-    "deploy": {"l0_range_km": (0.5, 5.0), "lm_range_km": (20.0, 150.0)},
-    "retrieve": {"l0_range_km": (20.0, 150.0), "lm_range_km": (0.5, 5.0)},
+    sc: {"l0_range_km": r["l0_km"], "lm_range_km": r["lm_km"]} for sc, r in MISSION_RANGES_KM.items()
 }
 #: Default size of the mission set.
 DEFAULT_EVAL_MISSIONS = 40

@@ -339,6 +339,13 @@ def make_params(
 # ---------------------------------------------------------------------------
 # Missions: a family of (l0_km, lm_km) and the values that follow them.
 # ---------------------------------------------------------------------------
+#: The mission ranges the project supports and ships policies for (km), per scenario: the
+#: learned-policy benchmark's distribution (``l0_range_km`` / ``lm_range_km``).
+MISSION_RANGES_KM: dict[str, dict[str, tuple[float, float]]] = {
+    "deploy": {"l0_km": (0.5, 5.0), "lm_km": (20.0, 150.0)},
+    "retrieve": {"l0_km": (20.0, 150.0), "lm_km": (0.5, 5.0)},
+}
+
 #: TaskParams fields that follow the mission (:func:`mission_defaults`) unless given explicitly.
 MISSION_KEYS = ("length_tol_km", "ldot_tol_km_per_min", "l_min_km", "l_max_km", "tension_max_N")
 
