@@ -92,5 +92,8 @@ def test_longer_observations_are_cut_for_the_network_only():
 
 
 def test_shipped_models_know_their_observation_length():
-    assert load_learned_policy(ROOT / "models" / "ppo_TetherDeploy-v0").obs_dim == 9
-    assert load_learned_policy(ROOT / "models" / "ppo_TetherRetrieve-v0").obs_dim == 9
+    from tether_env.envs.core import OBS_DIM
+
+    # The shipped models were trained on the 11-entry observation (ln l0, ln lm included).
+    assert load_learned_policy(ROOT / "models" / "ppo_TetherDeploy-v0").obs_dim == OBS_DIM
+    assert load_learned_policy(ROOT / "models" / "ppo_TetherRetrieve-v0").obs_dim == OBS_DIM

@@ -14,6 +14,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from agents.learned import ResidualMixer  # noqa: E402
+from tether_env.envs.core import OBS_DIM  # noqa: E402
+
 from agents.harness import cli
 from agents.harness.rundir import checkpoint_dir, convert_pickle, save_checkpoint
 from agents.learned import ObsNormalizer, find_run_files, load_learned_policy
@@ -102,7 +105,8 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
     files = find_run_files(SHIPPED)
     assert files.vecnormalize.name == "vecnormalize.npz" and not list(SHIPPED.glob("*.pkl"))
     with np.load(files.vecnormalize, allow_pickle=False) as z:  # plain arrays only
-        assert z["obs_mean"].shape == (9,)
+        n_in = z["obs_mean"].shape[0]  # the network's input: the observation and the mixer's features
+    assert n_in == OBS_DIM + ResidualMixer.N_FEATURES
     # An old run with only the pickle: refused, with the conversion command.
     run = tmp_path / "old"
     run.mkdir()
@@ -113,12 +117,13 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
 
     import tether_env  # noqa: F401
 
-    def env9():  # the shipped model's 9-entry observation (the env has since appended ln l0, ln lm)
+    def env_n():  # an env with the network input's length, only to carry the statistics
         env = gym.make("TetherDeploy-v0")
-        space = env.observation_space
-        return gym.wrappers.TransformObservation(env, lambda o: o[:9], gym.spaces.Box(space.low[:9], space.high[:9]))
+        pad = n_in - OBS_DIM
+        box = gym.spaces.Box(-np.inf, np.inf, (n_in,), np.float32)
+        return gym.wrappers.TransformObservation(env, lambda o: np.concatenate([o, np.zeros(pad, np.float32)]), box)
 
-    vn = VecNormalize(DummyVecEnv([env9]))
+    vn = VecNormalize(DummyVecEnv([env_n]))
     stats = ObsNormalizer.load(files.vecnormalize)
     stats.apply_to(vn)
     vn.save(str(run / "vecnormalize.pkl"))
