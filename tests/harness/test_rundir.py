@@ -14,12 +14,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.learned import ResidualMixer  # noqa: E402
-from tether_env.envs.core import OBS_DIM  # noqa: E402
-
 from agents.harness import cli
 from agents.harness.rundir import checkpoint_dir, convert_pickle, save_checkpoint
-from agents.learned import ObsNormalizer, find_run_files, load_learned_policy
+from agents.learned import ObsNormalizer, ResidualMixer, find_run_files, load_learned_policy
+from tether_env.envs.core import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "models" / "ppo_TetherDeploy-v0"
