@@ -46,10 +46,12 @@ class TetherEnv(gym.Env):
     ``Box(-1, 1, (1,), float32)``: the tether tension, mapped affinely,
     ``T = tension_min_N + (a + 1)/2 (tension_max_N - tension_min_N)`` newtons, and held constant
     for ``control_interval_min``. Actions outside [-1, 1] are clipped. A NaN or infinite action,
-    or one of the wrong shape, raises ValueError. The default range is [0, 5 x 3 m Omega^2
-    max(l0, lm)]: a tether cannot push, and 3 m Omega^2 l is the tension that holds a tether of
-    length l at rest on the local vertical (41.6 N for the default 100 kg at 100 km, so the
-    default maximum is 208 N).
+    or one of the wrong shape, raises ValueError. The default range is [0, max(5 x 3 m Omega^2
+    max(l0, lm), m v0^2 / |lm - l0|)]: a tether cannot push; 3 m Omega^2 l is the tension that
+    holds a tether of length l at rest on the local vertical (41.6 N for the default 100 kg at
+    100 km, so the paper's maximum is 208 N); and the stopping tension ``m v0^2 / |lm - l0|``
+    (v0 the initial speed relative to the main body) lets the initial payout always be stopped
+    before the overrun limit (75 N in the paper's deployment; 1.6 kN deploying 5 -> 20 km).
 
     ## Observation Space
 
@@ -135,7 +137,7 @@ class TetherEnv(gym.Env):
     | ``ldot_tol_km_per_min`` | 0.1 lm / (100 km) | 0.1 lm / (1 km) | 0.1 |
     | ``l_min_km`` | 0.1 min(l0, lm) | same | 0.1 km |
     | ``l_max_km`` | 1.5 max(l0, lm) | same | 150 km |
-    | ``tension_max_N`` | 5 x 3 m Omega^2 max(l0, lm) | same | 208 N |
+    | ``tension_max_N`` | max(5 x 3 m Omega^2 max(l0, lm), m v0^2 / \|lm - l0\|) | same | 208 N |
 
     ``angle_tol_deg`` (5), ``hold_min``, ``phi_max_deg`` and ``tension_min_N`` are the family's.
 
@@ -217,7 +219,9 @@ class TetherEnv(gym.Env):
       return is in closed form and ranks successes by mission time; missions as a distribution
       (``l0_range_km``, ``lm_range_km``, ``options["mission"]``) with the success box, the limits
       and the tension range following the mission; the observation grew from 9 to 11 entries
-      (``ln_l0_km``, ``ln_lm_km``), so models trained before do not load; info has ``l0_km`` and
+      (``ln_l0_km``, ``ln_lm_km``; models trained before see the first 9, as
+      ``agents.learned.LearnedPolicy`` cuts the observation); the tension ceiling gained the
+      stopping-tension floor; info has ``l0_km`` and
       ``lm_km``; no registered ``max_episode_steps``; start widths and observation bounds are
       checked at construction.
     """
