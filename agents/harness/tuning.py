@@ -696,7 +696,8 @@ def write_plots(study: Any, out_dir: str | Path) -> dict[str, str]:
     out.mkdir(parents=True, exist_ok=True)
     done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     status: dict[str, str] = {}
-    with warnings.catch_warnings():
+    # optuna's matplotlib plots switch the global style to ggplot: keep that to these figures.
+    with warnings.catch_warnings(), matplotlib.rc_context():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         warnings.filterwarnings("ignore", message="Target and region quantiles select the same set of trials")
         for name, fn, need in (

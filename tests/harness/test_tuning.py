@@ -415,3 +415,21 @@ def test_tuning_flag_errors(tmp_path, capsys, argv, message):
         cli.main([*argv, "--out", str(tmp_path / "o"), *TINY])
     assert e.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_plots_leave_the_global_matplotlib_style_alone(tmp_path):
+    # optuna's matplotlib plots switch to the ggplot style; other figures must not inherit it.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import optuna
+
+    from agents.harness.tuning import write_plots
+
+    before = dict(plt.rcParams)
+    study = optuna.create_study()
+    study.optimize(lambda t: t.suggest_float("x", 0.0, 1.0) + t.suggest_float("y", 0.0, 1.0), n_trials=3)
+    assert write_plots(study, tmp_path)["optimization_history.png"] == "written"
+    assert plt.rcParams["axes.prop_cycle"] == before["axes.prop_cycle"]
+    assert plt.rcParams["axes.facecolor"] == before["axes.facecolor"]
