@@ -312,13 +312,7 @@ class TetherEnv(gym.Env):
             reason = TERMINATION_REASONS[fail]
             success = False
             terminated = True
-            if fail == 5:  # non-finite: keep the last finite state and observation
-                new = self.state
-                obs = self._last_obs
-            else:  # clip: a failing step may leave the documented bounds
-                obs = np.clip(core.observe(new, t_frac, p), self.observation_space.low, self.observation_space.high)
         else:
-            pot = core.potential(new, p)
             self._hold = self._hold + 1 if core.in_box(new, p) else 0
             success = self._hold >= p.hold_steps
             terminated = success
@@ -329,10 +323,14 @@ class TetherEnv(gym.Env):
                 reason = "time_limit"
             else:
                 reason = ""
-            # Clip: only rates beyond any state that does not fail within a step can leave the Box.
-            obs = np.clip(core.observe(new, t_frac, p), self.observation_space.low, self.observation_space.high)
+        if fail == 5:  # non-finite: keep the last finite state and observation
+            new = self.state
+            obs = self._last_obs
+        else:  # clip: a failing step, or rates no surviving state reaches, may leave the Box
+            obs = core.observe(new, t_frac, p)
+            np.clip(obs, self.observation_space.low, self.observation_space.high, out=obs)
         # Phi of a terminal state (success or failure) is 0 (Ng, Harada & Russell 1999).
-        pot_next = 0.0 if terminated else pot
+        pot_next = 0.0 if terminated else core.potential(new, p)
         reward += pot_next - self._phi_pot
         self._phi_pot = pot_next
         truncated = (not terminated) and self._step >= p.max_steps

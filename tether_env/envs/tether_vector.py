@@ -226,15 +226,11 @@ class TetherBatch:
             truncated |= steps >= self.max_episode_steps
         if not ok.all():
             nonfinite = fail == _NON_FINITE
-            if nonfinite.any():  # keep the last finite state and observation
+            if nonfinite.any():  # keep the last finite state and observation (already in the Box)
                 new[:, nonfinite] = old[:, nonfinite]
                 obs[nonfinite] = self.obs[sel][nonfinite]
-            if nonfinite.any():
-                obs[~nonfinite] = np.clip(obs[~nonfinite], self._obs_low, self._obs_high)
-            else:
-                np.clip(obs, self._obs_low, self._obs_high, out=obs)
-        else:  # as TetherEnv: only rates beyond any state that does not fail can leave the Box
-            np.clip(obs, self._obs_low, self._obs_high, out=obs)
+        # As TetherEnv: a failing step, or rates no surviving state reaches, may leave the Box.
+        np.clip(obs, self._obs_low, self._obs_high, out=obs)
         self.state[:, sel] = new
         self.obs[sel] = obs
         self.steps[sel] = steps
