@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import Sequence
@@ -74,7 +75,7 @@ def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[fl
             idx = np.flatnonzero(alive)
             a = pol.predict(b.obs[idx])[0][:, 0]
             _, term, trunc = b.step(a, idx)
-            closest[idx] = np.minimum(closest[idx], box_distance(b.state[:, idx], b.mp.take(idx)))
+            closest[idx] = np.minimum(closest[idx], box_distance(b.state[:, idx], b._params(idx)))
             end = idx[term | trunc]
             t_end[end] = b.steps[end] * fam.control_interval_min
             ok[end] = b.success[end]
@@ -141,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
     args = ap.parse_args(argv)
+    for name in ("trials", "missions", "starts"):
+        if getattr(args, name) < (0 if name == "trials" else 1):
+            ap.error(f"--{name} must be >= {0 if name == 'trials' else 1}, got {getattr(args, name)}")
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -148,8 +152,13 @@ def main(argv: list[str] | None = None) -> int:
     x0 = asdict(RateTrackingGains(c=0.5 if args.scenario == "deploy" else 0.25,
                                   phi_fade=1.0 if args.scenario == "deploy" else 0.0))
     if args.x0:
-        x0.update(json.loads(args.x0))
-    sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
+        try:
+            x0 = asdict(RateTrackingGains(**{**x0, **json.loads(args.x0)}))
+        except (ValueError, TypeError) as e:  # bad JSON, an unknown gain or a bad value
+            ap.error(f"--x0 must be a JSON dict of RateTrackingGains fields {list(x0)}: {e}")
+    with warnings.catch_warnings():  # optuna >= 4.9 deprecates x0/sigma0; they still set CMA-ES's start
+        warnings.simplefilter("ignore", FutureWarning)
+        sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
                                 study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)
     t0 = time.time()
@@ -168,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             b = study.best_trial
             print(f"[{time.time() - t0:7.1f} s] trial {i}: best {b.value:.2f} min-score, success "
                   f"{b.user_attrs['success_rate']:.2f}, {b.params}", flush=True)
+    if not any(t.state.name == "COMPLETE" for t in study.trials):
+        ap.error("the study has no completed trial; run some (--trials N) or name a --storage that has them")
     best = RateTrackingGains(**study.best_trial.params)
     print(json.dumps({"scenario": args.scenario, "score": study.best_value, "gains": asdict(best)}))
     if args.write:

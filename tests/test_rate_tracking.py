@@ -93,3 +93,16 @@ def test_stopping_tension_lets_the_initial_payout_stop_before_the_mission_length
         assert p.tension_max_N == pytest.approx(5 * 3 * p.mass_kg * p.omega_rad_s**2 * 100.0 * 1000.0, rel=1e-12)
     rule = mission_defaults(5.0, 20.0, 100.0, make_params("deploy").omega_rad_s, (15.6, 0.0, 0.0, 286.0))
     assert rule["tension_max_N"] == pytest.approx(1604.2, rel=1e-4)
+
+
+def test_tuner_cli_runs_and_refuses_bad_input(capsys):
+    pytest.importorskip("optuna")
+    pytest.importorskip("cmaes")
+    from agents import tune_classical
+
+    for bad in (["--x0", "bad"], ["--x0", '{"nope": 1}'], ["--missions", "0"], ["--trials", "0"]):
+        with pytest.raises(SystemExit) as e:
+            tune_classical.main(["--scenario", "deploy", *bad])
+        assert e.value.code == 2
+    assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1"]) == 0
+    assert '"scenario": "deploy"' in capsys.readouterr().out
