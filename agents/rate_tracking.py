@@ -67,6 +67,14 @@ class RateTrackingGains:
         k_d: rate-loop gain, T_hat per unit Lambda' error.
         phi_fade: in [0, 1]: how much of the out-of-plane modulation fades out at the mission
             length (depth ``g_phi (1 - phi_fade (1 - |f|))``); 1 lets the length settle there.
+        brake_frac: in [0, 1]: coast along the braking curve of this fraction of the tension
+            ceiling (0 turns it off).
+        kp: absolute-rate gain: adds ``kp (Lambda_m - Lambda)`` to the commanded Lambda', a reel
+            rate that, unlike the log rate, stays large at a short tether (0 turns it off).
+        gate_s0, gate_w, gate_dth: the in-plane phase gate of the ``kp`` term,
+            ``clip((sin Theta + gate_dth Theta' - gate_s0) / gate_w, 0, 1)``: it holds the length
+            while the tether lags (Theta < 0) and pays out once it swings forward. The defaults
+            (-2, 1, 0) keep the gate open.
     """
 
     c: float = 0.3
@@ -79,19 +87,25 @@ class RateTrackingGains:
     k_d: float = 5.0
     phi_fade: float = 0.0
     brake_frac: float = 0.0
+    kp: float = 0.0
+    gate_s0: float = -2.0
+    gate_w: float = 1.0
+    gate_dth: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"RateTrackingGains.{f.name} must be a finite number, got {v!r}")
-            if f.name not in ("k_theta", "k_dtheta") and v < 0:
+            if f.name not in ("k_theta", "k_dtheta", "gate_s0", "gate_dth") and v < 0:
                 raise ValueError(f"RateTrackingGains.{f.name} must be >= 0, got {v!r}")
         if self.taper <= 1.0:
             raise ValueError(f"RateTrackingGains.taper must be > 1, got {self.taper!r}")
         for name in ("phi_fade", "brake_frac"):
             if getattr(self, name) > 1.0:
                 raise ValueError(f"RateTrackingGains.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.gate_w <= 0.0:
+            raise ValueError(f"RateTrackingGains.gate_w must be > 0, got {self.gate_w!r}")
         if self.eps <= 0.0 or self.u_max <= 0.0:
             raise ValueError(f"RateTrackingGains.eps and u_max must be > 0, got {self.eps!r}, {self.u_max!r}")
 
@@ -117,7 +131,8 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
-    t_hat = free + g.k_d * (dlam - lam * u)
+    gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
+    t_hat = free + g.k_d * (dlam - lam * u - g.kp * gate * (lam_m - lam))
     if g.brake_frac > 0.0 and tension_max_hat is not None:
         # Coast along the braking curve: every early newton shortens the tether and adds to the
         # out-of-plane swing (h = Lambda^2 phi' is carried, Eq. 1c), so brake as late as it may.

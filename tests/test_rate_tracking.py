@@ -33,6 +33,27 @@ def test_law_makes_the_rate_error_decay_at_rate_k_d():
     np.testing.assert_allclose(ddlam, g.k_d * (lam * u - dlam), rtol=1e-12, atol=1e-12)
 
 
+def test_phase_gated_absolute_rate_term_adds_kp_gate_times_the_length_error():
+    # Lambda'' = k_d (Lambda u_ref + kp gate (Lambda_m - Lambda) - Lambda'), gate = clip((sin Theta + gate_dth Theta' - s0) / w, 0, 1).
+    rng = np.random.default_rng(1)
+    s = _states(rng, 200)
+    base = RateTrackingGains(c=0.4, taper=2.5, k_theta=0.3, k_dtheta=0.2, g_phi=0.5, k_d=7.0, phi_fade=0.5)
+    g = RateTrackingGains(**{**base.__dict__, "kp": 1.3, "gate_s0": -0.2, "gate_w": 0.1, "gate_dth": 0.4})
+    lam_m = 0.7
+    lam, dlam, th, dth, ph, dph = s
+    acc = lambda t: dynamics.accelerations(lam, dlam, dth, dph, np.sin(th), np.cos(th), np.sin(ph), np.cos(ph), t)[0]
+    gate = np.clip((np.sin(th) + 0.4 * dth + 0.2) / 0.1, 0.0, 1.0)
+    assert 0 < (gate == 0).sum() and 0 < (gate == 1).sum() and ((gate > 0) & (gate < 1)).any()
+    diff = acc(rate_tracking_tension_hat(s, lam_m, g)) - acc(rate_tracking_tension_hat(s, lam_m, base))
+    np.testing.assert_allclose(diff, 7.0 * 1.3 * gate * (lam_m - lam), rtol=1e-10, atol=1e-12)
+    # The defaults leave the gate open and the term off: the law is the plain rate-tracking law.
+    d = RateTrackingGains()
+    assert d.kp == 0.0 and np.all((np.sin(th) - d.gate_s0) / d.gate_w >= 1.0)
+    open_gate = RateTrackingGains(**{**base.__dict__, "kp": 1.3})
+    np.testing.assert_allclose(acc(rate_tracking_tension_hat(s, lam_m, open_gate)) - acc(rate_tracking_tension_hat(s, lam_m, base)),
+                               7.0 * 1.3 * (lam_m - lam), rtol=1e-10, atol=1e-12)
+
+
 def test_law_rests_at_the_mission_state():
     # At the mission state the law asks for the radial-equilibrium tension 3 Lambda_m.
     g = load_tuned_gains("deploy")
@@ -64,7 +85,8 @@ def test_policy_handles_a_collapse_observation():
 
 
 @pytest.mark.parametrize("bad", [dict(c=-1.0), dict(taper=1.0), dict(eps=0.0), dict(u_max=0.0), dict(phi_fade=1.5),
-                                 dict(k_d=float("nan")), dict(c="0.3"), dict(g_phi=True)])
+                                 dict(k_d=float("nan")), dict(c="0.3"), dict(g_phi=True),
+                                 dict(kp=-0.1), dict(gate_w=0.0), dict(gate_s0=float("inf"))])
 def test_bad_gains_are_refused(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         RateTrackingGains(**bad)
