@@ -75,6 +75,13 @@ class RateTrackingGains:
             ``clip((sin Theta + gate_dth Theta' - gate_s0) / gate_w, 0, 1)``: it holds the length
             while the tether lags (Theta < 0) and pays out once it swings forward. The defaults
             (-2, 1, 0) keep the gate open.
+        phi_a0: rad; slows the reel log rate to ``c / (1 + A^2 / phi_a0^2)`` while the
+            out-of-plane amplitude ``A = sqrt(phi^2 + phi'^2 / 4)`` is large, so that the
+            modulation can drain it before reeling in pumps it further (0 turns it off).
+        hold_frac, a_hold: deploying, the commanded Lambda' is at least the braking curve
+            ``sqrt(2 a_hold T_max (hold_frac Lambda_m - Lambda))`` that stops the initial burst
+            at the hold length ``hold_frac Lambda_m`` with the fraction ``a_hold`` of the tension
+            ceiling, where the gated ``kp`` term takes over (0 turns it off).
     """
 
     c: float = 0.3
@@ -91,6 +98,9 @@ class RateTrackingGains:
     gate_s0: float = -2.0
     gate_w: float = 1.0
     gate_dth: float = 0.0
+    phi_a0: float = 0.0
+    hold_frac: float = 0.0
+    a_hold: float = 0.5
 
     def __post_init__(self):
         for f in fields(self):
@@ -101,7 +111,7 @@ class RateTrackingGains:
                 raise ValueError(f"RateTrackingGains.{f.name} must be >= 0, got {v!r}")
         if self.taper <= 1.0:
             raise ValueError(f"RateTrackingGains.taper must be > 1, got {self.taper!r}")
-        for name in ("phi_fade", "brake_frac"):
+        for name in ("phi_fade", "brake_frac", "hold_frac", "a_hold"):
             if getattr(self, name) > 1.0:
                 raise ValueError(f"RateTrackingGains.{name} must be in [0, 1], got {getattr(self, name)!r}")
         if self.gate_w <= 0.0:
@@ -128,11 +138,15 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
     a, b = dph * dph, 4.0 * ph * ph
     depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
-    u = -g.c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
+    c = g.c if g.phi_a0 == 0.0 else g.c / (1.0 + (ph * ph + 0.25 * dph * dph) / g.phi_a0**2)
+    u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
     gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
-    t_hat = free + g.k_d * (dlam - lam * u - g.kp * gate * (lam_m - lam))
+    ref = lam * u + g.kp * gate * (lam_m - lam)
+    if g.hold_frac > 0.0 and tension_max_hat is not None:
+        ref = np.maximum(ref, np.sqrt(2.0 * g.a_hold * tension_max_hat * np.maximum(g.hold_frac * lam_m - lam, 0.0)))
+    t_hat = free + g.k_d * (dlam - ref)
     if g.brake_frac > 0.0 and tension_max_hat is not None:
         # Coast along the braking curve: every early newton shortens the tether and adds to the
         # out-of-plane swing (h = Lambda^2 phi' is carried, Eq. 1c), so brake as late as it may.

@@ -2,10 +2,12 @@
 
 Usage::
 
-    python -m agents.tune_classical --scenario deploy --trials 300 --storage sqlite:///runs/classical_deploy.db --write
+    python -m agents.tune_classical --scenario deploy --trials 300 --missions 12 --starts 2 \
+        --paper-starts 4 --exact 1 --storage sqlite:///runs/classical_deploy.db --write
 
 The objective is the success-weighted mission time on a seeded training set of missions (drawn
-from the issue's mission ranges) and randomized starts: each episode scores its mission time
+from the issue's mission ranges) and randomized starts, plus randomized and exact starts of the
+paper's case (``--paper-starts``, ``--exact``): each episode scores its mission time
 if it succeeds and ``max_time_min + FAIL_EXTRA_MIN`` if not; the mean is minimized. The episodes
 run on the env's own batched step (:class:`tether_env.envs.tether_vector.TetherBatch`).
 Training seeds start at 1000; the final comparison uses other seeds (see the harness).
@@ -102,18 +104,34 @@ def score(results: Sequence[tuple[bool, float, int, float]], max_time_min: float
                           for ok, t, _, d in results]))
 
 
-#: Search box of each gain: (low, high, log scale).
-SEARCH_SPACE = {
-    "c": (0.02, 5.0, True),
+#: Search box of each gain: (low, high, log scale). Gains not searched keep their class default.
+_COMMON_SPACE = {
+    "c": (0.005, 5.0, True),
     "taper": (1.2, 20.0, True),
     "k_theta": (-2.0, 2.0, False),
     "k_dtheta": (-2.0, 2.0, False),
     "g_phi": (0.0, 2.0, False),
     "eps": (1e-5, 1e-1, True),
-    "u_max": (0.1, 20.0, True),
-    "k_d": (0.3, 50.0, True),
+    "u_max": (0.1, 50.0, True),
+    "k_d": (0.3, 100.0, True),
     "phi_fade": (0.0, 1.0, False),
-    "brake_frac": (0.0, 1.0, False),
+}
+SEARCH_SPACES = {
+    # Deploying: the phase-gated payout (burst, hold, finish on the forward swing).
+    "deploy": {**_COMMON_SPACE, "kp": (0.0, 5.0, False), "gate_s0": (-1.0, 0.5, False), "gate_w": (0.02, 1.0, True),
+               "gate_dth": (-1.0, 1.0, False), "hold_frac": (0.0, 0.9, False), "a_hold": (0.02, 1.0, True)},
+    # Retrieving: k_theta >= 0, since a log rate that reels in faster as the lead grows tumbles
+    # the tether to Theta = 180 deg from an exact start.
+    "retrieve": {**_COMMON_SPACE, "k_theta": (0.0, 2.0, False), "phi_a0": (0.0, 0.3, False)},
+}
+SEARCH_SPACE = SEARCH_SPACES["deploy"]  # the deploy space, as before
+
+#: CMA-ES starting gains (inside the search boxes). Deploying: a hand-set phase law (brake the burst
+#: to half the mission length, hold, pay out once sin Theta > -0.12 on the forward swing).
+DEFAULT_X0 = {
+    "deploy": RateTrackingGains(c=0.01, kp=1.5, k_d=10.0, g_phi=0.0, gate_s0=-0.12, gate_w=0.05,
+                                hold_frac=0.5, a_hold=0.3, u_max=5.0),
+    "retrieve": RateTrackingGains(c=0.25),
 }
 
 
@@ -125,8 +143,30 @@ def training_set(scenario: str, n_missions: int, seed: int) -> tuple[list[tuple[
     return missions, rand
 
 
-def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int) -> tuple[float, float]:
+#: Start half-widths of the paper-case tuning episodes: those of the randomized evaluation set
+#: (agents.harness.evaluation.EVAL_RANDOMIZE), drawn on the training seeds. Retrieving, ``l_km``
+#: is 9.9, not 10: the family's corner mission (20 km) refuses a 10-km width.
+PAPER_RANDOMIZE = {
+    "deploy": {"l_km": 0.1, "ldot_km_per_min": 0.3, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
+               "phi_deg": 5.0, "phidot_deg_per_min": 5.0},
+    "retrieve": {"l_km": 9.9, "ldot_km_per_min": 0.05, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
+                 "phi_deg": 5.0, "phidot_deg_per_min": 0.5},
+}
+
+
+def paper_case(scenario: str) -> tuple[float, float]:
+    return (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
+
+
+def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int,
+                    paper_starts: int = 0, exact: int = 0) -> tuple[float, float]:
+    """(score, success rate) over the missions x n_starts, ``paper_starts`` randomized paper-case
+    starts (:data:`PAPER_RANDOMIZE`) and the exact paper start counted ``exact`` times."""
     res = run_law(gains, scenario, missions, n_starts, seed, rand)
+    if paper_starts:
+        res += run_law(gains, scenario, [paper_case(scenario)], paper_starts, seed + 500, PAPER_RANDOMIZE[scenario])
+    if exact:
+        res += exact * run_law(gains, scenario, [paper_case(scenario)], 1, seed, {k: 0.0 for k in rand})
     p = make_params(scenario)
     return score(res, p.max_time_min), float(np.mean([r[0] for r in res]))
 
@@ -137,40 +177,50 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", type=int, default=200, help="CMA-ES trials to add (default 200; 0 with --storage and --write: write the stored study's best)")
     ap.add_argument("--missions", type=int, default=12, help="training missions per trial (paper case first)")
     ap.add_argument("--starts", type=int, default=2, help="randomized starts per mission")
+    ap.add_argument("--paper-starts", type=int, default=0, help="randomized paper-case starts added to the set")
+    ap.add_argument("--exact", type=int, default=0, help="weight (copies) of the exact paper start in the set")
+    ap.add_argument("--sigma0", type=float, default=0.3, help="CMA-ES starting step (default 0.3)")
     ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
     args = ap.parse_args(argv)
-    for name in ("trials", "missions", "starts"):
-        if getattr(args, name) < (0 if name == "trials" else 1):
-            ap.error(f"--{name} must be >= {0 if name == 'trials' else 1}, got {getattr(args, name)}")
+    for name in ("trials", "missions", "starts", "paper_starts", "exact"):
+        low = 1 if name in ("missions", "starts") else 0
+        if getattr(args, name) < low:
+            ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
+    if not args.sigma0 > 0:
+        ap.error(f"--sigma0 must be > 0, got {args.sigma0}")
+    space = SEARCH_SPACES[args.scenario]
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     missions, rand = training_set(args.scenario, args.missions, args.seed)
-    x0 = asdict(RateTrackingGains(c=0.5 if args.scenario == "deploy" else 0.25,
-                                  phi_fade=1.0 if args.scenario == "deploy" else 0.0))
+    x0 = asdict(DEFAULT_X0[args.scenario])
     if args.x0:
         try:
             x0 = asdict(RateTrackingGains(**{**x0, **json.loads(args.x0)}))
+            if not all(lo <= x0[k] <= hi for k, (lo, hi, _) in space.items()):
+                raise ValueError(f"a gain is outside its search box {space}")
         except (ValueError, TypeError) as e:  # bad JSON, an unknown gain or a bad value
             ap.error(f"--x0 must be a JSON dict of RateTrackingGains fields {list(x0)}: {e}")
     with warnings.catch_warnings():  # optuna >= 4.9 deprecates x0/sigma0; they still set CMA-ES's start
         warnings.simplefilter("ignore", FutureWarning)
-        sampler = optuna.samplers.CmaEsSampler(x0=x0, sigma0=0.3, seed=args.seed, restart_strategy=None)
+        sampler = optuna.samplers.CmaEsSampler(x0={k: x0[k] for k in space}, sigma0=args.sigma0, seed=args.seed,
+                                               restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
                                 study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)
     t0 = time.time()
 
     def objective(trial):
-        kw = {k: trial.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in SEARCH_SPACE.items()}
-        val, succ = objective_value(RateTrackingGains(**kw), args.scenario, missions, rand, args.starts, args.seed)
+        kw = {**x0, **{k: trial.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in space.items()}}
+        val, succ = objective_value(RateTrackingGains(**kw), args.scenario, missions, rand, args.starts, args.seed,
+                                    args.paper_starts, args.exact)
         trial.set_user_attr("success_rate", succ)
         return val
 
     if not study.trials:
-        study.enqueue_trial(x0)
+        study.enqueue_trial({k: x0[k] for k in space})
     for i in range(args.trials):
         study.optimize(objective, n_trials=1)
         if i % 10 == 0 or i == args.trials - 1:
@@ -179,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{b.user_attrs['success_rate']:.2f}, {b.params}", flush=True)
     if not any(t.state.name == "COMPLETE" for t in study.trials):
         ap.error("the study has no completed trial; run some (--trials N) or name a --storage that has them")
-    best = RateTrackingGains(**study.best_trial.params)
+    best = RateTrackingGains(**{**x0, **study.best_trial.params})
     print(json.dumps({"scenario": args.scenario, "score": study.best_value, "gains": asdict(best)}))
     if args.write:
         from tether_env.atomic import write_text_atomic
@@ -189,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         data[args.scenario] = {"gains": asdict(best), "score_min": study.best_value,
                                "training_success_rate": study.best_trial.user_attrs["success_rate"],
                                "trials": n_done, "missions": args.missions, "starts": args.starts, "seed": args.seed,
+                               "paper_starts": args.paper_starts, "exact": args.exact,
                                "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
         write_text_atomic(GAINS_FILE, json.dumps(data, indent=2) + "\n")
     return 0
