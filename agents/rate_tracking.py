@@ -78,7 +78,7 @@ class RateTrackingGains:
         phi_a0: rad; slows the reel log rate to ``c / (1 + A^2 / phi_a0^2)`` while the
             out-of-plane amplitude ``A = sqrt(phi^2 + phi'^2 / 4)`` is large, so that the
             modulation can drain it before reeling in pumps it further (0 turns it off).
-        hold_frac, a_hold: deploying, the commanded Lambda' is at least the braking curve
+        hold_frac, a_hold: short of the hold length, the commanded Lambda' is at least the braking curve
             ``sqrt(2 a_hold T_max (hold_frac Lambda_m - Lambda))`` that stops the initial burst
             at the hold length ``hold_frac Lambda_m`` with the fraction ``a_hold`` of the tension
             ceiling, where the gated ``kp`` term takes over (0 turns it off).
@@ -145,7 +145,8 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
     ref = lam * u + g.kp * gate * (lam_m - lam)
     if g.hold_frac > 0.0 and tension_max_hat is not None:
-        ref = np.maximum(ref, np.sqrt(2.0 * g.a_hold * tension_max_hat * np.maximum(g.hold_frac * lam_m - lam, 0.0)))
+        gap = g.hold_frac * lam_m - lam  # the curve only floors the payout short of the hold length
+        ref = np.where(gap > 0.0, np.maximum(ref, np.sqrt(2.0 * g.a_hold * tension_max_hat * np.maximum(gap, 0.0))), ref)
     t_hat = free + g.k_d * (dlam - ref)
     if g.brake_frac > 0.0 and tension_max_hat is not None:
         # Coast along the braking curve: every early newton shortens the tether and adds to the
