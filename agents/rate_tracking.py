@@ -1,12 +1,16 @@
 """The strongest classical reference: a tuned rate-tracking tension law for both envs.
 
-The law commands a logarithmic reel rate ``u_ref = Lambda'_ref / Lambda`` and tracks it with the
-tension. With ``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying, > 0 retrieving)::
+The law commands a reel rate ``Lambda'_ref`` and tracks it with the tension. With
+``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying, > 0 retrieving)::
 
-    u_ref = clip(-c f + k_theta sin Theta + k_dtheta Theta'
+    u_ref = clip(-c_A f + k_theta sin Theta + k_dtheta Theta'
                  + g_phi (1 - phi_fade (1 - |f|)) (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps),
-                 -u_max, u_max),      f = clip(x / ln(taper), -1, 1)
-    T_hat = F_free + k_d (Lambda' - Lambda u_ref)
+                 -u_max, u_max),      f = clip(x / ln(taper), -1, 1),  c_A = c / (1 + A^2 / phi_a0^2)
+    Lambda'_ref = Lambda u_ref + kp gate (Lambda_m - Lambda),
+                  gate = clip((sin Theta + gate_dth Theta' - gate_s0) / gate_w, 0, 1)
+    Lambda'_ref = max(Lambda'_ref, sqrt(2 a_hold T_max (hold_frac Lambda_m - Lambda)))
+                  while Lambda < hold_frac Lambda_m
+    T_hat = F_free + k_d (Lambda' - Lambda'_ref)
 
 * ``-c clip(x / ln taper)``: far from the mission length the tether is reeled at the constant log
   rate ``c`` (per radian of orbit); within a factor ``taper`` of it the rate tapers to zero
@@ -20,6 +24,15 @@ tension. With ``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying,
 * ``g_phi`` term: reeling in when phi' = 0 and paying out when |phi'| is largest drains the
   out-of-plane libration (Eq. 1c), which the deployment's initial phi' leaves large and a
   retrieval pumps up as 1/l.
+* ``kp``, ``gate``, ``hold_frac`` (deploying; off by default): the phase-aware schedule of the
+  physics notes. The braking curve stops the initial burst near the hold length
+  ``hold_frac Lambda_m`` with the fraction ``a_hold`` of the tension ceiling; there the length
+  holds while the tether swings back from its Coriolis lag (Theta < 0, the gate shut), and the
+  absolute-rate term ``kp (Lambda_m - Lambda)``, which unlike a log rate stays large at a short
+  tether, finishes the payout once the gate opens on the forward swing. While it pays out, the
+  gate also caps the lag near ``asin(gate_s0)``.
+* ``phi_a0`` (off by default): slows the reel log rate while the out-of-plane amplitude
+  ``A = sqrt(phi^2 + phi'^2 / 4)`` is large, so that the ``g_phi`` modulation drains it first.
 * ``brake_frac``: deploying, a tether faster than the law asks coasts (zero tension) until it
   meets the braking curve that full tension (scaled by ``brake_frac``) would follow to stop at
   the mission length: the least early tension, hence the least out-of-plane swing
@@ -68,7 +81,7 @@ class RateTrackingGains:
         phi_fade: in [0, 1]: how much of the out-of-plane modulation fades out at the mission
             length (depth ``g_phi (1 - phi_fade (1 - |f|))``); 1 lets the length settle there.
         brake_frac: in [0, 1]: coast along the braking curve of this fraction of the tension
-            ceiling (0 turns it off).
+            ceiling (0 turns it off); with ``hold_frac`` > 0 only short of the hold length.
         kp: absolute-rate gain: adds ``kp (Lambda_m - Lambda)`` to the commanded Lambda', a reel
             rate that, unlike the log rate, stays large at a short tether (0 turns it off).
         gate_s0, gate_w, gate_dth: the in-plane phase gate of the ``kp`` term,
@@ -153,6 +166,8 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
         # out-of-plane swing (h = Lambda^2 phi' is carried, Eq. 1c), so brake as late as it may.
         v_brake = np.sqrt(2.0 * g.brake_frac * tension_max_hat * np.maximum(lam_m - lam, 0.0))
         coast = (dlam > lam * u) & (dlam < v_brake)
+        if g.hold_frac > 0.0:
+            coast &= lam < g.hold_frac * lam_m  # only the initial burst coasts, not the hold
         t_hat = np.where(coast, 0.0, t_hat)
     return t_hat
 

@@ -119,7 +119,8 @@ _COMMON_SPACE = {
 SEARCH_SPACES = {
     # Deploying: the phase-gated payout (burst, hold, finish on the forward swing).
     "deploy": {**_COMMON_SPACE, "kp": (0.0, 5.0, False), "gate_s0": (-1.0, 0.5, False), "gate_w": (0.02, 1.0, True),
-               "gate_dth": (-1.0, 1.0, False), "hold_frac": (0.0, 0.9, False), "a_hold": (0.02, 1.0, True)},
+               "gate_dth": (-1.0, 1.0, False), "hold_frac": (0.0, 0.9, False), "a_hold": (0.02, 1.0, True),
+               "brake_frac": (0.0, 1.0, False)},
     # Retrieving: k_theta >= 0, since a log rate that reels in faster as the lead grows tumbles
     # the tether to Theta = 180 deg from an exact start.
     "retrieve": {**_COMMON_SPACE, "k_theta": (0.0, 2.0, False), "phi_a0": (0.0, 0.3, False)},
