@@ -122,9 +122,28 @@ def test_tuner_cli_runs_and_refuses_bad_input(capsys):
     pytest.importorskip("cmaes")
     from agents import tune_classical
 
-    for bad in (["--x0", "bad"], ["--x0", '{"nope": 1}'], ["--missions", "0"], ["--trials", "0"]):
+    for bad in (["--x0", "bad"], ["--x0", '{"nope": 1}'], ["--x0", '{"kp": 9.0}'], ["--missions", "0"], ["--trials", "0"],
+                ["--paper-starts", "-1"], ["--exact", "-2"], ["--sigma0", "0"]):
         with pytest.raises(SystemExit) as e:
             tune_classical.main(["--scenario", "deploy", *bad])
         assert e.value.code == 2
     assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1"]) == 0
     assert '"scenario": "deploy"' in capsys.readouterr().out
+    assert tune_classical.main(["--scenario", "retrieve", "--trials", "1", "--missions", "1", "--starts", "1",
+                                "--paper-starts", "1", "--exact", "1"]) == 0
+    assert '"scenario": "retrieve"' in capsys.readouterr().out
+
+
+def test_tuning_objective_counts_the_paper_starts_and_the_exact_start():
+    from agents import tune_classical
+
+    g = tune_classical.DEFAULT_X0["retrieve"]
+    ms, rand = tune_classical.training_set("retrieve", 1, 1000)
+    exact = tune_classical.run_law(g, "retrieve", [(100.0, 1.0)], 1, 1000, {k: 0.0 for k in rand})
+    base = tune_classical.run_law(g, "retrieve", ms, 1, 1000, rand)
+    val, succ = tune_classical.objective_value(g, "retrieve", ms, rand, 1, 1000, paper_starts=0, exact=2)
+    assert val == pytest.approx(tune_classical.score(base + 2 * exact, 300.0), rel=1e-12)
+    assert succ == pytest.approx(np.mean([r[0] for r in base + 2 * exact]))
+    for sc in ("deploy", "retrieve"):  # the starting gains lie inside their search boxes
+        x0 = tune_classical.DEFAULT_X0[sc].__dict__
+        assert all(lo <= x0[k] <= hi for k, (lo, hi, _) in tune_classical.SEARCH_SPACES[sc].items())
