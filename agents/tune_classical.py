@@ -56,11 +56,18 @@ def family_params(scenario: str, randomize: dict | None = None) -> TaskParams:
 
 def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
             seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int, float]]:
-    """Run ``n_starts`` seeded episodes of each mission under the law, all in one env batch.
+    """:func:`run_policy` of the rate-tracking law with ``gains``."""
+    return run_policy(lambda fam: RateTrackingPolicy(fam, gains), scenario, missions, n_starts, seed, randomize)
 
-    Returns ``(success, t_end_min, termination code, closest box distance)`` per episode,
-    mission-major. Episodes run on the env's own batched step (missions set as
-    ``options["mission"]`` would).
+
+def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
+               seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int, float]]:
+    """Run ``n_starts`` seeded episodes of each mission under a policy, all in one env batch.
+
+    ``make_policy(family_params)`` returns a policy whose ``predict(obs (N, OBS_DIM))`` gives
+    ``(N, 1)`` actions (any policy of this project, deterministic). Returns ``(success, t_end_min,
+    termination code, closest box distance)`` per episode, mission-major. Episodes run on the
+    env's own batched step (missions set as ``options["mission"]`` would).
     """
     fam = family_params(scenario, randomize)
     ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
@@ -68,14 +75,14 @@ def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[fl
     b = TetherBatch(fam, n)
     b.seed_envs(list(range(n)), [seed + i for i in range(n)])
     b.reset_envs(np.arange(n), missions=ms)
-    pol = RateTrackingPolicy(fam, gains)
+    pol = make_policy(fam)
     alive = np.ones(n, dtype=bool)
     t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
     closest = np.full(n, np.inf)
     with np.errstate(all="ignore"):
         while alive.any():
             idx = np.flatnonzero(alive)
-            a = pol.predict(b.obs[idx])[0][:, 0]
+            a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
             _, term, trunc = b.step(a, idx)
             closest[idx] = np.minimum(closest[idx], box_distance(b.state[:, idx], b._params(idx)))
             end = idx[term | trunc]

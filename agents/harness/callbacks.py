@@ -123,3 +123,63 @@ class Progress(BaseCallback):
             self._update()
             self.bar.close()
             self.bar = None
+
+
+class BestOnValidation(BaseCallback):
+    """Score the deterministic policy on the validation set every ``freq`` steps (and before the
+    first update), keep the weights and observation statistics of the best score, and put them
+    back when training ends: the saved model is the best-validated one, as rl-zoo's EvalCallback
+    keeps its best model. The validation seeds are training seeds (see
+    :func:`agents.harness.evaluation.validation_score`), never the comparison's.
+
+    Args:
+        score: ``() -> (score, success_rate)`` of the current policy (lower is better).
+        venv: the training VecEnv (its VecNormalize statistics are snapshotted), or None.
+        freq: timesteps between validations.
+        log: a one-line logger.
+    """
+
+    def __init__(self, score, venv, freq: int, log=print):
+        super().__init__()
+        self.score_fn, self.venv, self.freq, self.log = score, venv, int(freq), log
+        self.history: list[tuple[int, float, float]] = []
+        self.best: tuple[float, int] | None = None
+        self._snap = None
+        self._last = None
+
+    def _validate(self) -> None:
+        import copy
+
+        from agents.learned import ObsNormalizer
+
+        step = int(self.model.num_timesteps)
+        val, succ = self.score_fn()
+        self.history.append((step, float(val), float(succ)))
+        if self.best is None or val < self.best[0]:
+            self.best = (float(val), step)
+            norm = ObsNormalizer.from_vecnormalize(self.venv) if hasattr(self.venv, "obs_rms") else None
+            self._snap = (copy.deepcopy(self.model.policy.state_dict()), norm)
+        self.log(f"validation at step {step}: score {val:.2f} min, success {succ:.2f} "
+                 f"(best {self.best[0]:.2f} at step {self.best[1]})")
+        self._last = step
+
+    def _on_training_start(self) -> None:
+        self._validate()
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps - self._last >= self.freq:
+            self._validate()
+        return True
+
+    def restore_best(self) -> dict:
+        """Validate the final weights, load the best ones; returns the record for train_summary.json."""
+        if self._last is not None and self._last != self.model.num_timesteps:
+            self._validate()
+        if self._snap is None:
+            return {}
+        state, norm = self._snap
+        self.model.policy.load_state_dict(state)
+        if norm is not None:
+            norm.apply_to(self.venv)
+        return {"best_step": self.best[1], "best_score_min": round(self.best[0], 3),
+                "history": [[s, round(v, 3), round(r, 3)] for s, v, r in self.history]}

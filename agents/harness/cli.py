@@ -93,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resume", type=Path, default=None, help="continue training from a run dir, checkpoint dir or model .zip (replay buffer, observation statistics and step count carry over)")
     ap.add_argument("--evaluate", type=Path, default=None, help="evaluate a saved model (run dir or .zip) without training and write the comparison")
     ap.add_argument("--checkpoint-freq", type=_int_ge(1), default=None, help="timesteps between atomic checkpoints (default: config checkpoint_freq or 50000)")
+    ap.add_argument("--val-freq", type=_int_ge(0), default=None, help="timesteps between validations on training-seed missions (seeds 2000..); the best-validated weights are saved (default: config val_freq or 0 = off)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (on by default, via tqdm)")
     ap.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
     ap.add_argument("--torch-threads", type=_int_ge(1), default=1, help="torch.set_num_threads (default 1)")
@@ -201,7 +202,8 @@ def resolve(args: argparse.Namespace) -> Plan:
     changes: dict[str, Any] = dict(env_kwargs=env_kwargs, eval_env_kwargs=eval_kwargs)
     for flag, fld in (("timesteps", "timesteps"), ("n_envs", "n_envs"), ("eval_episodes", "eval_episodes"),
                       ("checkpoint_freq", "checkpoint_freq"), ("eval_seed", "eval_seed"), ("eval_sets", "eval_sets"),
-                      ("eval_missions", "eval_missions"), ("eval_mission_seed", "eval_mission_seed")):
+                      ("eval_missions", "eval_missions"), ("eval_mission_seed", "eval_mission_seed"),
+                      ("val_freq", "val_freq")):
         if getattr(args, flag) is not None:
             changes[fld] = getattr(args, flag)
     if mode != "train" or args.seed != [0] or saved is None:

@@ -56,6 +56,7 @@ SPECIAL_KEYS = {
     "env_kwargs": "extra env kwargs for training (merged under --env-kwargs)",
     "eval_env_kwargs": "env kwargs of the comparison (default: the training env kwargs without 'randomize')",
     "checkpoint_freq": "timesteps between checkpoints",
+    "val_freq": "timesteps between validations on training-seed missions; the best-validated weights are kept (0: off, the final weights)",
     "eval_episodes": "default --eval-episodes",
     "eval_sets": "default --eval-sets: a list (or comma-separated string) of paper, randomized, missions",
     "eval_missions": "default --eval-missions (size of the mission set)",
@@ -422,6 +423,9 @@ class RunConfig:
         action_map: the policy's action map.
         action_noise_std: std of the Gaussian action noise (off-policy; 0: none).
         checkpoint_freq: timesteps between checkpoints.
+        val_freq: timesteps between validations (:func:`agents.harness.evaluation.validation_score`,
+            training seeds 2000..); the saved model is the best-validated one, the start included
+            (0: no validation, the final weights).
         eval_episodes: episodes of the randomized set (the nominal exact case + N-1 randomized).
         eval_seed: base reset seed of the randomized set (12345: disjoint from training's and tuning's).
         eval_sets: the evaluation sets of the comparison (``agents.harness.evaluation.EVAL_SET_NAMES``).
@@ -443,6 +447,7 @@ class RunConfig:
     action_map: ActionMapConfig = field(default_factory=ActionMapConfig)
     action_noise_std: float = 0.0
     checkpoint_freq: int = 50_000
+    val_freq: int = 0
     eval_episodes: int = 10
     eval_seed: int = 12345
     eval_sets: tuple[str, ...] = ("paper", "randomized", "missions")
@@ -472,6 +477,7 @@ class RunConfig:
         s("n_envs", _pos_int("n_envs", self.n_envs))
         s("seed", _pos_int("seed", self.seed, 0))
         s("checkpoint_freq", _pos_int("checkpoint_freq", self.checkpoint_freq))
+        s("val_freq", _pos_int("val_freq", self.val_freq, 0))
         s("eval_episodes", _pos_int("eval_episodes", self.eval_episodes))
         s("eval_seed", _pos_int("eval_seed", self.eval_seed, 0))
         s("eval_missions", _pos_int("eval_missions", self.eval_missions))
@@ -526,6 +532,8 @@ class RunConfig:
         }
         if self.action_noise_std:
             d["action_noise_std"] = self.action_noise_std
+        if self.val_freq:
+            d["val_freq"] = self.val_freq
         d.update(device=self.device, torch_threads=self.torch_threads, verbose=self.verbose,
                  progress=self.progress, plots=self.plots, tensorboard_log=self.tensorboard_log)
         return _plain(d)
@@ -610,7 +618,7 @@ _SPECIAL_TO_FIELD = {
     "n_timesteps": "timesteps", "n_envs": "n_envs", "policy": "policy", "normalize": "normalize",
     "env_kwargs": "env_kwargs", "eval_env_kwargs": "eval_env_kwargs", "checkpoint_freq": "checkpoint_freq",
     "eval_episodes": "eval_episodes", "action_noise_std": "action_noise_std", "eval_sets": "eval_sets",
-    "eval_missions": "eval_missions",
+    "eval_missions": "eval_missions", "val_freq": "val_freq",
 }
 
 
@@ -625,7 +633,7 @@ def apply_overrides(cfg: RunConfig, flat: Mapping[str, Any]) -> RunConfig:
     hp = dict(cfg.hyperparams)
     for k, v in flat.items():
         if k in _SPECIAL_TO_FIELD:
-            if k in ("n_timesteps", "checkpoint_freq") and isinstance(v, str):
+            if k in ("n_timesteps", "checkpoint_freq", "val_freq") and isinstance(v, str):
                 v = _num(k, v)
             changes[_SPECIAL_TO_FIELD[k]] = v
         elif k in am:

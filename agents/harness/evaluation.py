@@ -33,6 +33,7 @@ from agents.learned import env_scenario
 from tether_env.envs.core import MISSION_RANGES_KM, RANDOMIZE_KEYS, make_params
 
 __all__ = [
+    "VALIDATION_SEED", "validation_score",
     "DEFAULT_EVAL_MISSIONS", "EVAL_RANDOMIZE", "EVAL_SEEDS", "EVAL_SET_NAMES", "HISTORY_KEYS", "MISSION_RANGES",
     "SEED_POLICY", "EvalResult", "EvalSet", "eval_sets", "evaluate_scenarios", "make_eval_env", "mission_randomize",
     "mission_set", "paper_set", "parse_eval_sets", "randomized_set", "run_scenarios", "run_set", "scenario_set",
@@ -430,3 +431,34 @@ def run_set(policy: Any, env_id: str, evalset: EvalSet, record_history: bool = T
 def evaluate_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None, scenarios: list[dict]) -> list[dict]:
     """Per-episode metrics of ``policy`` on ``scenarios`` (see :func:`run_scenarios`)."""
     return run_scenarios(policy, env_id, env_kwargs, scenarios, record_history=False).episodes
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation during training (model selection on training seeds)
+# ---------------------------------------------------------------------------------------------
+#: Reset seeds of the validation set: disjoint from learned-policy training (small integers),
+#: from the classical tuning (1000..1528) and from the comparison (12345.., 54321..).
+VALIDATION_SEED = 2000
+VALIDATION_MISSIONS = 16
+VALIDATION_PAPER_STARTS = 4
+
+
+def validation_score(make_policy: Any, env_id: str) -> tuple[float, float]:
+    """(score, success rate) of a policy on the validation set, lower is better.
+
+    The set: :data:`VALIDATION_MISSIONS` missions drawn from the issue's ranges (the paper's case
+    first) with the classical tuner's start widths, :data:`VALIDATION_PAPER_STARTS` randomized
+    paper-case starts and the exact paper start, all on seeds from :data:`VALIDATION_SEED`. The
+    score is :func:`agents.tune_classical.score` (success-weighted mission time, min, with a
+    failure counted as ``max_time_min`` + 50..100). ``make_policy(family_params)`` returns the
+    policy (see :func:`agents.tune_classical.run_policy`).
+    """
+    from agents import tune_classical as tc
+
+    sc = env_scenario(env_id)
+    missions, rand = tc.training_set(sc, VALIDATION_MISSIONS, VALIDATION_SEED)
+    paper = [tc.paper_case(sc)]
+    res = tc.run_policy(make_policy, sc, missions, 1, VALIDATION_SEED, rand)
+    res += tc.run_policy(make_policy, sc, paper, VALIDATION_PAPER_STARTS, VALIDATION_SEED + 500, tc.PAPER_RANDOMIZE[sc])
+    res += tc.run_policy(make_policy, sc, paper, 1, VALIDATION_SEED, {k: 0.0 for k in rand})
+    return tc.score(res, make_params(sc).max_time_min), float(np.mean([r[0] for r in res]))

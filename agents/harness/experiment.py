@@ -180,7 +180,16 @@ class Experiment:
         self.write_config()
         write_command(self.out)
         start = int(model.num_timesteps)
-        cbs = self.callbacks() + list(extra_callbacks or [])
+        cbs = self.callbacks()
+        val_cb = None
+        if cfg.val_freq:
+            from agents.harness.callbacks import BestOnValidation
+            from agents.harness.evaluation import validation_score
+
+            val_cb = BestOnValidation(lambda: validation_score(self._validation_policy, cfg.env_id), self.venv,
+                                      cfg.val_freq, _log)
+            cbs.append(val_cb)
+        cbs += list(extra_callbacks or [])
         t0 = time.time()
         interrupted, error = False, None
 
@@ -203,6 +212,12 @@ class Experiment:
                 close = getattr(cb, "close", None)
                 if close is not None:
                     close()
+        validation = {}
+        if val_cb is not None and error is None:
+            validation = val_cb.restore_best()
+            if validation:
+                _log(f"keeping the weights of step {validation['best_step']} (validation score "
+                     f"{validation['best_score_min']:.2f} min)")
         # Defer further SIGINT/SIGTERM while the final model is written.
         old = _block_signals()
         try:
@@ -211,6 +226,8 @@ class Experiment:
                 "num_timesteps": int(model.num_timesteps), "start_timesteps": start, "interrupted": interrupted,
                 "wall_time_s": round(time.time() - t0, 1), "vec_env": self.backend,
             }
+            if validation:
+                self.summary["validation"] = validation
             if error is not None:
                 self.summary["error"] = f"{type(error).__name__}: {error}"
             write_text(self.out / "train_summary.json", json.dumps(self.summary, indent=2))
@@ -230,6 +247,14 @@ class Experiment:
         kw = self.cfg.eval_env_kwargs if env_kwargs is None else env_kwargs
         norm = ObsNormalizer.from_vecnormalize(self.venv) if isinstance(self.venv, VecNormalize) else None
         return LearnedPolicy(self.model, norm, name=self.cfg.algo, residual=self.mixer(kw), obs_dim=getattr(self, "obs_dim", None))
+
+    def _validation_policy(self, fam) -> LearnedPolicy:
+        """The live model as a policy on the validation family ``fam`` (its action map on ``fam``)."""
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        norm = ObsNormalizer.from_vecnormalize(self.venv) if isinstance(self.venv, VecNormalize) else None
+        mixer = ResidualMixer.from_config(fam, self.cfg.action_map.as_flat())
+        return LearnedPolicy(self.model, norm, name=self.cfg.algo, residual=mixer, obs_dim=getattr(self, "obs_dim", None))
 
     def close(self) -> None:
         if self.venv is not None:
