@@ -60,7 +60,8 @@ import numpy as np
 from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.dynamics import radial_accel_free
 
-__all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains", "GAINS_FILE"]
+__all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains",
+           "load_tuned_schedule", "check_schedule", "GAINS_FILE"]
 
 GAINS_FILE = Path(__file__).with_name("rate_tracking_gains.json")
 
@@ -174,13 +175,37 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
 
 def load_tuned_gains(scenario: str) -> RateTrackingGains:
     """The shipped tuned gains of ``"deploy"`` or ``"retrieve"`` (the class defaults if none ship)."""
+    return load_tuned_schedule(scenario)[0][1]
+
+
+def load_tuned_schedule(scenario: str) -> list[tuple[float, RateTrackingGains]]:
+    """The shipped gain schedule: ``[(l0_min_km, gains), ...]`` in increasing ``l0_min_km``, the first
+    at 0. A mission uses the last entry whose ``l0_min_km`` its start length reaches; the file's
+    ``"schedule"`` list (``{"l0_min_km": ..., "gains": {...}}``) adds entries to the base gains."""
     if scenario not in ("deploy", "retrieve"):
         raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
+    out = [(0.0, RateTrackingGains())]
     if GAINS_FILE.exists():
         data = json.loads(GAINS_FILE.read_text())
         if scenario in data:
-            return RateTrackingGains(**data[scenario]["gains"])
-    return RateTrackingGains()
+            entry = data[scenario]
+            out = [(0.0, RateTrackingGains(**entry["gains"]))]
+            out += [(float(e["l0_min_km"]), RateTrackingGains(**e["gains"])) for e in entry.get("schedule", [])]
+    return check_schedule(out)
+
+
+def check_schedule(schedule) -> list[tuple[float, RateTrackingGains]]:
+    """ValueError unless ``schedule`` is ``[(0, gains), (l0_min_km, gains), ...]``, strictly increasing."""
+    sched = list(schedule)
+    if not sched or sched[0][0] != 0.0:
+        raise ValueError(f"a gain schedule starts at l0_min_km = 0, got {[e[0] for e in sched]}")
+    for (a, _), (b, _) in zip(sched, sched[1:]):
+        if not (math.isfinite(b) and b > a):
+            raise ValueError(f"gain schedule l0_min_km must increase strictly, got {[e[0] for e in sched]}")
+    for _, g in sched:
+        if not isinstance(g, RateTrackingGains):
+            raise ValueError(f"gain schedule entries must be RateTrackingGains, got {g!r}")
+    return sched
 
 
 class RateTrackingPolicy(TensionLawPolicy):
@@ -188,19 +213,29 @@ class RateTrackingPolicy(TensionLawPolicy):
 
     Args:
         env: a tether env (possibly wrapped or vectorized), an SB3 VecEnv, or its TaskParams.
-        gains: the gains; None takes the tuned ones shipped for the env's scenario.
+        gains: the gains, or a schedule ``[(0, gains), (l0_min_km, gains), ...]`` by the mission's
+            start length (gain scheduling); None takes the tuned schedule shipped for the env's
+            scenario (:func:`load_tuned_schedule`).
     """
 
-    def __init__(self, env: Any, gains: RateTrackingGains | None = None):
+    def __init__(self, env: Any, gains: RateTrackingGains | list | None = None):
         self.params = find_task_params(env)
         if gains is None:
-            gains = load_tuned_gains(self.params.scenario)
-        if not isinstance(gains, RateTrackingGains):
-            raise ValueError(f"gains must be a RateTrackingGains, got {gains!r}")
-        self.gains = gains
+            gains = load_tuned_schedule(self.params.scenario)
+        if isinstance(gains, RateTrackingGains):
+            gains = [(0.0, gains)]
+        if not isinstance(gains, (list, tuple)):
+            raise ValueError(f"gains must be a RateTrackingGains or a schedule list, got {gains!r}")
+        self.schedule = check_schedule(gains)
+        self.gains = self.schedule[0][1]
 
     def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
-        return rate_tracking_tension_hat(state, mission.lam_m, self.gains, mission.tension_max_hat)
+        t_hat = rate_tracking_tension_hat(state, mission.lam_m, self.gains, mission.tension_max_hat)
+        for l0_min, g in self.schedule[1:]:
+            use = np.asarray(mission.l0_km) >= l0_min
+            if np.any(use):
+                t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
+        return t_hat
 
     def gains_dict(self) -> dict[str, float]:
         return asdict(self.gains)

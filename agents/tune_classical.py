@@ -35,14 +35,17 @@ FAIL_EXTRA_MIN = 100.0
 TRAIN_SEED = 1000
 
 
-def draw_missions(scenario: str, n: int, seed: int) -> list[tuple[float, float]]:
-    """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first."""
+def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0) -> list[tuple[float, float]]:
+    """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first. With
+    ``l0_min_km`` > 0 (a gain-schedule entry) l0 is drawn from ``[max(l0_min_km, lo), hi]`` and
+    the paper's case is left out unless it lies there."""
     rng = np.random.default_rng(seed)
     r = MISSION_RANGES_KM[scenario]
     paper = (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
-    out = [paper]
-    for _ in range(n - 1):
-        l0 = math.exp(rng.uniform(math.log(r["l0_km"][0]), math.log(r["l0_km"][1])))
+    l0_lo = max(l0_min_km, r["l0_km"][0])
+    out = [paper] if paper[0] >= l0_lo else []
+    while len(out) < n:
+        l0 = math.exp(rng.uniform(math.log(l0_lo), math.log(r["l0_km"][1])))
         lm = math.exp(rng.uniform(math.log(r["lm_km"][0]), math.log(r["lm_km"][1])))
         out.append((l0, lm))
     return out
@@ -143,11 +146,14 @@ DEFAULT_X0 = {
 }
 
 
-def training_set(scenario: str, n_missions: int, seed: int) -> tuple[list[tuple[float, float]], dict]:
-    """The tuning missions and the reset half-widths (l_km relative to l0: 5 %)."""
-    missions = draw_missions(scenario, n_missions, seed)
-    rand = {"l_km": 0.05 if scenario == "deploy" else 2.0, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
-            "phi_deg": 5.0, "phidot_deg_per_min": 5.0 if scenario == "deploy" else 0.5}
+def training_set(scenario: str, n_missions: int, seed: int, l0_min_km: float = 0.0) -> tuple[list[tuple[float, float]], dict]:
+    """The tuning missions and the reset half-widths: those of the comparison's mission set
+    (:func:`agents.harness.evaluation.mission_randomize`), on the training seeds."""
+    from agents.harness.evaluation import MISSION_RANGES, mission_randomize
+
+    missions = draw_missions(scenario, n_missions, seed, l0_min_km)
+    env_id = "TetherDeploy-v0" if scenario == "deploy" else "TetherRetrieve-v0"
+    rand = mission_randomize(env_id, MISSION_RANGES[scenario])
     return missions, rand
 
 
@@ -189,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exact", type=int, default=0, help="weight (copies) of the exact paper start in the set")
     ap.add_argument("--sigma0", type=float, default=0.3, help="CMA-ES starting step (default 0.3)")
     ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
+    ap.add_argument("--l0-min-km", type=float, default=0.0,
+                    help="tune a gain-schedule entry: missions with l0 >= this (km; 0: the base gains)")
+    ap.add_argument("--sampler-seed", type=int, default=None, help="CMA-ES seed (default: --seed)")
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
@@ -199,11 +208,16 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     if not args.sigma0 > 0:
         ap.error(f"--sigma0 must be > 0, got {args.sigma0}")
+    r0 = MISSION_RANGES_KM[args.scenario]["l0_km"]
+    if not (args.l0_min_km == 0.0 or r0[0] < args.l0_min_km < r0[1]):
+        ap.error(f"--l0-min-km must be 0 or inside the l0 range {r0}, got {args.l0_min_km}")
+    if args.l0_min_km > paper_case(args.scenario)[0] and (args.paper_starts or args.exact):
+        ap.error(f"--l0-min-km {args.l0_min_km} leaves out the paper's case: --paper-starts and --exact must be 0")
     space = SEARCH_SPACES[args.scenario]
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    missions, rand = training_set(args.scenario, args.missions, args.seed)
+    missions, rand = training_set(args.scenario, args.missions, args.seed, args.l0_min_km)
     x0 = asdict(DEFAULT_X0[args.scenario])
     if args.x0:
         try:
@@ -214,10 +228,12 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--x0 must be a JSON dict of RateTrackingGains fields {list(x0)}: {e}")
     with warnings.catch_warnings():  # optuna >= 4.9 deprecates x0/sigma0; they still set CMA-ES's start
         warnings.simplefilter("ignore", FutureWarning)
-        sampler = optuna.samplers.CmaEsSampler(x0={k: x0[k] for k in space}, sigma0=args.sigma0, seed=args.seed,
+        sampler = optuna.samplers.CmaEsSampler(x0={k: x0[k] for k in space}, sigma0=args.sigma0,
+                                               seed=args.seed if args.sampler_seed is None else args.sampler_seed,
                                                restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
-                                study_name=f"rate_tracking_{args.scenario}", load_if_exists=True)
+                                study_name=f"rate_tracking_{args.scenario}" + (f"_l0_min_{args.l0_min_km:g}km" if args.l0_min_km else ""),
+                                load_if_exists=True)
     t0 = time.time()
 
     def objective(trial):
@@ -244,11 +260,18 @@ def main(argv: list[str] | None = None) -> int:
 
         data = json.loads(GAINS_FILE.read_text()) if GAINS_FILE.exists() else {}
         n_done = sum(t.state.name == "COMPLETE" for t in study.trials)
-        data[args.scenario] = {"gains": asdict(best), "score_min": study.best_value,
-                               "training_success_rate": study.best_trial.user_attrs["success_rate"],
-                               "trials": n_done, "missions": args.missions, "starts": args.starts, "seed": args.seed,
-                               "paper_starts": args.paper_starts, "exact": args.exact,
-                               "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
+        entry = {"gains": asdict(best), "score_min": study.best_value,
+                 "training_success_rate": study.best_trial.user_attrs["success_rate"],
+                 "trials": n_done, "missions": args.missions, "starts": args.starts, "seed": args.seed,
+                 "paper_starts": args.paper_starts, "exact": args.exact,
+                 "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
+        old = data.get(args.scenario, {})
+        if args.l0_min_km:
+            sched = [e for e in old.get("schedule", []) if e["l0_min_km"] != args.l0_min_km]
+            old["schedule"] = sorted(sched + [{"l0_min_km": args.l0_min_km, **entry}], key=lambda e: e["l0_min_km"])
+            data[args.scenario] = old
+        else:
+            data[args.scenario] = {**entry, **({"schedule": old["schedule"]} if "schedule" in old else {})}
         write_text_atomic(GAINS_FILE, json.dumps(data, indent=2) + "\n")
     return 0
 

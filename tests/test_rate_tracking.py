@@ -147,3 +147,47 @@ def test_tuning_objective_counts_the_paper_starts_and_the_exact_start():
     for sc in ("deploy", "retrieve"):  # the starting gains lie inside their search boxes
         x0 = tune_classical.DEFAULT_X0[sc].__dict__
         assert all(lo <= x0[k] <= hi for k, (lo, hi, _) in tune_classical.SEARCH_SPACES[sc].items())
+
+
+def test_gain_schedule_picks_each_rows_entry_by_start_length():
+    # Rows with l0 >= 2 km use the second gain set, the others the first, in one batch.
+    from agents.rate_tracking import check_schedule
+
+    fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    env = gym.make_vec("TetherDeploy-v0", num_envs=6, l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    obs, _ = env.reset(seed=5)
+    _, mp = state_and_mission_from_obs(obs, fam)
+    assert (mp.l0_km >= 2.0).any() and (mp.l0_km < 2.0).any()
+    g1, g2 = RateTrackingGains(c=0.3, k_d=0.3), RateTrackingGains(c=1.2, k_d=0.5)
+    a1 = RateTrackingPolicy(env, g1).predict(obs)[0]
+    a2 = RateTrackingPolicy(env, g2).predict(obs)[0]
+    a = RateTrackingPolicy(env, [(0.0, g1), (2.0, g2)]).predict(obs)[0]
+    np.testing.assert_array_equal(a, np.where((mp.l0_km >= 2.0)[:, None], a2, a1))
+    assert not np.array_equal(a1, a2)
+    for bad in ([(0.5, g1)], [(0.0, g1), (0.0, g2)], [(0.0, g1), (2.0, "gains")], []):
+        with pytest.raises(ValueError, match="schedule"):
+            check_schedule(bad)
+
+
+def test_tuner_writes_a_schedule_entry(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("optuna")
+    pytest.importorskip("cmaes")
+    import json as _json
+
+    from agents import rate_tracking, tune_classical
+
+    f = tmp_path / "gains.json"
+    f.write_text(_json.dumps({"deploy": {"gains": {"c": 0.4}, "score_min": 1.0}}))
+    monkeypatch.setattr(tune_classical, "GAINS_FILE", f)
+    monkeypatch.setattr(rate_tracking, "GAINS_FILE", f)
+    with pytest.raises(SystemExit):  # the paper's case (l0 = 1 km) is not in the entry's range
+        tune_classical.main(["--scenario", "deploy", "--l0-min-km", "2", "--exact", "1", "--trials", "1"])
+    with pytest.raises(SystemExit):
+        tune_classical.main(["--scenario", "deploy", "--l0-min-km", "7", "--trials", "1"])
+    assert all(m[0] >= 2.0 for m in tune_classical.draw_missions("deploy", 6, 1000, 2.0))
+    assert tune_classical.main(["--scenario", "deploy", "--l0-min-km", "2", "--trials", "1", "--missions", "1",
+                                "--starts", "1", "--write"]) == 0
+    data = _json.loads(f.read_text())["deploy"]
+    assert data["gains"] == {"c": 0.4} and [e["l0_min_km"] for e in data["schedule"]] == [2.0]
+    sched = rate_tracking.load_tuned_schedule("deploy")
+    assert [e[0] for e in sched] == [0.0, 2.0] and sched[0][1].c == 0.4

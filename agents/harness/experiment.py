@@ -213,7 +213,7 @@ class Experiment:
                 if close is not None:
                     close()
         validation = {}
-        if val_cb is not None and error is None:
+        if val_cb is not None and error is None and not interrupted:  # Ctrl-C saves what was trained, at once
             validation = val_cb.restore_best()
             if validation:
                 _log(f"keeping the weights of step {validation['best_step']} (validation score "

@@ -181,7 +181,7 @@ def test_sigint_saves_model_and_comparison(tmp_path):
     try:
         for line in proc.stdout:
             lines.append(line)
-            if "training started" in line:
+            if "validation at step 0" in line:  # the shipped ppo.yml validates first (val_freq)
                 break
             assert time.time() < deadline, "".join(lines)
         time.sleep(1.5)

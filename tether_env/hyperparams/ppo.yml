@@ -10,6 +10,8 @@
 #                    T_hat = T_base + residual_scale * U * a, U per residual_units
 #   residual_base    that law: mission_function (default), length_rate or rate_tracking
 #   residual_units   equilibrium (3 Lambda, default) or law (the law's applied tension, >= 3 Lambda)
+#   val_freq         steps between validations on training-seed missions (2000..); the saved
+#                    model is the best-validated one, the start (the base law) included
 #   equilibrium_scale  the policy acts in units of the local equilibrium tension:
 #                    T_hat = 3 Lambda (1 + equilibrium_scale * a)
 #   checkpoint_freq, eval_episodes, action_noise_std (off-policy only)
@@ -30,6 +32,7 @@ TetherDeploy-v0:
   residual_base: rate_tracking
   residual_units: law
   obs_features: true
+  val_freq: 50000
   n_steps: 256
   batch_size: 512
   gamma: 0.999
@@ -53,6 +56,7 @@ TetherRetrieve-v0:
   residual_scale: 0.3
   residual_base: rate_tracking
   obs_features: true
+  val_freq: 50000
   n_steps: 256
   batch_size: 512
   gamma: 0.999
