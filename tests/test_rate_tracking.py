@@ -159,10 +159,10 @@ def test_gain_schedule_picks_each_rows_entry_by_start_length():
     _, mp = state_and_mission_from_obs(obs, fam)
     assert (mp.l0_km >= 2.0).any() and (mp.l0_km < 2.0).any()
     g1, g2 = RateTrackingGains(c=0.3, k_d=0.3), RateTrackingGains(c=1.2, k_d=0.5)
-    a1 = RateTrackingPolicy(env, g1).predict(obs)[0]
-    a2 = RateTrackingPolicy(env, g2).predict(obs)[0]
-    a = RateTrackingPolicy(env, [(0.0, g1), (2.0, g2)]).predict(obs)[0]
-    np.testing.assert_array_equal(a, np.where((mp.l0_km >= 2.0)[:, None], a2, a1))
+    a1 = RateTrackingPolicy(env, g1).tension_hat(obs)  # unclipped: the start saturates the actions
+    a2 = RateTrackingPolicy(env, g2).tension_hat(obs)
+    a = RateTrackingPolicy(env, [(0.0, g1), (2.0, g2)]).tension_hat(obs)
+    np.testing.assert_array_equal(a, np.where(mp.l0_km >= 2.0, a2, a1))
     assert not np.array_equal(a1, a2)
     for bad in ([(0.5, g1)], [(0.0, g1), (0.0, g2)], [(0.0, g1), (2.0, "gains")], []):
         with pytest.raises(ValueError, match="schedule"):
