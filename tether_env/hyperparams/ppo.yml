@@ -41,7 +41,7 @@ TetherDeploy-v0:
   learning_rate: 3.0e-4
   ent_coef: 0.0
   clip_range: 0.2
-  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.5)"
   env_kwargs:
     l0_range_km: [0.5, 5.0]
     lm_range_km: [20.0, 150.0]
