@@ -46,6 +46,7 @@ hyperparams:
 residual_scale: 0.3
 residual_base: rate_tracking
 obs_features: true
+val_freq: 50000
 device: cpu
 torch_threads: 1
 verbose: 0
