@@ -42,11 +42,12 @@ hyperparams:
     net_arch:
     - 64
     - 64
-    log_std_init: -1.0
+    log_std_init: -1.5
 residual_scale: 0.8
 residual_base: rate_tracking
 residual_units: law
 obs_features: true
+val_freq: 50000
 device: cpu
 torch_threads: 1
 verbose: 0

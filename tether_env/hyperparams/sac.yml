@@ -7,6 +7,7 @@ TetherDeploy-v0:
   residual_scale: 0.3
   residual_base: rate_tracking
   obs_features: true
+  val_freq: 10000
   learning_rate: 3.0e-4
   buffer_size: 300000
   batch_size: 256
@@ -32,6 +33,7 @@ TetherRetrieve-v0:
   residual_scale: 0.3
   residual_base: rate_tracking
   obs_features: true
+  val_freq: 10000
   learning_rate: 3.0e-4
   buffer_size: 300000
   batch_size: 256
