@@ -37,7 +37,7 @@ def test_validation_set_is_disjoint_from_the_comparison_and_scores_the_law():
     assert evaluation.VALIDATION_SEED not in evaluation.EVAL_SEEDS.values()
     from agents import tune_classical as tc
 
-    assert tc.TRAIN_SEED + 1000 <= evaluation.VALIDATION_SEED  # the tuner's seeds run 1000..1528
+    assert tc.TRAIN_SEED + 1000 <= evaluation.VALIDATION_SEED  # the tuner's seeds run 1000..1503
     val, succ = evaluation.validation_score(lambda fam: RateTrackingPolicy(fam), "TetherRetrieve-v0")
     assert 0.0 < val < 400.0 and 0.0 <= succ <= 1.0
     # Deterministic: the same policy scores the same.
