@@ -52,6 +52,7 @@ def fly(p, knots: np.ndarray, t_end_min: float, extra_min: float = 0.0) -> dict[
     peak_theta = np.abs(b.state[2]).copy()
     alive = np.ones(n_pop, dtype=bool)
     t_success = np.full(n_pop, np.nan)
+    t_fail = np.full(n_pop, np.inf)
     reason = np.zeros(n_pop, dtype=np.int64)
     with np.errstate(all="ignore"):
         for i in range(n_steps):
@@ -67,15 +68,20 @@ def fly(p, knots: np.ndarray, t_end_min: float, extra_min: float = 0.0) -> dict[
             reason[done] = b.reason[done]
             ok = done[b.success[done]]
             t_success[ok] = (i + 1) * p.control_interval_min
+            t_fail[done[~b.success[done]]] = (i + 1) * p.control_interval_min
             ratio[i + 1:, ok] = 0.0  # a success has held the box: the rest of the window counts as inside
             alive[done] = False
     return {"ratio": ratio, "peak_theta_rad": np.where(np.isfinite(peak_theta), peak_theta, np.inf),
-            "t_success_min": t_success, "reason": reason}
+            "t_success_min": t_success, "t_fail_min": t_fail, "reason": reason, "t_end_min": t_end_min}
 
 
 def cost(run: dict[str, np.ndarray], hold_steps: int, theta_max_rad: float) -> np.ndarray:
+    """Box distance over the last hold window, plus penalties: |Theta| beyond the limit, and for a
+    failure, CAP times the share of the window it did not survive (so that lasting longer helps)."""
     w = run["ratio"][-hold_steps:]
-    return w.max(axis=0) + 0.05 * w.mean(axis=0) + 20.0 * np.maximum(run["peak_theta_rad"] - theta_max_rad, 0.0)
+    early = np.clip(1.0 - run["t_fail_min"] / run["t_end_min"], 0.0, 1.0)
+    return (w.max(axis=0) + 0.05 * w.mean(axis=0) + 20.0 * np.maximum(run["peak_theta_rad"] - theta_max_rad, 0.0)
+            + CAP * early)
 
 
 def search(scenario: str, t_end_min: float, n_knots: int, gens: int, seed: int, theta_max_deg: float,

@@ -35,7 +35,7 @@ def test_sigterm_saves_model_and_comparison(tmp_path):
     try:
         for line in proc.stdout:
             lines.append(line)
-            if "training started" in line:
+            if "validation at step 0" in line:  # the shipped ppo.yml validates first (val_freq)
                 break
         time.sleep(1.5)
         proc.send_signal(signal.SIGTERM)
