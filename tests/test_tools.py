@@ -116,3 +116,24 @@ def test_render_cli_picks_policies_and_learned_models(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path / "z.gif")])
     assert exc.value.code == 2 and not (tmp_path / "z.gif").exists()
+
+
+def test_fastest_openloop_scores_a_schedule_by_its_box_distance_and_failure_time():
+    pytest.importorskip("cmaes")
+    mod = _load(ROOT / "benchmarks" / "fastest_openloop.py")
+    from tether_env.envs.core import TERMINATION_REASONS, make_params
+
+    p = make_params("deploy")
+    # Zero tension all the way: the payout never stops and overruns l_max within the window.
+    run = mod.fly(p, np.full((1, 4), -1.0), 20.0)
+    assert TERMINATION_REASONS[run["reason"][0]] == "overrun" and run["t_fail_min"][0] < 20.0
+    c = mod.cost(run, p.hold_steps, np.radians(90.0))[0]
+    assert c >= mod.CAP * (1.0 - run["t_fail_min"][0] / 20.0)
+    # Two failures: the later one costs less.
+    late = {**run, "t_fail_min": run["t_fail_min"] + 5.0}
+    assert mod.cost(late, p.hold_steps, np.radians(90.0))[0] < c
+    # A short search runs end to end and refuses a window no longer than the hold.
+    best, x, _ = mod.search("deploy", 10.0, 4, 1, 0, 90.0, log_every=0)
+    assert np.isfinite(best) and x.shape == (4,)
+    with pytest.raises(ValueError, match="t_end_min"):
+        mod.search("deploy", 5.0, 4, 1, 0, 90.0, log_every=0)
