@@ -128,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     run = fly(p, x[None, :], args.t_end_min, extra_min=1.0)
     print(f"best cost {c:.3f} (0 = success at {args.t_end_min:g} min) with |Theta| <= {args.theta_max_deg:g} deg")
     print(f"replayed: outcome {TERMINATION_REASONS[run['reason'][0]] or 'running'}, success at "
-          f"{run['t_success_min'][0]:.1f} min, peak |Theta| {math.degrees(run['peak_theta_rad'][0]):.1f} deg")
+          f"{run['t_success_min'][0]:.1f} min, failure at {run['t_fail_min'][0]:.1f} min, "
+          f"peak |Theta| {math.degrees(run['peak_theta_rad'][0]):.1f} deg")
     print("knots (action in [-1, 1]):", np.round(np.clip(x, -1, 1), 3).tolist())
     return 0
 
