@@ -191,3 +191,34 @@ def test_tuner_writes_a_schedule_entry(tmp_path, monkeypatch, capsys):
     assert data["gains"] == {"c": 0.4} and [e["l0_min_km"] for e in data["schedule"]] == [2.0]
     sched = rate_tracking.load_tuned_schedule("deploy")
     assert [e[0] for e in sched] == [0.0, 2.0] and sched[0][1].c == 0.4
+
+
+def test_hold_curve_floors_the_payout_only_short_of_the_hold_length():
+    # Short of hold_frac Lambda_m the commanded rate is max(ref, sqrt(2 a_hold T_max gap)); beyond it
+    # the law may reel in (an overshoot of the hold length is pulled back, the bug this guards).
+    rng = np.random.default_rng(2)
+    s = _states(rng, 300)
+    lam, dlam, th, dth, ph, dph = s
+    lam_m, t_max = 1.2, 15.0
+    base = RateTrackingGains(c=0.4, taper=2.5, k_theta=0.3, k_dtheta=0.2, g_phi=0.5, k_d=7.0, kp=1.1, gate_s0=-0.2, gate_w=0.1)
+    held = RateTrackingGains(**{**base.__dict__, "hold_frac": 0.5, "a_hold": 0.3})
+    acc = lambda t: dynamics.accelerations(lam, dlam, dth, dph, np.sin(th), np.cos(th), np.sin(ph), np.cos(ph), t)[0]
+    ref_base = dlam + acc(rate_tracking_tension_hat(s, lam_m, base, t_max)) / 7.0   # Lambda'' = k_d (ref - Lambda')
+    ref_held = dlam + acc(rate_tracking_tension_hat(s, lam_m, held, t_max)) / 7.0
+    gap = 0.5 * lam_m - lam
+    want = np.where(gap > 0, np.maximum(ref_base, np.sqrt(2 * 0.3 * t_max * np.maximum(gap, 0))), ref_base)
+    np.testing.assert_allclose(ref_held, want, rtol=1e-9, atol=1e-9)
+    assert (gap <= 0).any() and (ref_held[gap <= 0] < 0).any()  # reeling in is still allowed past the hold length
+
+
+def test_phi_amplitude_slows_the_log_rate_as_stated():
+    # c_A = c / (1 + (phi^2 + phi'^2/4) / phi_a0^2): with only the c term, Lambda'' = k_d (-Lambda c_A f - Lambda').
+    rng = np.random.default_rng(3)
+    s = _states(rng, 100)
+    lam, dlam, th, dth, ph, dph = s
+    g = RateTrackingGains(c=0.6, taper=3.0, g_phi=0.0, k_d=4.0, u_max=50.0, phi_a0=0.1)
+    ddlam = dynamics.accelerations(lam, dlam, dth, dph, np.sin(th), np.cos(th), np.sin(ph), np.cos(ph),
+                                   rate_tracking_tension_hat(s, 0.8, g))[0]
+    f = np.clip(np.log(lam / 0.8) / math.log(3.0), -1, 1)
+    c_a = 0.6 / (1 + (ph**2 + dph**2 / 4) / 0.01)
+    np.testing.assert_allclose(ddlam, 4.0 * (-lam * c_a * f - dlam), rtol=1e-10, atol=1e-12)
