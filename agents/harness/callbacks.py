@@ -183,3 +183,28 @@ class BestOnValidation(BaseCallback):
             norm.apply_to(self.venv)
         return {"best_step": self.best[1], "best_score_min": round(self.best[0], 3),
                 "history": [[s, round(v, 3), round(r, 3)] for s, v, r in self.history]}
+
+
+class StopOnSignal(BaseCallback):
+    """SIGINT and SIGTERM during ``learn()`` stop training at the next step (this callback returns
+    False), so the run saves and evaluates what was trained. The signal does not raise in the middle
+    of whatever code is running: numpy can turn an exception raised inside its own code into another
+    error (a TypeError from ``np.unique``, seen in CI). A second signal raises KeyboardInterrupt."""
+
+    def __init__(self):
+        super().__init__()
+        self.signum: int | None = None
+
+    def handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def install(self) -> dict:
+        """Install the handler for SIGINT and SIGTERM (main thread only); returns the old handlers."""
+        import signal
+
+        return {s: signal.signal(s, self.handle) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _on_step(self) -> bool:
+        return self.signum is None

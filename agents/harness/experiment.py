@@ -33,7 +33,8 @@ __all__ = ["Experiment", "Interrupted", "make_training_vec_env"]
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGTERM during training (handled as Ctrl-C: save, then evaluate)."""
+    """Kept for callers that catch it; SIGINT/SIGTERM now stop training at the next step
+    (:class:`agents.harness.callbacks.StopOnSignal`) and the run reports ``interrupted``."""
 
 
 def make_training_vec_env(env_id: str, n_envs: int, seed: int | None, env_kwargs: Mapping[str, Any]):
@@ -190,20 +191,18 @@ class Experiment:
                                       cfg.val_freq, _log)
             cbs.append(val_cb)
         cbs += list(extra_callbacks or [])
+        from agents.harness.callbacks import StopOnSignal
+
+        stop = StopOnSignal()
+        cbs.insert(0, stop)
         t0 = time.time()
         interrupted, error = False, None
-
-        def on_term(signum, frame):
-            raise Interrupted()
-
-        old_term = signal.signal(signal.SIGTERM, on_term) if _main_thread() else None
+        old_handlers = stop.install() if _main_thread() else None
         try:
             model.learn(cfg.timesteps, callback=cbs, reset_num_timesteps=self.resume_from is None,
                         tb_log_name=f"{cfg.algo}_{cfg.env_id}_seed{cfg.seed}")
-        except KeyboardInterrupt as e:
+        except KeyboardInterrupt:  # a second signal, or one outside the step loop
             interrupted = True
-            _log(f"{'SIGTERM' if isinstance(e, Interrupted) else 'interrupted'} at step {model.num_timesteps}; "
-                 "saving and evaluating what was trained")
         except Exception as e:  # noqa: BLE001 - save the work, then let it propagate
             error = e
             _log(f"error at step {model.num_timesteps}: {type(e).__name__}: {e}; saving the model")
@@ -212,6 +211,10 @@ class Experiment:
                 close = getattr(cb, "close", None)
                 if close is not None:
                     close()
+        if stop.signum is not None or interrupted:
+            interrupted = True
+            name = signal.Signals(stop.signum).name if stop.signum is not None else "KeyboardInterrupt"
+            _log(f"{name} at step {model.num_timesteps}; saving and evaluating what was trained")
         validation = {}
         if val_cb is not None and error is None and not interrupted:  # Ctrl-C saves what was trained, at once
             validation = val_cb.restore_best()
@@ -233,8 +236,7 @@ class Experiment:
             write_text(self.out / "train_summary.json", json.dumps(self.summary, indent=2))
         finally:
             _restore_signals(old)
-            if old_term is not None:
-                signal.signal(signal.SIGTERM, old_term)
+            _restore_signals(old_handlers)
         _log(f"{model.num_timesteps} timesteps in {time.time() - t0:.0f} s; model saved to {self.out / 'model.zip'}")
         if error is not None:
             raise error

@@ -69,3 +69,14 @@ def test_the_best_validated_weights_are_saved(tmp_path, monkeypatch):
     pol = load_learned_policy(out)
     obs = _paper_obs()
     np.testing.assert_array_equal(pol.predict(obs)[0], seen[1])
+
+
+def test_a_signal_stops_training_at_the_next_step_and_a_second_one_raises():
+    from agents.harness.callbacks import StopOnSignal
+
+    cb = StopOnSignal()
+    assert cb._on_step() is True
+    cb.handle(2, None)
+    assert cb.signum == 2 and cb._on_step() is False
+    with pytest.raises(KeyboardInterrupt):
+        cb.handle(15, None)
