@@ -156,8 +156,10 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
-    gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
-    ref = lam * u + g.kp * gate * (lam_m - lam)
+    ref = lam * u
+    if g.kp:
+        gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
+        ref = ref + g.kp * gate * (lam_m - lam)
     if g.hold_frac > 0.0 and tension_max_hat is not None:
         gap = g.hold_frac * lam_m - lam  # the curve only floors the payout short of the hold length
         ref = np.where(gap > 0.0, np.maximum(ref, np.sqrt(2.0 * g.a_hold * tension_max_hat * np.maximum(gap, 0.0))), ref)

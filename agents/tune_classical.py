@@ -35,13 +35,18 @@ FAIL_EXTRA_MIN = 100.0
 TRAIN_SEED = 1000
 
 
+def paper_case(scenario: str) -> tuple[float, float]:
+    """The paper's (l0_km, lm_km) of ``"deploy"`` or ``"retrieve"``."""
+    return (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
+
+
 def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0) -> list[tuple[float, float]]:
     """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first. With
     ``l0_min_km`` > 0 (a gain-schedule entry) l0 is drawn from ``[max(l0_min_km, lo), hi]`` and
     the paper's case is left out unless it lies there."""
     rng = np.random.default_rng(seed)
     r = MISSION_RANGES_KM[scenario]
-    paper = (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
+    paper = paper_case(scenario)
     l0_lo = max(l0_min_km, r["l0_km"][0])
     out = [paper] if paper[0] >= l0_lo else []
     while len(out) < n:
@@ -166,10 +171,6 @@ PAPER_RANDOMIZE = {
     "retrieve": {"l_km": 9.9, "ldot_km_per_min": 0.05, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
                  "phi_deg": 5.0, "phidot_deg_per_min": 0.5},
 }
-
-
-def paper_case(scenario: str) -> tuple[float, float]:
-    return (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
 
 
 def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int,

@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from agents.tune_classical import box_distance
 from tether_env.envs.core import TERMINATION_REASONS, make_params
 from tether_env.envs.tether_vector import TetherBatch
 
@@ -31,12 +32,8 @@ CAP = 50.0  # box-distance cap of a step (and the cost of a step after a failure
 
 
 def box_ratio(state: np.ndarray, p) -> np.ndarray:
-    """Largest error/tolerance ratio less 1 (0 inside the box), per column of a (6, N) batch."""
-    lam, dlam, th, _, ph, _ = state
-    th_w = np.remainder(th + np.pi, 2.0 * np.pi) - np.pi
-    r = np.maximum.reduce([np.abs(lam - p.lam_m) / p.tol_lam, np.abs(dlam) / p.tol_dlam,
-                           np.abs(th_w) / p.tol_angle_rad, np.abs(ph) / p.tol_angle_rad])
-    return np.where(np.isfinite(r), np.clip(r - 1.0, 0.0, CAP), CAP)
+    """:func:`agents.tune_classical.box_distance` capped at CAP (a non-finite state counts CAP)."""
+    return np.minimum(box_distance(state, p), CAP)
 
 
 def fly(p, knots: np.ndarray, t_end_min: float, extra_min: float = 0.0) -> dict[str, np.ndarray]:
@@ -124,6 +121,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.knots < 2 or args.gens < 1:
         ap.error(f"--knots must be >= 2 and --gens >= 1, got {args.knots}, {args.gens}")
+    hold = make_params(args.scenario).hold_min
+    if not (math.isfinite(args.t_end_min) and args.t_end_min > hold):
+        ap.error(f"--t-end-min must exceed the success hold ({hold:g} min), got {args.t_end_min:g}")
+    if not (math.isfinite(args.theta_max_deg) and args.theta_max_deg > 0):
+        ap.error(f"--theta-max-deg must be a positive angle, got {args.theta_max_deg:g}")
     c, x, p = search(args.scenario, args.t_end_min, args.knots, args.gens, args.seed, args.theta_max_deg, args.x0)
     run = fly(p, x[None, :], args.t_end_min, extra_min=1.0)
     print(f"best cost {c:.3f} (0 = success at {args.t_end_min:g} min) with |Theta| <= {args.theta_max_deg:g} deg")

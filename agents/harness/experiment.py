@@ -29,12 +29,7 @@ from agents.learned import (
 )
 from tether_env.envs.core import make_params
 
-__all__ = ["Experiment", "Interrupted", "make_training_vec_env"]
-
-
-class Interrupted(KeyboardInterrupt):
-    """Kept for callers that catch it; SIGINT/SIGTERM now stop training at the next step
-    (:class:`agents.harness.callbacks.StopOnSignal`) and the run reports ``interrupted``."""
+__all__ = ["Experiment", "make_training_vec_env"]
 
 
 def make_training_vec_env(env_id: str, n_envs: int, seed: int | None, env_kwargs: Mapping[str, Any]):
@@ -211,8 +206,8 @@ class Experiment:
                 close = getattr(cb, "close", None)
                 if close is not None:
                     close()
-        if stop.signum is not None or interrupted:
-            interrupted = True
+        interrupted = interrupted or stop.signum is not None
+        if interrupted:
             name = signal.Signals(stop.signum).name if stop.signum is not None else "KeyboardInterrupt"
             _log(f"{name} at step {model.num_timesteps}; saving and evaluating what was trained")
         validation = {}
@@ -247,15 +242,16 @@ class Experiment:
         from stable_baselines3.common.vec_env import VecNormalize
 
         kw = self.cfg.eval_env_kwargs if env_kwargs is None else env_kwargs
-        norm = ObsNormalizer.from_vecnormalize(self.venv) if isinstance(self.venv, VecNormalize) else None
-        return LearnedPolicy(self.model, norm, name=self.cfg.algo, residual=self.mixer(kw), obs_dim=getattr(self, "obs_dim", None))
+        return self._policy(self.mixer(kw))
 
     def _validation_policy(self, fam) -> LearnedPolicy:
         """The live model as a policy on the validation family ``fam`` (its action map on ``fam``)."""
+        return self._policy(ResidualMixer.from_config(fam, self.cfg.action_map.as_flat()))
+
+    def _policy(self, mixer: ResidualMixer | None) -> LearnedPolicy:
         from stable_baselines3.common.vec_env import VecNormalize
 
         norm = ObsNormalizer.from_vecnormalize(self.venv) if isinstance(self.venv, VecNormalize) else None
-        mixer = ResidualMixer.from_config(fam, self.cfg.action_map.as_flat())
         return LearnedPolicy(self.model, norm, name=self.cfg.algo, residual=mixer, obs_dim=getattr(self, "obs_dim", None))
 
     def close(self) -> None:
