@@ -4,8 +4,9 @@ The law commands a reel rate ``Lambda'_ref`` and tracks it with the tension. Wit
 ``x = ln(Lambda / Lambda_m)`` the log length error (< 0 deploying, > 0 retrieving)::
 
     u_ref = clip(-c_A f + k_theta sin Theta + k_dtheta Theta'
-                 + g_phi (1 - phi_fade (1 - |f|)) (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps),
+                 + g_phi (1 - phi_fade (1 - |f|)) w_A (phi'^2 - 4 phi^2) / (phi'^2 + 4 phi^2 + eps),
                  -u_max, u_max),      f = clip(x / ln(taper), -1, 1),  c_A = c / (1 + A^2 / phi_a0^2)
+    w_A = clip(5 (A / phi_off - 1), 0, 1)   (1 with phi_off = 0),   A = sqrt(phi^2 + phi'^2 / 4)
     Lambda'_ref = Lambda u_ref + kp gate (Lambda_m - Lambda),
                   gate = clip((sin Theta + gate_dth Theta' - gate_s0) / gate_w, 0, 1)
     Lambda'_ref = max(Lambda'_ref, sqrt(2 a_hold T_max (hold_frac Lambda_m - Lambda)))
@@ -31,12 +32,17 @@ The law commands a reel rate ``Lambda'_ref`` and tracks it with the tension. Wit
   absolute-rate term ``kp (Lambda_m - Lambda)``, which unlike a log rate stays large at a short
   tether, finishes the payout once the gate opens on the forward swing. While it pays out, the
   gate also caps the lag near ``asin(gate_s0)``.
+* ``phi_off`` (off by default): the modulation stops once the out-of-plane amplitude ``A`` has
+  fallen to ``phi_off`` (it ramps over the last 20 %). Its reel-rate swing peaks as phi crosses
+  zero, just when the tether could enter the success box, whose reel-rate tolerance (0.1 % of
+  lm per min, ``u`` = 0.014) no modulation deep enough to drain phi would meet; a libration of
+  ``A`` of about 10 deg stays within 5 deg for more than the 5-min hold around a zero crossing.
 * ``phi_a0`` (off by default): slows the reel log rate while the out-of-plane amplitude
   ``A = sqrt(phi^2 + phi'^2 / 4)`` is large, so that the ``g_phi`` modulation drains it first.
 * ``brake_frac``: deploying, a tether faster than the law asks coasts (zero tension) until it
   meets the braking curve that full tension (scaled by ``brake_frac``) would follow to stop at
   the mission length: the least early tension, hence the least out-of-plane swing
-  (``benchmarks/deploy_feasibility.py``).
+  (``benchmarks/deploy_feasibility.py``). It only ever brakes a payout (``Lambda' > 0``).
 * ``F_free``: the tension-free radial acceleration of Eq. (1a)
   (:func:`tether_env.dynamics.radial_accel_free`), so that ``Lambda'' = k_d (Lambda u_ref - Lambda')``
   wherever the tension range allows; the env clips the tension (a tether cannot push).
@@ -82,7 +88,8 @@ class RateTrackingGains:
         phi_fade: in [0, 1]: how much of the out-of-plane modulation fades out at the mission
             length (depth ``g_phi (1 - phi_fade (1 - |f|))``); 1 lets the length settle there.
         brake_frac: in [0, 1]: coast along the braking curve of this fraction of the tension
-            ceiling (0 turns it off); with ``hold_frac`` > 0 only short of the hold length.
+            ceiling while paying out (0 turns it off); with ``hold_frac`` > 0 only short of the
+            hold length.
         kp: absolute-rate gain: adds ``kp (Lambda_m - Lambda)`` to the commanded Lambda', a reel
             rate that, unlike the log rate, stays large at a short tether (0 turns it off).
         gate_s0, gate_w, gate_dth: the in-plane phase gate of the ``kp`` term,
@@ -96,6 +103,8 @@ class RateTrackingGains:
             ``sqrt(2 a_hold T_max (hold_frac Lambda_m - Lambda))`` that stops the initial burst
             at the hold length ``hold_frac Lambda_m`` with the fraction ``a_hold`` of the tension
             ceiling, where the gated ``kp`` term takes over (0 turns it off).
+        phi_off: rad; the out-of-plane modulation stops once ``A`` falls to ``phi_off``, ramping
+            down between ``1.2 phi_off`` and ``phi_off`` (0 turns the cut-off off).
     """
 
     c: float = 0.3
@@ -115,6 +124,7 @@ class RateTrackingGains:
     phi_a0: float = 0.0
     hold_frac: float = 0.0
     a_hold: float = 0.5
+    phi_off: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -152,6 +162,8 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
     a, b = dph * dph, 4.0 * ph * ph
     depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
+    if g.phi_off > 0.0:  # the modulation shuts off as A = sqrt(phi^2 + phi'^2/4) falls to phi_off
+        depth = depth * np.clip(5.0 * (np.sqrt(ph * ph + 0.25 * a) / g.phi_off - 1.0), 0.0, 1.0)
     c = g.c if g.phi_a0 == 0.0 else g.c / (1.0 + (ph * ph + 0.25 * dph * dph) / g.phi_a0**2)
     u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
@@ -168,7 +180,7 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
         # Coast along the braking curve: every early newton shortens the tether and adds to the
         # out-of-plane swing (h = Lambda^2 phi' is carried, Eq. 1c), so brake as late as it may.
         v_brake = np.sqrt(2.0 * g.brake_frac * tension_max_hat * np.maximum(lam_m - lam, 0.0))
-        coast = (dlam > lam * u) & (dlam < v_brake)
+        coast = (dlam > 0.0) & (dlam > lam * u) & (dlam < v_brake)  # coasting only brakes a payout
         if g.hold_frac > 0.0:
             coast &= lam < g.hold_frac * lam_m  # only the initial burst coasts, not the hold
         t_hat = np.where(coast, 0.0, t_hat)

@@ -130,6 +130,7 @@ _COMMON_SPACE = {
     "u_max": (0.1, 50.0, True),
     "k_d": (0.3, 100.0, True),
     "phi_fade": (0.0, 1.0, False),
+    "phi_off": (0.0, 0.4, False),
 }
 SEARCH_SPACES = {
     # Deploying: the phase-gated payout (burst, hold, finish on the forward swing).

@@ -222,3 +222,39 @@ def test_phi_amplitude_slows_the_log_rate_as_stated():
     f = np.clip(np.log(lam / 0.8) / math.log(3.0), -1, 1)
     c_a = 0.6 / (1 + (ph**2 + dph**2 / 4) / 0.01)
     np.testing.assert_allclose(ddlam, 4.0 * (-lam * c_a * f - dlam), rtol=1e-10, atol=1e-12)
+
+
+def test_phi_modulation_shuts_off_below_phi_off():
+    # depth x clip(5 (A / phi_off - 1), 0, 1), A = sqrt(phi^2 + phi'^2/4): off below phi_off, whole from 1.2 phi_off.
+    rng = np.random.default_rng(4)
+    s = _states(rng, 400)
+    lam, dlam, th, dth, ph, dph = s
+    base = RateTrackingGains(c=0.4, taper=2.5, k_theta=0.3, k_dtheta=0.2, g_phi=0.5, k_d=7.0, u_max=50.0)
+    gated = RateTrackingGains(**{**base.__dict__, "phi_off": 0.3})
+    acc = lambda t: dynamics.accelerations(lam, dlam, dth, dph, np.sin(th), np.cos(th), np.sin(ph), np.cos(ph), t)[0]
+    amp = np.sqrt(ph**2 + dph**2 / 4)
+    w = np.clip(5 * (amp / 0.3 - 1), 0, 1)
+    assert (w == 0).any() and (w == 1).any() and ((w > 0) & (w < 1)).any()
+    a, b = dph**2, 4 * ph**2
+    mod = 0.5 * (a - b) / (a + b + base.eps)
+    diff = acc(rate_tracking_tension_hat(s, 0.8, gated)) - acc(rate_tracking_tension_hat(s, 0.8, base))
+    np.testing.assert_allclose(diff, 7.0 * lam * mod * (w - 1), rtol=1e-9, atol=1e-10)
+
+
+def test_coasting_only_brakes_a_payout():
+    # brake_frac: zero tension while 0 < Lambda' < sqrt(2 brake_frac T_max (Lambda_m - Lambda)) and the
+    # tether is faster than the law asks; never while it falls in (a coast there would reel in harder).
+    rng = np.random.default_rng(5)
+    s = _states(rng, 600)
+    lam, dlam, th, dth, ph, dph = s
+    lam_m, t_max = 1.2, 15.0
+    base = RateTrackingGains(c=0.4, taper=2.5, k_theta=0.3, k_dtheta=0.2, g_phi=0.5, k_d=7.0)
+    coast = RateTrackingGains(**{**base.__dict__, "brake_frac": 0.4})
+    t_base = rate_tracking_tension_hat(s, lam_m, base, t_max)
+    t_coast = rate_tracking_tension_hat(s, lam_m, coast, t_max)
+    ref = dlam - (t_base - dynamics.radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))) / 7.0
+    v_brake = np.sqrt(2 * 0.4 * t_max * np.maximum(lam_m - lam, 0))
+    want = (dlam > 0) & (dlam > ref) & (dlam < v_brake)
+    assert want.any() and (~want).any() and ((dlam < 0) & (dlam > ref) & (dlam < v_brake)).any()
+    np.testing.assert_array_equal(t_coast == 0.0, want)
+    np.testing.assert_allclose(t_coast[~want], t_base[~want], rtol=0, atol=0)
