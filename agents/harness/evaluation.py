@@ -439,8 +439,8 @@ def evaluate_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] |
 #: Reset seeds of the validation set: disjoint from learned-policy training (small integers),
 #: from the classical tuning (1000..1503) and from the comparison (12345.., 54321..).
 VALIDATION_SEED = 2000
-VALIDATION_MISSIONS = 16
-VALIDATION_PAPER_STARTS = 4
+VALIDATION_MISSIONS = 64
+VALIDATION_PAPER_STARTS = 8
 
 
 def validation_score(make_policy: Any, env_id: str) -> tuple[float, float]:
