@@ -144,11 +144,13 @@ def test_rate_tracking_base_real(env_id):
 
 def test_law_units_let_the_residual_cut_full_braking():
     # At the deployment's start the law asks for far more than the ceiling: a 3-Lambda residual cannot
-    # lower the applied tension, a residual in units of the law's applied tension can.
+    # lower the applied tension, a residual in units of the law's applied tension can. (Short missions
+    # from below 2 km: the schedule's entry from 2 km coasts at first, and a long mission's hold
+    # curve lets the burst run.)
     import gymnasium as gym
     from agents.learned import ResidualMixer
 
-    env = gym.make_vec("TetherDeploy-v0", num_envs=3, l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    env = gym.make_vec("TetherDeploy-v0", num_envs=3, l0_range_km=(0.5, 1.9), lm_range_km=(20.0, 40.0))
     obs, _ = env.reset(seed=0)
     eq = ResidualMixer(env, 0.8, "residual", False, "rate_tracking", "equilibrium")
     law = ResidualMixer(env, 0.8, "residual", False, "rate_tracking", "law")

@@ -38,6 +38,7 @@ def test_validation_set_is_disjoint_from_the_comparison_and_scores_the_law():
     from agents import tune_classical as tc
 
     assert tc.TRAIN_SEED + 1000 <= evaluation.VALIDATION_SEED  # the tuner's seeds run 1000..1503
+    assert evaluation.VALIDATION_MISSIONS <= 500  # mission seeds 2000.. stay below the paper starts' 2500..
     val, succ = evaluation.validation_score(lambda fam: RateTrackingPolicy(fam), "TetherRetrieve-v0")
     assert 0.0 < val < 400.0 and 0.0 <= succ <= 1.0
     # Deterministic: the same policy scores the same.
