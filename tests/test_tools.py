@@ -137,3 +137,23 @@ def test_fastest_openloop_scores_a_schedule_by_its_box_distance_and_failure_time
     assert np.isfinite(best) and x.shape == (4,)
     with pytest.raises(ValueError, match="t_end_min"):
         mod.search("deploy", 5.0, 4, 1, 0, 90.0, log_every=0)
+
+
+def test_deploy_feasibility_holds_the_length_after_the_stop():
+    mod = _load(ROOT / "benchmarks" / "deploy_feasibility.py")
+    from tether_env.envs.core import make_params, params_for_mission
+
+    fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    paper = params_for_mission(fam, 1.0, 100.0)
+    at_stop, ok = mod.peak_phi_deg(paper, 1.0)
+    held, ok_held = mod.peak_phi_deg(paper, 1.0, hold_min=30.0)
+    assert ok and ok_held and held >= at_stop  # the hold only adds to the run
+    # The corner of the range (5 km -> 20 km, the paper's spin): phi passes the 80-deg limit after
+    # the stop, whatever the braking start; the same mission looks safe if the run ends at the stop.
+    corner = params_for_mission(fam, 5.0, 20.0)
+    assert mod.least_peak(corner, 0.0, step_min=0.25)[0] < 80.0
+    assert mod.least_peak(corner, 60.0, step_min=0.25)[0] > 80.0
+    with pytest.raises(SystemExit):
+        mod.main(["--missions", "5:20:3"])
+    with pytest.raises(SystemExit):
+        mod.main(["--hold-min", "-1"])
