@@ -178,7 +178,7 @@ def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_s
                     paper_starts: int = 0, exact: int = 0) -> tuple[float, float]:
     """(score, success rate) over the missions x n_starts, ``paper_starts`` randomized paper-case
     starts (:data:`PAPER_RANDOMIZE`) and the exact paper start counted ``exact`` times."""
-    res = run_law(gains, scenario, missions, n_starts, seed, rand)
+    res = run_law(gains, scenario, missions, n_starts, seed, rand) if missions else []
     if paper_starts:
         res += run_law(gains, scenario, [paper_case(scenario)], paper_starts, seed + 500, PAPER_RANDOMIZE[scenario])
     if exact:
@@ -191,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m agents.tune_classical", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", choices=("deploy", "retrieve"), required=True)
     ap.add_argument("--trials", type=int, default=200, help="CMA-ES trials to add (default 200; 0 with --storage and --write: write the stored study's best)")
-    ap.add_argument("--missions", type=int, default=12, help="training missions per trial (paper case first)")
+    ap.add_argument("--missions", type=int, default=12,
+                    help="training missions per trial (paper case first); 0 with --exact or --paper-starts: the paper's case only")
     ap.add_argument("--starts", type=int, default=2, help="randomized starts per mission")
     ap.add_argument("--paper-starts", type=int, default=0, help="randomized paper-case starts added to the set")
     ap.add_argument("--exact", type=int, default=0, help="weight (copies) of the exact paper start in the set")
@@ -205,9 +206,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
     args = ap.parse_args(argv)
     for name in ("trials", "missions", "starts", "paper_starts", "exact"):
-        low = 1 if name in ("missions", "starts") else 0
+        low = 1 if name == "starts" else 0
         if getattr(args, name) < low:
             ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
+    if not (args.missions or args.paper_starts or args.exact):
+        ap.error("--missions 0 needs --exact or --paper-starts (the training set would be empty)")
     if not args.sigma0 > 0:
         ap.error(f"--sigma0 must be > 0, got {args.sigma0}")
     r0 = MISSION_RANGES_KM[args.scenario]["l0_km"]
@@ -220,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     missions, rand = training_set(args.scenario, args.missions, args.seed, args.l0_min_km)
+    missions = missions if args.missions else []
     x0 = asdict(DEFAULT_X0[args.scenario])
     if args.x0:
         try:
