@@ -157,3 +157,20 @@ def test_deploy_feasibility_holds_the_length_after_the_stop():
         mod.main(["--missions", "5:20:3"])
     with pytest.raises(SystemExit):
         mod.main(["--hold-min", "-1"])
+
+
+def test_stochastic_validation_samples_whatever_the_caller_asks():
+    mod = _load(ROOT / "benchmarks" / "stochastic_validation.py")
+    seen = []
+
+    class Fake:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            seen.append(deterministic)
+            return obs, state
+
+    pol = mod.Sampled(Fake())
+    pol.predict(np.zeros((2, 3)), deterministic=True)
+    pol.predict(np.zeros((2, 3)))
+    assert seen == [False, False]
+    with pytest.raises(SystemExit):
+        mod.main([])  # a model path is required
