@@ -161,10 +161,11 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
     lam, dlam, th, dth, ph, dph = state
     f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
     a, b = dph * dph, 4.0 * ph * ph
+    amp2 = ph * ph + 0.25 * a  # A^2, the out-of-plane amplitude squared
     depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
-    if g.phi_off > 0.0:  # the modulation shuts off as A = sqrt(phi^2 + phi'^2/4) falls to phi_off
-        depth = depth * np.clip(5.0 * (np.sqrt(ph * ph + 0.25 * a) / g.phi_off - 1.0), 0.0, 1.0)
-    c = g.c if g.phi_a0 == 0.0 else g.c / (1.0 + (ph * ph + 0.25 * dph * dph) / g.phi_a0**2)
+    if g.phi_off > 0.0:  # the modulation shuts off as A falls to phi_off
+        depth = depth * np.clip(5.0 * (np.sqrt(amp2) / g.phi_off - 1.0), 0.0, 1.0)
+    c = g.c if g.phi_a0 == 0.0 else g.c / (1.0 + amp2 / g.phi_a0**2)
     u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
     u = np.clip(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)

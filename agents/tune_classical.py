@@ -48,7 +48,7 @@ def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0) -> l
     r = MISSION_RANGES_KM[scenario]
     paper = paper_case(scenario)
     l0_lo = max(l0_min_km, r["l0_km"][0])
-    out = [paper] if paper[0] >= l0_lo else []
+    out = [paper] if n > 0 and paper[0] >= l0_lo else []
     while len(out) < n:
         l0 = math.exp(rng.uniform(math.log(l0_lo), math.log(r["l0_km"][1])))
         lm = math.exp(rng.uniform(math.log(r["lm_km"][0]), math.log(r["lm_km"][1])))
@@ -204,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
+    ap.add_argument("--note", default=None, help="with --write: the entry's note (how the study ran); "
+                    "without it, an existing note of the entry is kept under 'previous_note'")
     args = ap.parse_args(argv)
     for name in ("trials", "missions", "starts", "paper_starts", "exact"):
         low = 1 if name == "starts" else 0
@@ -223,7 +225,6 @@ def main(argv: list[str] | None = None) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     missions, rand = training_set(args.scenario, args.missions, args.seed, args.l0_min_km)
-    missions = missions if args.missions else []
     x0 = asdict(DEFAULT_X0[args.scenario])
     if args.x0:
         try:
@@ -272,6 +273,12 @@ def main(argv: list[str] | None = None) -> int:
                  "paper_starts": args.paper_starts, "exact": args.exact,
                  "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
         old = data.get(args.scenario, {})
+        prev = next((e for e in old.get("schedule", []) if e["l0_min_km"] == args.l0_min_km), None) \
+            if args.l0_min_km else old
+        if args.note is not None:
+            entry["note"] = args.note
+        elif prev and "note" in prev:  # the note was written by hand: never drop it silently
+            entry["previous_note"] = prev["note"]
         if args.l0_min_km:
             sched = [e for e in old.get("schedule", []) if e["l0_min_km"] != args.l0_min_km]
             old["schedule"] = sorted(sched + [{"l0_min_km": args.l0_min_km, **entry}], key=lambda e: e["l0_min_km"])

@@ -100,12 +100,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.grid < 1 or not (math.isfinite(args.hold_min) and args.hold_min >= 0):
         ap.error(f"--grid must be >= 1 and --hold-min a finite number >= 0, got {args.grid}, {args.hold_min}")
     fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    for l0, lm in args.missions or []:
+        if not 0.0 < l0 < lm:
+            ap.error(f"--missions must be deployments, 0 < l0 < lm (km), got {l0:g}:{lm:g}")
     hold = f", then the length held for {args.hold_min:g} min" if args.hold_min else ""
     if args.missions:
         print(f"least peak |phi| (deg): coast, then full tension until the payout stops{hold}; phi_max = "
               f"{fam.phi_max_deg:g} deg")
         for l0, lm in args.missions:
-            peak, t_b = least_peak(params_for_mission(fam, l0, lm), args.hold_min)
+            try:
+                mp = params_for_mission(fam, l0, lm)
+            except ValueError as e:
+                ap.error(f"--missions {l0:g}:{lm:g}: {e}")
+            peak, t_b = least_peak(mp, args.hold_min)
             print(f"l0 {l0:g} km, lm {lm:g} km: {peak:5.1f} deg (braking from {t_b:.2f} min)")
         return 0
     l0s = np.geomspace(0.5, 5.0, args.grid)

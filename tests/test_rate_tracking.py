@@ -200,6 +200,25 @@ def test_tuner_writes_a_schedule_entry(tmp_path, monkeypatch, capsys):
     assert [e[0] for e in sched] == [0.0, 2.0] and sched[0][1].c == 0.4
 
 
+def test_tuner_write_keeps_a_hand_written_note(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("optuna")
+    pytest.importorskip("cmaes")
+    import json as _json
+
+    from agents import tune_classical
+
+    f = tmp_path / "gains.json"
+    f.write_text(_json.dumps({"deploy": {"gains": {"c": 0.4}, "note": "by hand"}}))
+    monkeypatch.setattr(tune_classical, "GAINS_FILE", f)
+    args = ["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]
+    assert tune_classical.main(args) == 0
+    entry = _json.loads(f.read_text())["deploy"]
+    assert entry["previous_note"] == "by hand" and "note" not in entry
+    assert tune_classical.main(args + ["--note", "new study"]) == 0
+    assert _json.loads(f.read_text())["deploy"]["note"] == "new study"
+    assert tune_classical.draw_missions("deploy", 0, 1000) == []
+
+
 def test_hold_curve_floors_the_payout_only_short_of_the_hold_length():
     # Short of hold_frac Lambda_m the commanded rate is max(ref, sqrt(2 a_hold T_max gap)); beyond it
     # the law may reel in (an overshoot of the hold length is pulled back, the bug this guards).
