@@ -76,7 +76,7 @@ ACTIVATIONS = (
 _ACTIVATION_MODULES = ("nn", "torch.nn", "th.nn", "torch.nn.modules.activation", "torch.nn.modules.linear")
 
 #: Keys of a saved config.yaml that are records, not settings.
-_INFO_KEYS = ("vec_env", "resumed_from", "evaluated", "obs_dim")
+_INFO_KEYS = ("vec_env", "resumed_from", "evaluated", "obs_dim", "es_finetuned")
 
 #: Algorithm kwargs a resumed model can take on (SB3 ``load(**kwargs)`` sets them before
 #: ``_setup_model`` rebuilds schedules and buffers); any other change is refused.
