@@ -15,7 +15,8 @@ missions from the issue's ranges and ``n_paper_starts`` randomized paper-case st
 :func:`train_seed` ``(seed, generation)`` = ``ES_SEED + 100000 seed + 1000 generation`` and onwards,
 disjoint from PPO training (small integers), the classical tuning (1000..1539), the validation set
 (2000..2063, 2500..2507) and the comparison (12345.., 54321..). Every candidate of a generation flies
-the same episodes. The score is :func:`agents.tune_classical.score` (success-weighted mission time,
+the same episodes; :func:`check_disjoint` refuses a run whose seeds would reach a reserved block
+(e.g. seed 0 past generation 8 with 500 missions). The score is :func:`agents.tune_classical.score` (success-weighted mission time,
 min). After each generation the distribution's mean is scored on the validation set
 (:func:`agents.harness.evaluation.validation_score`); the best-validated weights are kept, the
 starting weights included, so the result is never worse on validation than its start.
@@ -49,7 +50,8 @@ from agents.learned import (LearnedPolicy, ResidualMixer, env_scenario, find_run
                             read_config)
 from tether_env.atomic import atomic_write, write_text_atomic
 
-__all__ = ["ES_SEED", "OutputLayer", "episode_score", "finetune", "main", "train_seed"]
+__all__ = ["ES_SEED", "OutputLayer", "check_disjoint", "episode_score", "finetune", "main", "reserved_seeds", "train_seed",
+           "used_seeds"]
 
 #: First reset seed of the ES training episodes (see the module docstring).
 ES_SEED = 4000
@@ -62,6 +64,42 @@ def train_seed(seed: int, generation: int) -> int:
     if seed < 0 or generation < 0:
         raise ValueError(f"seed and generation must be >= 0, got {seed}, {generation}")
     return ES_SEED + 100000 * seed + 1000 * generation
+
+
+def used_seeds(seed: int, generation: int, n_missions: int, n_paper_starts: int) -> tuple[range, range]:
+    """The reset seeds a generation's episodes use: its missions, then its paper starts."""
+    s = train_seed(seed, generation)
+    return range(s, s + n_missions), range(s + 500, s + 500 + n_paper_starts)
+
+
+def reserved_seeds(cfg: dict[str, Any]) -> dict[str, range]:
+    """Seed blocks the ES episodes must not touch: the comparison's (with the run's own set sizes),
+    the validation set's and the classical tuner's."""
+    from agents import tune_classical as tc
+    from agents.harness.evaluation import (EVAL_SEEDS, VALIDATION_MISSIONS, VALIDATION_PAPER_STARTS,
+                                           VALIDATION_SEED)
+
+    n_rand = int(cfg.get("eval_episodes", 10))
+    n_miss = int(cfg.get("eval_missions", 40))
+    r_seed = int(cfg.get("eval_seed", EVAL_SEEDS["randomized"]))
+    m_seed = int(cfg.get("eval_mission_seed", EVAL_SEEDS["missions"]))
+    return {"randomized evaluation set": range(r_seed, r_seed + n_rand),
+            "mission evaluation set": range(m_seed, m_seed + n_miss),
+            "validation missions": range(VALIDATION_SEED, VALIDATION_SEED + VALIDATION_MISSIONS),
+            "validation paper starts": range(VALIDATION_SEED + 500, VALIDATION_SEED + 500 + VALIDATION_PAPER_STARTS),
+            "classical tuning": range(tc.TRAIN_SEED, tc.TRAIN_SEED + 540)}
+
+
+def check_disjoint(seed: int, generations: int, n_missions: int, n_paper_starts: int, cfg: dict[str, Any]) -> None:
+    """ValueError naming the first generation whose training episodes would reuse a reserved seed."""
+    reserved = reserved_seeds(cfg)
+    for g in range(generations):
+        for used in used_seeds(seed, g, n_missions, n_paper_starts):
+            for what, r in reserved.items():
+                if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
+                    raise ValueError(f"ES seed {seed}, generation {g}: training seeds {used.start}..{used.stop - 1} "
+                                     f"overlap the {what} ({r.start}..{r.stop - 1}); use fewer missions, "
+                                     f"generations or another seed")
 
 
 class OutputLayer:
@@ -182,7 +220,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
     """
     from cmaes import CMA
 
-    for name, v, lo in (("generations", generations, 0), ("popsize", popsize, 2), ("n_missions", n_missions, 0),
+    for name, v, lo in (("generations", generations, 0), ("popsize", popsize, 4), ("n_missions", n_missions, 0),
                         ("n_paper_starts", n_paper_starts, 0), ("seed", seed, 0)):
         if not isinstance(v, int) or v < lo:
             raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
@@ -195,6 +233,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         raise ValueError(f"sigma0 must be a positive number, got {sigma0!r}")
     out = Path(out)
     cand = _Candidate(Path(model_dir))
+    check_disjoint(seed, generations, n_missions, n_paper_starts, cand.cfg)
     state_path, log_path = out / "es_state.npz", out / "es_log.csv"
     t0 = time.perf_counter()
     if resume:

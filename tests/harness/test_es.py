@@ -1,0 +1,125 @@
+"""CMA-ES fine-tuning of a saved policy's output layer (agents/harness/es.py)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("torch")
+pytest.importorskip("cmaes")
+
+from agents.harness import es, evaluation
+from agents.harness.config import RunConfig
+from agents.learned import load_learned_policy, read_config
+
+ROOT = Path(__file__).resolve().parents[2]
+MODEL = ROOT / "models" / "ppo_TetherDeploy-v0"
+
+
+def test_training_seeds_are_disjoint_from_every_other_seed_block():
+    cfg = read_config(MODEL / "config.yaml")
+    for seed in range(3):  # the default sizes, every allowed generation
+        es.check_disjoint(seed, 100, 40, 8, cfg)
+    firsts = [es.train_seed(s, g) for s in range(10) for g in range(100)]
+    assert len(set(firsts)) == len(firsts) and min(firsts) >= es.ES_SEED
+    assert np.diff(sorted(firsts)).min() >= 1000  # a generation's 500 + 500 seeds never reach the next one's
+    # 500 missions from seed 0 reach the randomized evaluation set (12345..) at generation 8.
+    with pytest.raises(ValueError, match="generation 8.*randomized evaluation set"):
+        es.check_disjoint(0, 20, 500, 8, cfg)
+    with pytest.raises(ValueError, match="mission evaluation set"):
+        es.check_disjoint(0, 100, 400, 0, {**cfg, "eval_mission_seed": 4100})
+    with pytest.raises(ValueError, match="seed"):
+        es.train_seed(-1, 0)
+
+
+def test_output_layer_round_trip_changes_the_action_and_refuses_bad_vectors():
+    pol = load_learned_policy(MODEL)
+    layer = es.OutputLayer(pol.model)
+    x = layer.get()
+    assert x.shape == (65,) and x.dtype == np.float64
+    zero = np.zeros((1, pol.model.observation_space.shape[0]), np.float32)
+    a0 = pol.model.predict(zero, deterministic=True)[0]
+    y = x.copy()
+    y[-1] += 0.3  # the bias moves the mean action by exactly 0.3 (inside the clip)
+    layer.set(y)
+    a1 = pol.model.predict(zero, deterministic=True)[0]
+    assert float(a1[0, 0] - a0[0, 0]) == pytest.approx(0.3, abs=1e-6)
+    np.testing.assert_array_equal(layer.get(), y.astype(np.float32).astype(np.float64))
+    with pytest.raises(ValueError, match="65 parameters"):
+        layer.set(x[:-1])
+    bad = x.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        layer.set(bad)
+
+
+def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path, monkeypatch):
+    # A small validation set keeps the test fast; the objective and the bookkeeping are the real ones.
+    monkeypatch.setattr(evaluation, "validation_score",
+                        lambda make_policy, env_id: es.episode_score(make_policy, env_id, 2000, 0, 1))
+    src = tmp_path / "src"
+    shutil.copytree(MODEL, src)
+    out = tmp_path / "es"
+    kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, log=lambda m: None)
+    s1 = es.finetune(src, out, generations=1, **kw)
+    rows = list(csv.DictReader(io.StringIO((out / "es_log.csv").read_text())))
+    assert [int(r["generation"]) for r in rows] == [-1, 0]
+    start_val = float(rows[0]["validation_score"])
+    assert s1["validation_score"] == min(float(r["validation_score"]) for r in rows) <= start_val
+    s2 = es.finetune(src, out, generations=2, resume=True, **kw)
+    rows = list(csv.DictReader(io.StringIO((out / "es_log.csv").read_text())))
+    assert [int(r["generation"]) for r in rows] == [-1, 0, 1]
+    assert int(np.load(out / "es_state.npz")["generation"]) == 2
+    assert s2["validation_score"] == min(float(r["validation_score"]) for r in rows)
+    # The run dir is an ordinary run: its config reads back and its model reloads with the kept weights.
+    cfg = read_config(out / "config.yaml")
+    assert cfg[es.RECORD_KEY]["best_generation"] == s2["best_generation"]
+    RunConfig.from_dict(cfg)
+    pol = load_learned_policy(out)
+    kept = np.load(out / "es_state.npz")["best_x"]
+    np.testing.assert_allclose(es.OutputLayer(pol.model).get(), kept, rtol=0, atol=1e-7)
+    from agents.learned import LearnedPolicy, ResidualMixer
+
+    again = es.episode_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
+                                                       residual=ResidualMixer.from_config(fam, cfg)),
+                             cfg["env_id"], 2000, 0, 1)
+    assert again[0] == pytest.approx(s2["validation_score"])
+
+
+def test_ctrl_c_saves_the_best_weights_and_state(tmp_path, monkeypatch):
+    monkeypatch.setattr(evaluation, "validation_score",
+                        lambda make_policy, env_id: es.episode_score(make_policy, env_id, 2000, 0, 1))
+    calls = {"n": 0}
+    real = es._Candidate.score
+
+    def score(self, *a):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(self, *a)
+
+    monkeypatch.setattr(es._Candidate, "score", score)
+    out = tmp_path / "es"
+    with pytest.raises(KeyboardInterrupt):
+        es.finetune(MODEL, out, generations=3, popsize=4, n_missions=0, n_paper_starts=1, evaluate=False,
+                    log=lambda m: None)
+    assert (out / "model.zip").is_file() and (out / "es_state.npz").is_file()
+    assert int(np.load(out / "es_state.npz")["generation"]) == 0
+    load_learned_policy(out)
+
+
+def test_bad_arguments_are_refused_with_the_value(tmp_path):
+    with pytest.raises(ValueError, match="popsize"):
+        es.finetune(MODEL, tmp_path / "x", popsize=3)
+    with pytest.raises(ValueError, match="sigma0"):
+        es.finetune(MODEL, tmp_path / "x", sigma0=float("nan"))
+    with pytest.raises(ValueError, match=">= 1"):
+        es.finetune(MODEL, tmp_path / "x", n_missions=0, n_paper_starts=0)
+    with pytest.raises(ValueError, match="es_state"):
+        es.finetune(MODEL, tmp_path / "x", resume=True)
