@@ -69,19 +69,26 @@ def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[fl
 
 
 def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
-               seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int, float]]:
+               seed: int, randomize: dict | None = None,
+               seeds: Sequence[int] | None = None) -> list[tuple[bool, float, int, float]]:
     """Run ``n_starts`` seeded episodes of each mission under a policy, all in one env batch.
 
     ``make_policy(family_params)`` returns a policy whose ``predict(obs (N, OBS_DIM))`` gives
     ``(N, 1)`` actions (any policy of this project, deterministic). Returns ``(success, t_end_min,
     termination code, closest box distance)`` per episode, mission-major. Episodes run on the
-    env's own batched step (missions set as ``options["mission"]`` would).
+    env's own batched step (missions set as ``options["mission"]`` would). ``seeds``: the reset
+    seed of each episode instead of ``seed + i`` (so that episodes can share a start). A policy with
+    a ``set_rows(idx)`` method is told, before each ``predict``, which episodes its rows are.
     """
     fam = family_params(scenario, randomize)
     ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
     n = len(ms)
     b = TetherBatch(fam, n)
-    b.seed_envs(list(range(n)), [seed + i for i in range(n)])
+    if seeds is None:
+        seeds = [seed + i for i in range(n)]
+    elif len(seeds) != n:
+        raise ValueError(f"seeds must give one reset seed per episode ({n}), got {len(seeds)}")
+    b.seed_envs(list(range(n)), [int(x) for x in seeds])
     b.reset_envs(np.arange(n), missions=ms)
     pol = make_policy(fam)
     alive = np.ones(n, dtype=bool)
@@ -90,6 +97,8 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     with np.errstate(all="ignore"):
         while alive.any():
             idx = np.flatnonzero(alive)
+            if hasattr(pol, "set_rows"):
+                pol.set_rows(idx)
             a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
             _, term, trunc = b.step(a, idx)
             closest[idx] = np.minimum(closest[idx], box_distance(b.state[:, idx], b._params(idx)))

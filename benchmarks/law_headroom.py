@@ -1,0 +1,142 @@
+"""Headroom of the tuned rate-tracking law, mission by mission: its gains re-tuned for one exact start.
+
+For each of ``--missions`` missions drawn from the issue's ranges (reset seeds ``--seed + i``, the
+comparison's start widths), CMA-ES searches the law's gain box (``agents.tune_classical``'s
+search space, in the unit cube, log-scaled where the tuner is) from the shipped gains for that
+mission's start length, scoring that one start only (``agents.tune_classical.score``). It prints,
+per mission, the shipped law's time and the best one found, and then their means.
+
+What it shows: the env is deterministic and fully observed, so a law tuned for one start is a
+feedback policy that reaches the box in that time from that start. The per-mission best is
+therefore a mission time that some policy reaches: evidence of how much faster than the shipped
+law (one gain schedule for every mission) a policy that adapts to the mission could be. It is not
+a policy that generalizes: tuned on one start, such gains fail nearby starts (see the README's
+exact-start tuning).
+
+    python benchmarks/law_headroom.py --scenario deploy --missions 20 --trials 120 --seed 3000
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agents import tune_classical as tc  # noqa: E402
+from agents.rate_tracking import (RateTrackingGains, RateTrackingPolicy, load_tuned_schedule,  # noqa: E402
+                                  rate_tracking_tension_hat)
+from tether_env.envs.core import make_params  # noqa: E402
+
+
+def encode(g: dict, space: dict) -> np.ndarray:
+    """Gains -> unit cube (log-scaled where the search space says so), clipped into it."""
+    x = [(math.log(g[k]) - math.log(lo)) / (math.log(hi) - math.log(lo)) if log else (g[k] - lo) / (hi - lo)
+         for k, (lo, hi, log) in space.items()]
+    return np.clip(np.array(x, dtype=np.float64), 0.0, 1.0)
+
+
+def decode(x: np.ndarray, space: dict, base: dict) -> RateTrackingGains:
+    """Unit cube -> gains (the keys outside the space keep ``base``'s values)."""
+    out = dict(base)
+    for xi, (k, (lo, hi, log)) in zip(np.clip(x, 0.0, 1.0), space.items()):
+        out[k] = math.exp(math.log(lo) + xi * (math.log(hi) - math.log(lo))) if log else lo + xi * (hi - lo)
+    return RateTrackingGains(**out)
+
+
+def shipped_gains(scenario: str, l0_km: float) -> RateTrackingGains:
+    """The schedule entry the shipped law uses for a mission starting at ``l0_km``."""
+    g = None
+    for l0_min, gains in load_tuned_schedule(scenario):
+        if l0_km >= l0_min:
+            g = gains
+    return g
+
+
+class RowGainsLaw(RateTrackingPolicy):
+    """The rate-tracking law with its own gains for every episode of a ``run_policy`` batch."""
+
+    def __init__(self, env, row_gains: list[RateTrackingGains]):
+        super().__init__(env, row_gains[0])
+        self.row_gains = row_gains
+        self.rows = np.arange(len(row_gains))
+
+    def set_rows(self, idx: np.ndarray) -> None:
+        self.rows = np.asarray(idx)
+
+    def law(self, state: np.ndarray, mission) -> np.ndarray:
+        n = state.shape[1]
+        lam_m = np.broadcast_to(np.asarray(mission.lam_m, dtype=float), (n,))
+        t_max = np.broadcast_to(np.asarray(mission.tension_max_hat, dtype=float), (n,))
+        return np.array([rate_tracking_tension_hat(state[:, j:j + 1], lam_m[j], self.row_gains[r], t_max[j])[0]
+                         for j, r in enumerate(self.rows)])
+
+
+def tune_all(scenario: str, missions: list, seeds: list[int], rand: dict, trials: int, sigma0: float,
+             sampler_seed: int) -> tuple[list, list]:
+    """Per mission (its own start, seed ``seeds[i]``): the shipped law's result and the best found by
+    CMA-ES in ``trials`` trials. Each generation runs every mission's candidates in one batch."""
+    from cmaes import CMA
+
+    space = tc.SEARCH_SPACES[scenario]
+    t_max = make_params(scenario).max_time_min
+    bases = [asdict(shipped_gains(scenario, m[0])) for m in missions]
+    shipped = tc.run_policy(lambda fam: RateTrackingPolicy(fam), scenario, missions, 1, 0, rand, seeds=seeds)
+    best = [(tc.score([r], t_max), r) for r in shipped]
+    bounds = np.array([[0.0, 1.0]] * len(space))
+    opts = [CMA(mean=encode(b, space), sigma=sigma0, bounds=bounds, seed=sampler_seed + i) for i, b in enumerate(bases)]
+    pop = opts[0].population_size
+    for _ in range(max(1, math.ceil(trials / pop))):
+        xs = [[o.ask() for _ in range(pop)] for o in opts]
+        gains = [decode(x, space, bases[i]) for i in range(len(missions)) for x in xs[i]]
+        res = tc.run_policy(lambda fam: RowGainsLaw(fam, gains), scenario, [m for m in missions for _ in range(pop)],
+                            1, 0, rand, seeds=[s for s in seeds for _ in range(pop)])
+        for i, o in enumerate(opts):
+            rs = res[i * pop:(i + 1) * pop]
+            fs = [tc.score([r], t_max) for r in rs]
+            o.tell(list(zip(xs[i], fs)))
+            k = int(np.argmin(fs))
+            if fs[k] < best[i][0]:
+                best[i] = (fs[k], rs[k])
+    return shipped, [b[1] for b in best]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", choices=("deploy", "retrieve"), default="deploy")
+    ap.add_argument("--missions", type=int, default=20)
+    ap.add_argument("--trials", type=int, default=120, help="CMA-ES trials per mission")
+    ap.add_argument("--sigma0", type=float, default=0.1, help="CMA-ES step in the unit cube")
+    ap.add_argument("--seed", type=int, default=3000, help="reset seeds seed..seed+missions-1 (keep off the evaluation seeds)")
+    args = ap.parse_args(argv)
+    if args.missions < 1 or args.trials < 1 or not args.sigma0 > 0:
+        ap.error(f"--missions and --trials must be >= 1 and --sigma0 > 0, got {args.missions}, {args.trials}, {args.sigma0}")
+    missions, rand = tc.training_set(args.scenario, args.missions, args.seed)
+    t_max = make_params(args.scenario).max_time_min
+    print(f"# {args.scenario}: {args.missions} missions, reset seeds {args.seed}.., {args.trials} CMA-ES trials each")
+    print("| l0 [km] | lm [km] | shipped law [min] | tuned for this start [min] |")
+    print("|---:|---:|---:|---:|")
+    t0 = time.time()
+    seeds = [args.seed + i for i in range(len(missions))]
+    r_ship, r_best = tune_all(args.scenario, missions, seeds, rand, args.trials, args.sigma0, args.seed)
+    shipped, tuned = [], []
+    for m, r0, rb in zip(missions, r_ship, r_best):
+        a = r0[1] if r0[0] else t_max
+        b = rb[1] if rb[0] else t_max
+        shipped.append(a)
+        tuned.append(b)
+        print(f"| {m[0]:.2f} | {m[1]:.1f} | {a:.1f}{'' if r0[0] else ' (fails)'} | {b:.1f}{'' if rb[0] else ' (fails)'} |")
+    s, t = np.array(shipped), np.array(tuned)
+    print(f"\nsuccess-weighted mean (failure = {t_max:g} min): shipped {s.mean():.1f}, tuned per start {t.mean():.1f}; "
+          f"faster on {int((t < s - 0.05).sum())} of {len(s)} missions; {time.time() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
