@@ -43,6 +43,7 @@ __all__ = [
     "find_run_files",
     "load_learned_policy",
     "load_model",
+    "policy_label",
 ]
 
 #: Algorithms the harness knows, by name, as ``(module, class)``.
@@ -525,4 +526,13 @@ def load_learned_policy(
         params = make_params(env_scenario(eid), **{k: v for k, v in kw.items() if k != "render_mode"})
         residual = ResidualMixer.from_config(params, cfg)
     obs_dim = cfg.get("obs_dim") or model_obs_dim(model, residual)
-    return LearnedPolicy(model, norm, name=name or algo, residual=residual, obs_dim=obs_dim)
+    return LearnedPolicy(model, norm, name=name or policy_label(cfg, algo), residual=residual, obs_dim=obs_dim)
+
+
+#: The config record of a run whose output layer was fine-tuned by :mod:`agents.harness.es`.
+ES_RECORD_KEY = "es_finetuned"
+
+
+def policy_label(cfg: dict[str, Any], algo: str) -> str:
+    """A saved policy's name in tables: its algorithm, ``<algo>_es`` after ES fine-tuning."""
+    return f"{algo}_es" if isinstance(cfg.get(ES_RECORD_KEY), dict) else algo

@@ -248,6 +248,11 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
         raise UsageError(f"--evaluate: {e}") from None
     out.mkdir(parents=True, exist_ok=True)
     d = cfg.to_dict()
+    from agents.learned import ES_RECORD_KEY, read_config
+
+    record = read_config(plan.files.config).get(ES_RECORD_KEY) if plan.files.config else None
+    if record is not None:  # keep the fine-tuning record (and so the policy's name) with the evaluation
+        d[ES_RECORD_KEY] = record
     d["evaluated"] = str(plan.files.model)
     write_text(out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
     write_command(out)

@@ -46,8 +46,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from agents.learned import (LearnedPolicy, ResidualMixer, env_scenario, find_run_files, load_learned_policy,
-                            read_config)
+from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, env_scenario, find_run_files,
+                            load_learned_policy, policy_label, read_config)
 from tether_env.atomic import atomic_write, write_text_atomic
 
 __all__ = ["ES_SEED", "OutputLayer", "check_disjoint", "episode_score", "finetune", "main", "reserved_seeds", "train_seed",
@@ -55,8 +55,8 @@ __all__ = ["ES_SEED", "OutputLayer", "check_disjoint", "episode_score", "finetun
 
 #: First reset seed of the ES training episodes (see the module docstring).
 ES_SEED = 4000
-#: Config-record key of a fine-tuned run (skipped when a config is read back).
-RECORD_KEY = "es_finetuned"
+#: Config-record key of a fine-tuned run (skipped when a config is read back; names the policy ``<algo>_es``).
+RECORD_KEY = ES_RECORD_KEY
 
 
 def train_seed(seed: int, generation: int) -> int:
@@ -379,8 +379,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not args.no_evaluate:
             from agents.harness.multiseed import run_result
 
-            algo = read_config(o / "config.yaml")["algo"]
-            results[s] = run_result(o, algo)
+            saved = read_config(o / "config.yaml")
+            results[s] = run_result(o, policy_label(saved, saved["algo"]))
     if len(outs) > 1:
         plot_curves(outs, args.out / "es_curve_seeds.png")
         if results:

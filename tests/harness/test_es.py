@@ -82,6 +82,7 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
     assert cfg[es.RECORD_KEY]["best_generation"] == s2["best_generation"]
     RunConfig.from_dict(cfg)
     pol = load_learned_policy(out)
+    assert pol.name == "ppo_es" and load_learned_policy(src).name == "ppo"  # tables tell them apart
     kept = np.load(out / "es_state.npz")["best_x"]
     np.testing.assert_allclose(es.OutputLayer(pol.model).get(), kept, rtol=0, atol=1e-7)
     from agents.learned import LearnedPolicy, ResidualMixer
