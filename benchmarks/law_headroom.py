@@ -13,7 +13,7 @@ law (one gain schedule for every mission) a policy that adapts to the mission co
 a policy that generalizes: tuned on one start, such gains fail nearby starts (see the README's
 exact-start tuning).
 
-    python benchmarks/law_headroom.py --scenario deploy --missions 20 --trials 120 --seed 3000
+    python benchmarks/law_headroom.py --scenario deploy --missions 40 --trials 240 --check-starts 8 --seed 3000
 """
 
 from __future__ import annotations
@@ -79,16 +79,17 @@ class RowGainsLaw(RateTrackingPolicy):
 
 
 def tune_all(scenario: str, missions: list, seeds: list[int], rand: dict, trials: int, sigma0: float,
-             sampler_seed: int) -> tuple[list, list]:
-    """Per mission (its own start, seed ``seeds[i]``): the shipped law's result and the best found by
-    CMA-ES in ``trials`` trials. Each generation runs every mission's candidates in one batch."""
+             sampler_seed: int) -> tuple[list, list, list]:
+    """Per mission (its own start, seed ``seeds[i]``): the shipped law's result, the best found by
+    CMA-ES in ``trials`` trials and its gains. Each generation runs every mission's candidates in
+    one batch."""
     from cmaes import CMA
 
     space = tc.SEARCH_SPACES[scenario]
     t_max = make_params(scenario).max_time_min
     bases = [asdict(shipped_gains(scenario, m[0])) for m in missions]
     shipped = tc.run_policy(lambda fam: RateTrackingPolicy(fam), scenario, missions, 1, 0, rand, seeds=seeds)
-    best = [(tc.score([r], t_max), r) for r in shipped]
+    best = [(tc.score([r], t_max), r, shipped_gains(scenario, m[0])) for r, m in zip(shipped, missions)]
     bounds = np.array([[0.0, 1.0]] * len(space))
     opts = [CMA(mean=encode(b, space), sigma=sigma0, bounds=bounds, seed=sampler_seed + i) for i, b in enumerate(bases)]
     pop = opts[0].population_size
@@ -103,8 +104,16 @@ def tune_all(scenario: str, missions: list, seeds: list[int], rand: dict, trials
             o.tell(list(zip(xs[i], fs)))
             k = int(np.argmin(fs))
             if fs[k] < best[i][0]:
-                best[i] = (fs[k], rs[k])
-    return shipped, [b[1] for b in best]
+                best[i] = (fs[k], rs[k], gains[i * pop + k])
+    return shipped, [b[1] for b in best], [b[2] for b in best]
+
+
+def other_starts(scenario: str, missions: list, gains: list, seed0: int, k: int, rand: dict) -> list[list]:
+    """Each mission's ``gains`` (one per mission) flown from ``k`` other starts (seeds ``seed0 + k i + j``)."""
+    ms = [m for m in missions for _ in range(k)]
+    res = tc.run_policy(lambda fam: RowGainsLaw(fam, [g for g in gains for _ in range(k)]), scenario, ms, 1, 0, rand,
+                        seeds=[seed0 + k * i + j for i in range(len(missions)) for j in range(k)])
+    return [res[i * k:(i + 1) * k] for i in range(len(missions))]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,28 +122,49 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--missions", type=int, default=20)
     ap.add_argument("--trials", type=int, default=120, help="CMA-ES trials per mission")
     ap.add_argument("--sigma0", type=float, default=0.1, help="CMA-ES step in the unit cube")
+    ap.add_argument("--check-starts", type=int, default=0,
+                    help="also fly each mission's tuned gains (and the shipped law) from this many other starts "
+                         "(reset seeds seed + 100000..): is the speed robust or fitted to one start?")
     ap.add_argument("--seed", type=int, default=3000, help="reset seeds seed..seed+missions-1 (keep off the evaluation seeds)")
     args = ap.parse_args(argv)
+    if args.check_starts < 0:
+        ap.error(f"--check-starts must be >= 0, got {args.check_starts}")
     if args.missions < 1 or args.trials < 1 or not args.sigma0 > 0:
         ap.error(f"--missions and --trials must be >= 1 and --sigma0 > 0, got {args.missions}, {args.trials}, {args.sigma0}")
     missions, rand = tc.training_set(args.scenario, args.missions, args.seed)
     t_max = make_params(args.scenario).max_time_min
     print(f"# {args.scenario}: {args.missions} missions, reset seeds {args.seed}.., {args.trials} CMA-ES trials each")
-    print("| l0 [km] | lm [km] | shipped law [min] | tuned for this start [min] |")
-    print("|---:|---:|---:|---:|")
+    k = args.check_starts
+    head = "| l0 [km] | lm [km] | shipped law [min] | tuned for this start [min] |"
+    print(head + (f" shipped, {k} other starts | tuned gains, {k} other starts |" if k else ""))
+    print("|---:|---:|---:|---:|" + ("---:|---:|" if k else ""))
     t0 = time.time()
     seeds = [args.seed + i for i in range(len(missions))]
-    r_ship, r_best = tune_all(args.scenario, missions, seeds, rand, args.trials, args.sigma0, args.seed)
-    shipped, tuned = [], []
-    for m, r0, rb in zip(missions, r_ship, r_best):
-        a = r0[1] if r0[0] else t_max
-        b = rb[1] if rb[0] else t_max
-        shipped.append(a)
-        tuned.append(b)
-        print(f"| {m[0]:.2f} | {m[1]:.1f} | {a:.1f}{'' if r0[0] else ' (fails)'} | {b:.1f}{'' if rb[0] else ' (fails)'} |")
-    s, t = np.array(shipped), np.array(tuned)
-    print(f"\nsuccess-weighted mean (failure = {t_max:g} min): shipped {s.mean():.1f}, tuned per start {t.mean():.1f}; "
-          f"faster on {int((t < s - 0.05).sum())} of {len(s)} missions; {time.time() - t0:.0f} s")
+    r_ship, r_best, g_best = tune_all(args.scenario, missions, seeds, rand, args.trials, args.sigma0, args.seed)
+    if k:
+        s_seed = args.seed + 100000
+        o_ship = other_starts(args.scenario, missions, [shipped_gains(args.scenario, m[0]) for m in missions], s_seed, k, rand)
+        o_best = other_starts(args.scenario, missions, g_best, s_seed, k, rand)
+
+    def t_of(r) -> float:
+        return r[1] if r[0] else t_max
+
+    def cell(rs) -> str:
+        return f"{sum(r[0] for r in rs)}/{len(rs)}, {np.mean([t_of(r) for r in rs]):.1f}"
+
+    for i, (m, r0, rb) in enumerate(zip(missions, r_ship, r_best)):
+        row = (f"| {m[0]:.2f} | {m[1]:.1f} | {t_of(r0):.1f}{'' if r0[0] else ' (fails)'} | "
+               f"{t_of(rb):.1f}{'' if rb[0] else ' (fails)'} |")
+        print(row + (f" {cell(o_ship[i])} | {cell(o_best[i])} |" if k else ""))
+    s_, t_ = np.array([t_of(r) for r in r_ship]), np.array([t_of(r) for r in r_best])
+    print(f"\nsuccess-weighted mean (failure = {t_max:g} min): shipped {s_.mean():.1f}, tuned per start {t_.mean():.1f}; "
+          f"faster on {int((t_ < s_ - 0.05).sum())} of {len(s_)} missions")
+    if k:
+        for name, o in (("shipped law", o_ship), ("tuned gains", o_best)):
+            flat = [r for rs in o for r in rs]
+            print(f"on {k} other starts of each mission: {name} success {np.mean([r[0] for r in flat]):.2f}, "
+                  f"success-weighted mean {np.mean([t_of(r) for r in flat]):.1f} min")
+    print(f"{time.time() - t0:.0f} s")
     return 0
 
 

@@ -310,8 +310,21 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
     return summary
 
 
-def plot_curves(outs: dict[int, Path], path: Path) -> bool:
-    """Validation score of the CMA mean per generation, one line per seed, with the seed band."""
+def base_law_validation(model_dir: str | Path) -> tuple[str, float] | None:
+    """(name, validation score) of the base law of a residual policy, or None for a plain policy."""
+    from agents.harness.evaluation import validation_score
+    from agents.learned import base_law
+
+    cfg = read_config(find_run_files(model_dir).config)
+    name = cfg.get("residual_base") if cfg.get("residual_scale") else None
+    if name is None:
+        return None
+    return name, validation_score(lambda fam: base_law(name, fam), cfg["env_id"])[0]
+
+
+def plot_curves(outs: dict[int, Path], path: Path, reference: tuple[str, float] | None = None) -> bool:
+    """Validation score of the CMA mean per generation, one line per seed, with the seed band and
+    (``reference``) the base law's score."""
     try:
         import matplotlib
 
@@ -331,6 +344,8 @@ def plot_curves(outs: dict[int, Path], path: Path) -> bool:
         vs = np.array([v[:n] for _, v in curves.values()])
         g0 = next(iter(curves.values()))[0][:n]
         ax.fill_between(g0, vs.min(0), vs.max(0), alpha=0.2, label="seed range")
+    if reference is not None:
+        ax.axhline(reference[1], color="k", ls="--", lw=1, label=f"{reference[0]} law ({reference[1]:.1f})")
     ax.set_xlabel("CMA generation (0: the starting weights)")
     ax.set_ylabel("validation score [min]")
     ax.legend(fontsize=8)
@@ -382,7 +397,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             saved = read_config(o / "config.yaml")
             results[s] = run_result(o, policy_label(saved, saved["algo"]))
     if len(outs) > 1:
-        plot_curves(outs, args.out / "es_curve_seeds.png")
+        ref = base_law_validation(args.model.replace("{seed}", str(args.seed[0])))
+        if ref is not None:
+            print(f"[es] the base law ({ref[0]}) validates at {ref[1]:.2f} min")
+        plot_curves(outs, args.out / "es_curve_seeds.png", ref)
         if results:
             from agents.harness.multiseed import write_summary
 
