@@ -67,7 +67,7 @@ from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.dynamics import radial_accel_free
 
 __all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains",
-           "load_tuned_schedule", "check_schedule", "GAINS_FILE"]
+           "load_tuned_schedule", "load_tuned_regions", "check_schedule", "check_region", "GAINS_FILE"]
 
 GAINS_FILE = Path(__file__).with_name("rate_tracking_gains.json")
 
@@ -209,6 +209,32 @@ def load_tuned_schedule(scenario: str) -> list[tuple[float, RateTrackingGains]]:
     return check_schedule(out)
 
 
+def check_region(l0_km: Any, lm_km: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """ValueError unless ``l0_km`` and ``lm_km`` are ``(low, high)`` pairs of finite lengths, 0 < low < high."""
+    out = []
+    for name, box in (("l0_km", l0_km), ("lm_km", lm_km)):
+        try:
+            lo, hi = (float(v) for v in box)
+        except (TypeError, ValueError):
+            raise ValueError(f"a gain region's {name} must be a (low, high) pair, got {box!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+            raise ValueError(f"a gain region's {name} must have 0 < low < high, got {box!r}")
+        out.append((lo, hi))
+    return out[0], out[1]
+
+
+def load_tuned_regions(scenario: str) -> list[tuple[tuple[float, float], tuple[float, float], RateTrackingGains]]:
+    """The shipped gain regions: ``[((l0_lo, l0_hi), (lm_lo, lm_hi), gains), ...]`` from the file's
+    ``"regions"`` list. A mission with ``l0_lo <= l0 < l0_hi`` and ``lm_lo <= lm <= lm_hi`` flies
+    the region's gains instead of its schedule entry (the last such region, if several)."""
+    if scenario not in ("deploy", "retrieve"):
+        raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
+    if not GAINS_FILE.exists():
+        return []
+    entry = json.loads(GAINS_FILE.read_text()).get(scenario, {})
+    return [(*check_region(e["l0_km"], e["lm_km"]), RateTrackingGains(**e["gains"])) for e in entry.get("regions", [])]
+
+
 def check_schedule(schedule) -> list[tuple[float, RateTrackingGains]]:
     """ValueError unless ``schedule`` is ``[(0, gains), (l0_min_km, gains), ...]``, strictly increasing."""
     sched = list(schedule)
@@ -231,10 +257,19 @@ class RateTrackingPolicy(TensionLawPolicy):
         gains: the gains, or a schedule ``[(0, gains), (l0_min_km, gains), ...]`` by the mission's
             start length (gain scheduling); None takes the tuned schedule shipped for the env's
             scenario (:func:`load_tuned_schedule`).
+        regions: ``[((l0_lo, l0_hi), (lm_lo, lm_hi), gains), ...]``: missions inside a region's box
+            fly its gains (:func:`load_tuned_regions`); None takes the shipped regions when
+            ``gains`` is None, and none when gains are given.
     """
 
-    def __init__(self, env: Any, gains: RateTrackingGains | list | None = None):
+    def __init__(self, env: Any, gains: RateTrackingGains | list | None = None, regions: list | None = None):
         self.params = find_task_params(env)
+        if regions is None:
+            regions = load_tuned_regions(self.params.scenario) if gains is None else []
+        self.regions = [(*check_region(a, b), g) for a, b, g in regions]
+        for *_, g in self.regions:
+            if not isinstance(g, RateTrackingGains):
+                raise ValueError(f"gain region entries must be RateTrackingGains, got {g!r}")
         if gains is None:
             gains = load_tuned_schedule(self.params.scenario)
         if isinstance(gains, RateTrackingGains):
@@ -248,6 +283,11 @@ class RateTrackingPolicy(TensionLawPolicy):
         t_hat = rate_tracking_tension_hat(state, mission.lam_m, self.gains, mission.tension_max_hat)
         for l0_min, g in self.schedule[1:]:
             use = np.asarray(mission.l0_km) >= l0_min
+            if np.any(use):
+                t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
+        for (l0_lo, l0_hi), (lm_lo, lm_hi), g in self.regions:
+            l0, lm = np.asarray(mission.l0_km), np.asarray(mission.lm_km)
+            use = (l0 >= l0_lo) & (l0 < l0_hi) & (lm >= lm_lo) & (lm <= lm_hi)
             if np.any(use):
                 t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
         return t_hat

@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy
+from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region
 from tether_env.envs.core import MISSION_RANGES_KM, TaskParams, make_params
 from tether_env.envs.tether_vector import TetherBatch
 
@@ -40,20 +40,40 @@ def paper_case(scenario: str) -> tuple[float, float]:
     return (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
 
 
-def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0) -> list[tuple[float, float]]:
+def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0,
+                  region: tuple | None = None) -> list[tuple[float, float]]:
     """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first. With
-    ``l0_min_km`` > 0 (a gain-schedule entry) l0 is drawn from ``[max(l0_min_km, lo), hi]`` and
-    the paper's case is left out unless it lies there."""
+    ``l0_min_km`` > 0 (a gain-schedule entry) l0 is drawn from ``[max(l0_min_km, lo), hi]``; with
+    ``region = ((l0_lo, l0_hi), (lm_lo, lm_hi))`` (a gain region) both are drawn from the region's
+    box. The paper's case is left out unless it lies in what is drawn from."""
     rng = np.random.default_rng(seed)
     r = MISSION_RANGES_KM[scenario]
     paper = paper_case(scenario)
-    l0_lo = max(l0_min_km, r["l0_km"][0])
-    out = [paper] if n > 0 and paper[0] >= l0_lo else []
+    (l0_lo, l0_hi), (lm_lo, lm_hi) = region if region is not None else ((max(l0_min_km, r["l0_km"][0]), r["l0_km"][1]),
+                                                                          r["lm_km"])
+    inside = l0_lo <= paper[0] <= l0_hi and lm_lo <= paper[1] <= lm_hi
+    out = [paper] if n > 0 and inside else []
     while len(out) < n:
-        l0 = math.exp(rng.uniform(math.log(l0_lo), math.log(r["l0_km"][1])))
-        lm = math.exp(rng.uniform(math.log(r["lm_km"][0]), math.log(r["lm_km"][1])))
+        l0 = math.exp(rng.uniform(math.log(l0_lo), math.log(l0_hi)))
+        lm = math.exp(rng.uniform(math.log(lm_lo), math.log(lm_hi)))
         out.append((l0, lm))
     return out
+
+
+def parse_region(text: str, scenario: str) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``"L0LO:L0HI,LMLO:LMHI"`` (km) -> a gain region inside the scenario's mission ranges."""
+    from agents.rate_tracking import check_region
+
+    try:
+        a, b = text.split(",")
+        box = check_region([float(v) for v in a.split(":")], [float(v) for v in b.split(":")])
+    except ValueError as e:
+        raise ValueError(f"--region must be L0LO:L0HI,LMLO:LMHI in km with low < high, got {text!r} ({e})") from None
+    r = MISSION_RANGES_KM[scenario]
+    for (lo, hi), key in zip(box, ("l0_km", "lm_km")):
+        if lo < r[key][0] or hi > r[key][1]:
+            raise ValueError(f"--region {key} [{lo:g}, {hi:g}] must lie in the {scenario} range {list(r[key])}")
+    return box
 
 
 def family_params(scenario: str, randomize: dict | None = None) -> TaskParams:
@@ -161,12 +181,13 @@ DEFAULT_X0 = {
 }
 
 
-def training_set(scenario: str, n_missions: int, seed: int, l0_min_km: float = 0.0) -> tuple[list[tuple[float, float]], dict]:
+def training_set(scenario: str, n_missions: int, seed: int, l0_min_km: float = 0.0,
+                 region: tuple | None = None) -> tuple[list[tuple[float, float]], dict]:
     """The tuning missions and the reset half-widths: those of the comparison's mission set
     (:func:`agents.harness.evaluation.mission_randomize`), on the training seeds."""
     from agents.harness.evaluation import MISSION_RANGES, mission_randomize
 
-    missions = draw_missions(scenario, n_missions, seed, l0_min_km)
+    missions = draw_missions(scenario, n_missions, seed, l0_min_km, region)
     env_id = "TetherDeploy-v0" if scenario == "deploy" else "TetherRetrieve-v0"
     rand = mission_randomize(env_id, MISSION_RANGES[scenario])
     return missions, rand
@@ -209,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
     ap.add_argument("--l0-min-km", type=float, default=0.0,
                     help="tune a gain-schedule entry: missions with l0 >= this (km; 0: the base gains)")
+    ap.add_argument("--region", default=None, metavar="L0LO:L0HI,LMLO:LMHI",
+                    help="tune a gain region: missions with L0LO <= l0 < L0HI and LMLO <= lm <= LMHI (km); "
+                         "--write stores it in the file's 'regions' list")
     ap.add_argument("--sampler-seed", type=int, default=None, help="CMA-ES seed (default: --seed)")
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
@@ -229,11 +253,23 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--l0-min-km must be 0 or inside the l0 range {r0}, got {args.l0_min_km}")
     if args.l0_min_km > paper_case(args.scenario)[0] and (args.paper_starts or args.exact):
         ap.error(f"--l0-min-km {args.l0_min_km} leaves out the paper's case: --paper-starts and --exact must be 0")
+    region = None
+    if args.region is not None:
+        if args.l0_min_km:
+            ap.error("--region and --l0-min-km tune different entries: give one of them")
+        try:
+            region = parse_region(args.region, args.scenario)
+        except ValueError as e:
+            ap.error(str(e))
+        if draw_missions(args.scenario, 1, 0, region=region) != [paper_case(args.scenario)] and (args.paper_starts or args.exact):
+            ap.error(f"--region {args.region} leaves out the paper's case: --paper-starts and --exact must be 0")
+        if not args.missions:
+            ap.error("--region needs --missions >= 1")
     space = SEARCH_SPACES[args.scenario]
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    missions, rand = training_set(args.scenario, args.missions, args.seed, args.l0_min_km)
+    missions, rand = training_set(args.scenario, args.missions, args.seed, args.l0_min_km, region)
     x0 = asdict(DEFAULT_X0[args.scenario])
     if args.x0:
         try:
@@ -248,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
                                                seed=args.seed if args.sampler_seed is None else args.sampler_seed,
                                                restart_strategy=None)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
-                                study_name=f"rate_tracking_{args.scenario}" + (f"_l0_min_{args.l0_min_km:g}km" if args.l0_min_km else ""),
+                                study_name=f"rate_tracking_{args.scenario}" + (f"_l0_min_{args.l0_min_km:g}km" if args.l0_min_km else "")
+                                + (f"_region_{args.region}" if region else ""),
                                 load_if_exists=True)
     t0 = time.time()
 
@@ -282,18 +319,26 @@ def main(argv: list[str] | None = None) -> int:
                  "paper_starts": args.paper_starts, "exact": args.exact,
                  "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
         old = data.get(args.scenario, {})
-        prev = next((e for e in old.get("schedule", []) if e["l0_min_km"] == args.l0_min_km), None) \
-            if args.l0_min_km else old
+        if region:
+            prev = next((e for e in old.get("regions", []) if check_region(e["l0_km"], e["lm_km"]) == region), None)
+        elif args.l0_min_km:
+            prev = next((e for e in old.get("schedule", []) if e["l0_min_km"] == args.l0_min_km), None)
+        else:
+            prev = old
         if args.note is not None:
             entry["note"] = args.note
         elif prev and "note" in prev:  # the note was written by hand: never drop it silently
             entry["previous_note"] = prev["note"]
-        if args.l0_min_km:
+        if region:
+            regs = [e for e in old.get("regions", []) if check_region(e["l0_km"], e["lm_km"]) != region]
+            old["regions"] = regs + [{"l0_km": list(region[0]), "lm_km": list(region[1]), **entry}]
+            data[args.scenario] = old
+        elif args.l0_min_km:
             sched = [e for e in old.get("schedule", []) if e["l0_min_km"] != args.l0_min_km]
             old["schedule"] = sorted(sched + [{"l0_min_km": args.l0_min_km, **entry}], key=lambda e: e["l0_min_km"])
             data[args.scenario] = old
         else:
-            data[args.scenario] = {**entry, **({"schedule": old["schedule"]} if "schedule" in old else {})}
+            data[args.scenario] = {**entry, **{k: old[k] for k in ("schedule", "regions") if k in old}}
         write_text_atomic(GAINS_FILE, json.dumps(data, indent=2) + "\n")
     return 0
 

@@ -284,3 +284,58 @@ def test_coasting_only_brakes_a_payout():
     assert want.any() and (~want).any() and ((dlam < 0) & (dlam > ref) & (dlam < v_brake)).any()
     np.testing.assert_array_equal(t_coast == 0.0, want)
     np.testing.assert_allclose(t_coast[~want], t_base[~want], rtol=0, atol=0)
+
+
+def test_gain_region_overrides_the_schedule_exactly_inside_its_box():
+    from agents.rate_tracking import check_region
+
+    fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    env = gym.make_vec("TetherDeploy-v0", num_envs=12, l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    obs, _ = env.reset(seed=5)
+    _, mp = state_and_mission_from_obs(obs, fam)
+    g1, g2, g3 = RateTrackingGains(c=0.3, k_d=0.3), RateTrackingGains(c=1.2, k_d=0.5), RateTrackingGains(c=2.0, k_d=0.9)
+    box = ((0.5, 2.0), (20.0, 60.0))
+    inside = (mp.l0_km >= 0.5) & (mp.l0_km < 2.0) & (mp.lm_km >= 20.0) & (mp.lm_km <= 60.0)
+    assert inside.any() and (~inside).any()
+    sched = [(0.0, g1), (2.0, g2)]
+    a = RateTrackingPolicy(env, sched, regions=[(*box, g3)]).tension_hat(obs)
+    base = RateTrackingPolicy(env, sched).tension_hat(obs)  # explicit gains: no shipped regions
+    np.testing.assert_array_equal(a, np.where(inside, RateTrackingPolicy(env, g3).tension_hat(obs), base))
+    for l0, lm in (((2.0, 0.5), (20.0, 60.0)), ((0.5,), (20.0, 60.0)), ((0.5, float("nan")), (20.0, 60.0)), ((0.0, 2.0), (1, 2))):
+        with pytest.raises(ValueError, match="gain region"):
+            check_region(l0, lm)
+    with pytest.raises(ValueError, match="RateTrackingGains"):
+        RateTrackingPolicy(env, sched, regions=[(*box, "gains")])
+
+
+def test_tuner_writes_a_gain_region(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("optuna")
+    pytest.importorskip("cmaes")
+    import json as _json
+
+    from agents import rate_tracking, tune_classical
+
+    f = tmp_path / "gains.json"
+    f.write_text(_json.dumps({"deploy": {"gains": {"c": 0.4}, "score_min": 1.0, "schedule": []}}))
+    monkeypatch.setattr(tune_classical, "GAINS_FILE", f)
+    monkeypatch.setattr(rate_tracking, "GAINS_FILE", f)
+    box = ((0.5, 2.0), (20.0, 35.0))
+    ms = tune_classical.draw_missions("deploy", 8, 1000, region=box)
+    assert all(0.5 <= a < 2.0 and 20.0 <= b <= 35.0 for a, b in ms)
+    for bad in (["--region", "0.5:2,20:35", "--exact", "1"],  # the paper's case (lm = 100) is outside
+                ["--region", "0.4:2,20:35"], ["--region", "2:0.5,20:35"], ["--region", "0.5:2"],
+                ["--region", "0.5:2,20:35", "--l0-min-km", "2"]):
+        with pytest.raises(SystemExit):
+            tune_classical.main(["--scenario", "deploy", "--trials", "1", *bad])
+    argv = ["--scenario", "deploy", "--region", "0.5:2,20:35", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]
+    assert tune_classical.main(argv) == 0
+    assert tune_classical.main(argv + ["--note", "again"]) == 0  # the same box is replaced, not added
+    data = _json.loads(f.read_text())["deploy"]
+    assert data["gains"] == {"c": 0.4} and len(data["regions"]) == 1 and data["regions"][0]["note"] == "again"
+    regions = rate_tracking.load_tuned_regions("deploy")
+    assert [(r[0], r[1]) for r in regions] == [box]
+    fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    assert RateTrackingPolicy(fam).regions[0][:2] == box  # the shipped law picks it up
+    # Retuning the base gains keeps the regions.
+    assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]) == 0
+    assert len(_json.loads(f.read_text())["deploy"]["regions"]) == 1

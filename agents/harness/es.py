@@ -386,7 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             finetune(model, o, seed=s, generations=args.generations, popsize=args.popsize, sigma0=args.sigma0,
                      n_missions=args.missions, n_paper_starts=args.paper_starts, resume=args.resume,
                      evaluate=not args.no_evaluate)
-        except ValueError as e:
+        except (ValueError, FileNotFoundError) as e:
             ap.error(str(e))
         except KeyboardInterrupt:
             return 130

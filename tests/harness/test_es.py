@@ -124,3 +124,13 @@ def test_bad_arguments_are_refused_with_the_value(tmp_path):
         es.finetune(MODEL, tmp_path / "x", n_missions=0, n_paper_starts=0)
     with pytest.raises(ValueError, match="es_state"):
         es.finetune(MODEL, tmp_path / "x", resume=True)
+
+
+def test_cli_reports_a_missing_model_or_a_bad_flag_as_a_usage_error(tmp_path, capsys):
+    for argv, msg in ((["--model", str(tmp_path / "nope"), "--out", str(tmp_path / "o")], "not found"),
+                      (["--model", str(MODEL), "--out", str(tmp_path / "o"), "--popsize", "2"], "popsize"),
+                      (["--model", str(MODEL), "--out", str(tmp_path / "o"), "--seed", "1", "1"], "distinct")):
+        with pytest.raises(SystemExit) as e:
+            es.main(argv)
+        assert e.value.code == 2 and msg in capsys.readouterr().err
+
