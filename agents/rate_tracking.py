@@ -225,7 +225,7 @@ def check_region(l0_km: Any, lm_km: Any) -> tuple[tuple[float, float], tuple[flo
 
 def load_tuned_regions(scenario: str) -> list[tuple[tuple[float, float], tuple[float, float], RateTrackingGains]]:
     """The shipped gain regions: ``[((l0_lo, l0_hi), (lm_lo, lm_hi), gains), ...]`` from the file's
-    ``"regions"`` list. A mission with ``l0_lo <= l0 < l0_hi`` and ``lm_lo <= lm <= lm_hi`` flies
+    ``"regions"`` list. A mission with ``l0_lo <= l0 <= l0_hi`` and ``lm_lo <= lm <= lm_hi`` flies
     the region's gains instead of its schedule entry (the last such region, if several)."""
     if scenario not in ("deploy", "retrieve"):
         raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
@@ -287,7 +287,7 @@ class RateTrackingPolicy(TensionLawPolicy):
                 t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
         for (l0_lo, l0_hi), (lm_lo, lm_hi), g in self.regions:
             l0, lm = np.asarray(mission.l0_km), np.asarray(mission.lm_km)
-            use = (l0 >= l0_lo) & (l0 < l0_hi) & (lm >= lm_lo) & (lm <= lm_hi)
+            use = (l0 >= l0_lo) & (l0 <= l0_hi) & (lm >= lm_lo) & (lm <= lm_hi)
             if np.any(use):
                 t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
         return t_hat

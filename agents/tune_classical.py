@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--l0-min-km", type=float, default=0.0,
                     help="tune a gain-schedule entry: missions with l0 >= this (km; 0: the base gains)")
     ap.add_argument("--region", default=None, metavar="L0LO:L0HI,LMLO:LMHI",
-                    help="tune a gain region: missions with L0LO <= l0 < L0HI and LMLO <= lm <= LMHI (km); "
+                    help="tune a gain region: missions with L0LO <= l0 <= L0HI and LMLO <= lm <= LMHI (km); "
                          "--write stores it in the file's 'regions' list")
     ap.add_argument("--sampler-seed", type=int, default=None, help="CMA-ES seed (default: --seed)")
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")

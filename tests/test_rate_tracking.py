@@ -295,7 +295,7 @@ def test_gain_region_overrides_the_schedule_exactly_inside_its_box():
     _, mp = state_and_mission_from_obs(obs, fam)
     g1, g2, g3 = RateTrackingGains(c=0.3, k_d=0.3), RateTrackingGains(c=1.2, k_d=0.5), RateTrackingGains(c=2.0, k_d=0.9)
     box = ((0.5, 2.0), (20.0, 60.0))
-    inside = (mp.l0_km >= 0.5) & (mp.l0_km < 2.0) & (mp.lm_km >= 20.0) & (mp.lm_km <= 60.0)
+    inside = (mp.l0_km >= 0.5) & (mp.l0_km <= 2.0) & (mp.lm_km >= 20.0) & (mp.lm_km <= 60.0)
     assert inside.any() and (~inside).any()
     sched = [(0.0, g1), (2.0, g2)]
     a = RateTrackingPolicy(env, sched, regions=[(*box, g3)]).tension_hat(obs)
@@ -321,7 +321,7 @@ def test_tuner_writes_a_gain_region(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(rate_tracking, "GAINS_FILE", f)
     box = ((0.5, 2.0), (20.0, 35.0))
     ms = tune_classical.draw_missions("deploy", 8, 1000, region=box)
-    assert all(0.5 <= a < 2.0 and 20.0 <= b <= 35.0 for a, b in ms)
+    assert all(0.5 <= a <= 2.0 and 20.0 <= b <= 35.0 for a, b in ms)
     for bad in (["--region", "0.5:2,20:35", "--exact", "1"],  # the paper's case (lm = 100) is outside
                 ["--region", "0.4:2,20:35"], ["--region", "2:0.5,20:35"], ["--region", "0.5:2"],
                 ["--region", "0.5:2,20:35", "--l0-min-km", "2"]):
