@@ -67,7 +67,7 @@ from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.dynamics import radial_accel_free
 
 __all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains",
-           "load_tuned_schedule", "load_tuned_regions", "check_schedule", "check_region", "GAINS_FILE"]
+           "load_tuned_schedule", "load_tuned_regions", "check_schedule", "check_region", "in_region", "GAINS_FILE"]
 
 GAINS_FILE = Path(__file__).with_name("rate_tracking_gains.json")
 
@@ -223,6 +223,12 @@ def check_region(l0_km: Any, lm_km: Any) -> tuple[tuple[float, float], tuple[flo
     return out[0], out[1]
 
 
+def in_region(region: tuple, l0_km: Any, lm_km: Any) -> Any:
+    """Whether missions (scalars or arrays) lie in ``region = ((l0_lo, l0_hi), (lm_lo, lm_hi))``, bounds included."""
+    (l0_lo, l0_hi), (lm_lo, lm_hi) = region
+    return (l0_km >= l0_lo) & (l0_km <= l0_hi) & (lm_km >= lm_lo) & (lm_km <= lm_hi)
+
+
 def load_tuned_regions(scenario: str) -> list[tuple[tuple[float, float], tuple[float, float], RateTrackingGains]]:
     """The shipped gain regions: ``[((l0_lo, l0_hi), (lm_lo, lm_hi), gains), ...]`` from the file's
     ``"regions"`` list. A mission with ``l0_lo <= l0 <= l0_hi`` and ``lm_lo <= lm <= lm_hi`` flies
@@ -279,17 +285,33 @@ class RateTrackingPolicy(TensionLawPolicy):
         self.schedule = check_schedule(gains)
         self.gains = self.schedule[0][1]
 
+    def entries(self) -> list[RateTrackingGains]:
+        """Every gain set the policy flies: the schedule's, then the regions'."""
+        return [g for _, g in self.schedule] + [g for *_, g in self.regions]
+
+    def entry_index(self, l0_km: Any, lm_km: Any) -> np.ndarray:
+        """Index in :meth:`entries` of the gains each mission flies: the last schedule entry whose
+        ``l0_min_km`` it reaches, unless it lies in a region (the last such region)."""
+        l0, lm = np.asarray(l0_km, dtype=float), np.asarray(lm_km, dtype=float)
+        idx = np.zeros(np.broadcast(l0, lm).shape, dtype=np.int64)
+        for i, (l0_min, _) in enumerate(self.schedule[1:], start=1):
+            idx = np.where(l0 >= l0_min, i, idx)
+        for j, (box_l0, box_lm, _) in enumerate(self.regions, start=len(self.schedule)):
+            idx = np.where(in_region((box_l0, box_lm), l0, lm), j, idx)
+        return idx
+
+    def gains_for(self, l0_km: float, lm_km: float) -> RateTrackingGains:
+        """The gains a mission from ``l0_km`` to ``lm_km`` flies."""
+        return self.entries()[int(self.entry_index(l0_km, lm_km))]
+
     def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
-        t_hat = rate_tracking_tension_hat(state, mission.lam_m, self.gains, mission.tension_max_hat)
-        for l0_min, g in self.schedule[1:]:
-            use = np.asarray(mission.l0_km) >= l0_min
+        idx = self.entry_index(mission.l0_km, mission.lm_km)
+        entries = self.entries()
+        t_hat = rate_tracking_tension_hat(state, mission.lam_m, entries[0], mission.tension_max_hat)
+        for k in range(1, len(entries)):
+            use = idx == k
             if np.any(use):
-                t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
-        for (l0_lo, l0_hi), (lm_lo, lm_hi), g in self.regions:
-            l0, lm = np.asarray(mission.l0_km), np.asarray(mission.lm_km)
-            use = (l0 >= l0_lo) & (l0 <= l0_hi) & (lm >= lm_lo) & (lm <= lm_hi)
-            if np.any(use):
-                t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, g, mission.tension_max_hat), t_hat)
+                t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, entries[k], mission.tension_max_hat), t_hat)
         return t_hat
 
     def gains_dict(self) -> dict[str, float]:

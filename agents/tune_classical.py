@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region
+from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region, in_region
 from tether_env.envs.core import MISSION_RANGES_KM, TaskParams, make_params
 from tether_env.envs.tether_vector import TetherBatch
 
@@ -51,8 +51,7 @@ def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0,
     paper = paper_case(scenario)
     (l0_lo, l0_hi), (lm_lo, lm_hi) = region if region is not None else ((max(l0_min_km, r["l0_km"][0]), r["l0_km"][1]),
                                                                           r["lm_km"])
-    inside = l0_lo <= paper[0] <= l0_hi and lm_lo <= paper[1] <= lm_hi
-    out = [paper] if n > 0 and inside else []
+    out = [paper] if n > 0 and in_region(((l0_lo, l0_hi), (lm_lo, lm_hi)), *paper) else []
     while len(out) < n:
         l0 = math.exp(rng.uniform(math.log(l0_lo), math.log(l0_hi)))
         lm = math.exp(rng.uniform(math.log(lm_lo), math.log(lm_hi)))
@@ -261,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
             region = parse_region(args.region, args.scenario)
         except ValueError as e:
             ap.error(str(e))
-        if draw_missions(args.scenario, 1, 0, region=region) != [paper_case(args.scenario)] and (args.paper_starts or args.exact):
+        if not in_region(region, *paper_case(args.scenario)) and (args.paper_starts or args.exact):
             ap.error(f"--region {args.region} leaves out the paper's case: --paper-starts and --exact must be 0")
         if not args.missions:
             ap.error("--region needs --missions >= 1")

@@ -2,14 +2,14 @@
 
 For each of ``--missions`` missions drawn from the issue's ranges (reset seeds ``--seed + i``, the
 comparison's start widths), CMA-ES searches the law's gain box (``agents.tune_classical``'s
-search space, in the unit cube, log-scaled where the tuner is) from the shipped gains for that
-mission's start length, scoring that one start only (``agents.tune_classical.score``). It prints,
+search space, in the unit cube, log-scaled where the tuner is) from the gains the shipped law flies
+on that mission (its schedule entry, or its gain region), scoring that one start only (``agents.tune_classical.score``). It prints,
 per mission, the shipped law's time and the best one found, and then their means.
 
 What it shows: the env is deterministic and fully observed, so a law tuned for one start is a
 feedback policy that reaches the box in that time from that start. The per-mission best is
 therefore a mission time that some policy reaches: evidence of how much faster than the shipped
-law (one gain schedule for every mission) a policy that adapts to the mission could be. It is not
+law (a few gain sets for the whole range) a policy that adapts to the mission could be. It is not
 a policy that generalizes: tuned on one start, such gains fail nearby starts (see the README's
 exact-start tuning).
 
@@ -30,8 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents import tune_classical as tc  # noqa: E402
-from agents.rate_tracking import (RateTrackingGains, RateTrackingPolicy, load_tuned_schedule,  # noqa: E402
-                                  rate_tracking_tension_hat)
+from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, rate_tracking_tension_hat  # noqa: E402
 from tether_env.envs.core import make_params  # noqa: E402
 
 
@@ -50,13 +49,9 @@ def decode(x: np.ndarray, space: dict, base: dict) -> RateTrackingGains:
     return RateTrackingGains(**out)
 
 
-def shipped_gains(scenario: str, l0_km: float) -> RateTrackingGains:
-    """The schedule entry the shipped law uses for a mission starting at ``l0_km``."""
-    g = None
-    for l0_min, gains in load_tuned_schedule(scenario):
-        if l0_km >= l0_min:
-            g = gains
-    return g
+def shipped_gains(scenario: str, mission: tuple[float, float]) -> RateTrackingGains:
+    """The gains the shipped law flies on ``mission = (l0_km, lm_km)`` (schedule entry or region)."""
+    return RateTrackingPolicy(tc.family_params(scenario)).gains_for(*mission)
 
 
 class RowGainsLaw(RateTrackingPolicy):
@@ -87,9 +82,9 @@ def tune_all(scenario: str, missions: list, seeds: list[int], rand: dict, trials
 
     space = tc.SEARCH_SPACES[scenario]
     t_max = make_params(scenario).max_time_min
-    bases = [asdict(shipped_gains(scenario, m[0])) for m in missions]
+    bases = [asdict(shipped_gains(scenario, m)) for m in missions]
     shipped = tc.run_policy(lambda fam: RateTrackingPolicy(fam), scenario, missions, 1, 0, rand, seeds=seeds)
-    best = [(tc.score([r], t_max), r, shipped_gains(scenario, m[0])) for r, m in zip(shipped, missions)]
+    best = [(tc.score([r], t_max), r, shipped_gains(scenario, m)) for r, m in zip(shipped, missions)]
     bounds = np.array([[0.0, 1.0]] * len(space))
     opts = [CMA(mean=encode(b, space), sigma=sigma0, bounds=bounds, seed=sampler_seed + i) for i, b in enumerate(bases)]
     pop = opts[0].population_size
@@ -143,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     r_ship, r_best, g_best = tune_all(args.scenario, missions, seeds, rand, args.trials, args.sigma0, args.seed)
     if k:
         s_seed = args.seed + 100000
-        o_ship = other_starts(args.scenario, missions, [shipped_gains(args.scenario, m[0]) for m in missions], s_seed, k, rand)
+        o_ship = other_starts(args.scenario, missions, [shipped_gains(args.scenario, m) for m in missions], s_seed, k, rand)
         o_best = other_starts(args.scenario, missions, g_best, s_seed, k, rand)
 
     def t_of(r) -> float:

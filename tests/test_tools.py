@@ -184,16 +184,16 @@ def test_law_headroom_runs_each_row_on_its_own_gains_from_a_shared_start():
     from agents.rate_tracking import RateTrackingPolicy
 
     space = tc.SEARCH_SPACES["deploy"]
-    g = mod.shipped_gains("deploy", 1.0)
+    g = mod.shipped_gains("deploy", (1.0, 100.0))
     x = mod.encode(asdict(g), space)
     back = asdict(mod.decode(x, space, asdict(g)))
     for k in space:
         assert back[k] == pytest.approx(asdict(g)[k], rel=1e-9, abs=1e-12)
-    assert mod.shipped_gains("deploy", 3.0) != g  # the l0 >= 2 km entry
+    assert mod.shipped_gains("deploy", (3.0, 100.0)) != g  # the l0 >= 2 km entry
     missions, rand = tc.training_set("deploy", 2, 3000)
     # Shared seeds give shared starts: the same gains on the same seed give the same episode.
     same = tc.run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", [missions[0]] * 2, 1, 0, rand, seeds=[3000, 3000])
-    assert same[0] == same[1] == tc.run_law(mod.shipped_gains("deploy", missions[0][0]), "deploy", [missions[0]], 1, 3000, rand)[0]
+    assert same[0] == same[1] == tc.run_law(mod.shipped_gains("deploy", missions[0]), "deploy", [missions[0]], 1, 3000, rand)[0]
     # Per-row gains, each row the episode its own gains fly alone, also after the first row ends
     # (the rows are renumbered then: set_rows keeps each row on its gains).
     slow = replace(g, u_max=0.2)

@@ -16,8 +16,9 @@ missions from the issue's ranges and ``n_paper_starts`` randomized paper-case st
 disjoint from PPO training (small integers), the classical tuning (1000..1539), the validation set
 (2000..2063, 2500..2507) and the comparison (12345.., 54321..). Every candidate of a generation flies
 the same episodes; :func:`check_disjoint` refuses a run whose seeds would reach a reserved block
-(e.g. seed 0 past generation 8 with 500 missions). The score is :func:`agents.tune_classical.score` (success-weighted mission time,
-min). After each generation the distribution's mean is scored on the validation set
+(e.g. seed 0 past generation 8 with 500 missions). The score is
+:func:`agents.harness.evaluation.policy_score` (success-weighted mission time, min). After each
+generation the distribution's mean is scored on the validation set
 (:func:`agents.harness.evaluation.validation_score`); the best-validated weights are kept, the
 starting weights included, so the result is never worse on validation than its start.
 
@@ -46,11 +47,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, env_scenario, find_run_files,
-                            load_learned_policy, policy_label, read_config)
+from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, find_run_files, load_learned_policy,
+                            policy_label, read_config)
 from tether_env.atomic import atomic_write, write_text_atomic
 
-__all__ = ["ES_SEED", "OutputLayer", "check_disjoint", "episode_score", "finetune", "main", "reserved_seeds", "train_seed",
+__all__ = ["ES_SEED", "OutputLayer", "check_disjoint", "finetune", "main", "reserved_seeds", "train_seed",
            "used_seeds"]
 
 #: First reset seed of the ES training episodes (see the module docstring).
@@ -132,25 +133,6 @@ class OutputLayer:
             self.layer.bias.copy_(torch.as_tensor(x[nw:], dtype=self.layer.bias.dtype))
 
 
-def episode_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_paper_starts: int) -> tuple[float, float]:
-    """(score, success rate) of a deterministic policy on ``n_missions`` missions (reset seeds
-    ``seed..``) and ``n_paper_starts`` randomized paper starts (``seed + 500..``), scored like the
-    validation set (:func:`agents.tune_classical.score`, min; lower is better)."""
-    from agents import tune_classical as tc
-    from tether_env.envs.core import make_params
-
-    sc = env_scenario(env_id)
-    res: list = []
-    if n_missions:
-        missions, rand = tc.training_set(sc, n_missions, seed)
-        res += tc.run_policy(make_policy, sc, missions, 1, seed, rand)
-    if n_paper_starts:
-        res += tc.run_policy(make_policy, sc, [tc.paper_case(sc)], n_paper_starts, seed + 500, tc.PAPER_RANDOMIZE[sc])
-    if not res:
-        raise ValueError("n_missions + n_paper_starts must be >= 1")
-    return tc.score(res, make_params(sc).max_time_min), float(np.mean([r[0] for r in res]))
-
-
 class _Candidate:
     """The loaded policy with swappable output weights, as ``make_policy(family_params)``."""
 
@@ -170,7 +152,9 @@ class _Candidate:
 
     def score(self, x: np.ndarray, seed: int, n_missions: int, n_paper: int) -> tuple[float, float]:
         self.layer.set(x)
-        return episode_score(self, self.env_id, seed, n_missions, n_paper)
+        from agents.harness.evaluation import policy_score
+
+        return policy_score(self, self.env_id, seed, n_missions, n_paper)
 
     def validate(self, x: np.ndarray) -> tuple[float, float]:
         from agents.harness.evaluation import validation_score

@@ -33,7 +33,7 @@ from agents.learned import env_scenario
 from tether_env.envs.core import MISSION_RANGES_KM, RANDOMIZE_KEYS, make_params
 
 __all__ = [
-    "VALIDATION_SEED", "validation_score",
+    "VALIDATION_SEED", "policy_score", "validation_score",
     "DEFAULT_EVAL_MISSIONS", "EVAL_RANDOMIZE", "EVAL_SEEDS", "EVAL_SET_NAMES", "HISTORY_KEYS", "MISSION_RANGES",
     "SEED_POLICY", "EvalResult", "EvalSet", "eval_sets", "evaluate_scenarios", "make_eval_env", "mission_randomize",
     "mission_set", "paper_set", "parse_eval_sets", "randomized_set", "run_scenarios", "run_set", "scenario_set",
@@ -443,22 +443,32 @@ VALIDATION_MISSIONS = 64
 VALIDATION_PAPER_STARTS = 8
 
 
-def validation_score(make_policy: Any, env_id: str) -> tuple[float, float]:
-    """(score, success rate) of a policy on the validation set, lower is better.
-
-    The set: :data:`VALIDATION_MISSIONS` missions drawn from the issue's ranges (the paper's case
-    first) with the classical tuner's start widths, :data:`VALIDATION_PAPER_STARTS` randomized
-    paper-case starts and the exact paper start, all on seeds from :data:`VALIDATION_SEED`. The
-    score is :func:`agents.tune_classical.score` (success-weighted mission time, min, with a
-    failure counted as ``max_time_min`` + 50..100). ``make_policy(family_params)`` returns the
-    policy (see :func:`agents.tune_classical.run_policy`).
-    """
+def policy_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_paper_starts: int,
+                 exact: int = 0) -> tuple[float, float]:
+    """(score, success rate) of a deterministic policy, lower is better: ``n_missions`` missions
+    drawn from the issue's ranges (the paper's case first) with the classical tuner's start widths
+    (reset seeds ``seed..``), ``n_paper_starts`` randomized paper-case starts (``seed + 500..``) and,
+    with ``exact``, the exact paper start (seed ``seed``). The score is
+    :func:`agents.tune_classical.score` (success-weighted mission time, min, with a failure counted
+    as ``max_time_min`` + 50..100). ``make_policy(family_params)`` returns the policy (see
+    :func:`agents.tune_classical.run_policy`)."""
     from agents import tune_classical as tc
 
     sc = env_scenario(env_id)
-    missions, rand = tc.training_set(sc, VALIDATION_MISSIONS, VALIDATION_SEED)
     paper = [tc.paper_case(sc)]
-    res = tc.run_policy(make_policy, sc, missions, 1, VALIDATION_SEED, rand)
-    res += tc.run_policy(make_policy, sc, paper, VALIDATION_PAPER_STARTS, VALIDATION_SEED + 500, tc.PAPER_RANDOMIZE[sc])
-    res += tc.run_policy(make_policy, sc, paper, 1, VALIDATION_SEED, {k: 0.0 for k in rand})
+    missions, rand = tc.training_set(sc, n_missions, seed)
+    res: list = tc.run_policy(make_policy, sc, missions, 1, seed, rand) if missions else []
+    if n_paper_starts:
+        res += tc.run_policy(make_policy, sc, paper, n_paper_starts, seed + 500, tc.PAPER_RANDOMIZE[sc])
+    if exact:
+        res += tc.run_policy(make_policy, sc, paper, 1, seed, {k: 0.0 for k in rand})
+    if not res:
+        raise ValueError("n_missions + n_paper_starts + exact must be >= 1")
     return tc.score(res, make_params(sc).max_time_min), float(np.mean([r[0] for r in res]))
+
+
+def validation_score(make_policy: Any, env_id: str) -> tuple[float, float]:
+    """(score, success rate) of a policy on the validation set (:func:`policy_score`), lower is better:
+    :data:`VALIDATION_MISSIONS` missions, :data:`VALIDATION_PAPER_STARTS` randomized paper-case
+    starts and the exact paper start, all on seeds from :data:`VALIDATION_SEED`."""
+    return policy_score(make_policy, env_id, VALIDATION_SEED, VALIDATION_MISSIONS, VALIDATION_PAPER_STARTS, exact=1)

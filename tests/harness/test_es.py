@@ -62,7 +62,7 @@ def test_output_layer_round_trip_changes_the_action_and_refuses_bad_vectors():
 def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path, monkeypatch):
     # A small validation set keeps the test fast; the objective and the bookkeeping are the real ones.
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id: es.episode_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
     src = tmp_path / "src"
     shutil.copytree(MODEL, src)
     out = tmp_path / "es"
@@ -87,7 +87,7 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
     np.testing.assert_allclose(es.OutputLayer(pol.model).get(), kept, rtol=0, atol=1e-7)
     from agents.learned import LearnedPolicy, ResidualMixer
 
-    again = es.episode_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
+    again = evaluation.policy_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
                                                        residual=ResidualMixer.from_config(fam, cfg)),
                              cfg["env_id"], 2000, 0, 1)
     assert again[0] == pytest.approx(s2["validation_score"])
@@ -95,7 +95,7 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
 
 def test_ctrl_c_saves_the_best_weights_and_state(tmp_path, monkeypatch):
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id: es.episode_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
     calls = {"n": 0}
     real = es._Candidate.score
 
