@@ -10,6 +10,10 @@ from the issue's mission ranges) and randomized starts, plus randomized and exac
 paper's case (``--paper-starts``, ``--exact``): each episode scores its mission time
 if it succeeds and ``max_time_min + FAIL_EXTRA_MIN`` if not; the mean is minimized. The episodes
 run on the env's own batched step (:class:`tether_env.envs.tether_vector.TetherBatch`).
+With ``--deadline-min T`` the episodes are cut at T min, so only a success by T counts, and the
+shaping of the others follows the least box distance held over a whole hold window (how close
+the episode came to a success): this finds faster basins that the full-length score, flat
+between the out-of-plane libration's zero crossings, does not lead to.
 Training seeds start at 1000; the final comparison uses other seeds (see the harness).
 """
 
@@ -75,21 +79,25 @@ def parse_region(text: str, scenario: str) -> tuple[tuple[float, float], tuple[f
     return box
 
 
-def family_params(scenario: str, randomize: dict | None = None) -> TaskParams:
-    """The env's family of missions over the issue's ranges (the rule sets box, limits and tension)."""
+def family_params(scenario: str, randomize: dict | None = None, max_time_min: float | None = None) -> TaskParams:
+    """The env's family of missions over the issue's ranges (the rule sets box, limits and tension);
+    ``max_time_min`` cuts the episodes earlier than the scenario's limit."""
     r = MISSION_RANGES_KM[scenario]
-    return make_params(scenario, l0_range_km=r["l0_km"], lm_range_km=r["lm_km"], randomize=randomize)
+    return make_params(scenario, l0_range_km=r["l0_km"], lm_range_km=r["lm_km"], randomize=randomize,
+                       max_time_min=max_time_min)
 
 
 def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
-            seed: int, randomize: dict | None = None) -> list[tuple[bool, float, int, float]]:
+            seed: int, randomize: dict | None = None, deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
     """:func:`run_policy` of the rate-tracking law with ``gains``."""
-    return run_policy(lambda fam: RateTrackingPolicy(fam, gains), scenario, missions, n_starts, seed, randomize)
+    return run_policy(lambda fam: RateTrackingPolicy(fam, gains), scenario, missions, n_starts, seed, randomize,
+                      deadline_min=deadline_min)
 
 
 def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
                seed: int, randomize: dict | None = None,
-               seeds: Sequence[int] | None = None) -> list[tuple[bool, float, int, float]]:
+               seeds: Sequence[int] | None = None,
+               deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
     """Run ``n_starts`` seeded episodes of each mission under a policy, all in one env batch.
 
     ``make_policy(family_params)`` returns a policy whose ``predict(obs (N, OBS_DIM))`` gives
@@ -98,8 +106,13 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     env's own batched step (missions set as ``options["mission"]`` would). ``seeds``: the reset
     seed of each episode instead of ``seed + i`` (so that episodes can share a start). A policy with
     a ``set_rows(idx)`` method is told, before each ``predict``, which episodes its rows are.
+    ``deadline_min``: cut the episodes at this time (min), and give as the closest distance the
+    least, over the episode, of the largest :func:`box_distance` over a hold window (0 only for a
+    success), instead of the least of the step's own.
     """
-    fam = family_params(scenario, randomize)
+    if deadline_min is not None and not (math.isfinite(deadline_min) and deadline_min > make_params(scenario).hold_min):
+        raise ValueError(f"deadline_min must be a finite time (min) longer than the hold, got {deadline_min}")
+    fam = family_params(scenario, randomize, deadline_min)
     ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
     n = len(ms)
     b = TetherBatch(fam, n)
@@ -113,6 +126,7 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     alive = np.ones(n, dtype=bool)
     t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
     closest = np.full(n, np.inf)
+    hold = np.full((fam.hold_steps, n), np.inf)  # the last hold window's distances (deadline only)
     with np.errstate(all="ignore"):
         while alive.any():
             idx = np.flatnonzero(alive)
@@ -120,7 +134,12 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
                 pol.set_rows(idx)
             a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
             _, term, trunc = b.step(a, idx)
-            closest[idx] = np.minimum(closest[idx], box_distance(b.state[:, idx], b._params(idx)))
+            d = box_distance(b.state[:, idx], b._params(idx))
+            if deadline_min is None:
+                closest[idx] = np.minimum(closest[idx], d)
+            else:
+                hold[b.steps[idx] % fam.hold_steps, idx] = d
+                closest[idx] = np.minimum(closest[idx], hold[:, idx].max(axis=0))
             end = idx[term | trunc]
             t_end[end] = b.steps[end] * fam.control_interval_min
             ok[end] = b.success[end]
@@ -204,16 +223,18 @@ PAPER_RANDOMIZE = {
 
 
 def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int,
-                    paper_starts: int = 0, exact: int = 0) -> tuple[float, float]:
+                    paper_starts: int = 0, exact: int = 0, deadline_min: float | None = None) -> tuple[float, float]:
     """(score, success rate) over the missions x n_starts, ``paper_starts`` randomized paper-case
-    starts (:data:`PAPER_RANDOMIZE`) and the exact paper start counted ``exact`` times."""
-    res = run_law(gains, scenario, missions, n_starts, seed, rand) if missions else []
+    starts (:data:`PAPER_RANDOMIZE`) and the exact paper start counted ``exact`` times; with
+    ``deadline_min``, each episode cut at that time (see :func:`run_policy`)."""
+    dl = deadline_min
+    res = run_law(gains, scenario, missions, n_starts, seed, rand, dl) if missions else []
     if paper_starts:
-        res += run_law(gains, scenario, [paper_case(scenario)], paper_starts, seed + 500, PAPER_RANDOMIZE[scenario])
+        res += run_law(gains, scenario, [paper_case(scenario)], paper_starts, seed + 500, PAPER_RANDOMIZE[scenario], dl)
     if exact:
-        res += exact * run_law(gains, scenario, [paper_case(scenario)], 1, seed, {k: 0.0 for k in rand})
-    p = make_params(scenario)
-    return score(res, p.max_time_min), float(np.mean([r[0] for r in res]))
+        res += exact * run_law(gains, scenario, [paper_case(scenario)], 1, seed, {k: 0.0 for k in rand}, dl)
+    t_max = make_params(scenario).max_time_min if dl is None else dl
+    return score(res, t_max), float(np.mean([r[0] for r in res]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -232,6 +253,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--region", default=None, metavar="L0LO:L0HI,LMLO:LMHI",
                     help="tune a gain region: missions with L0LO <= l0 <= L0HI and LMLO <= lm <= LMHI (km); "
                          "--write stores it in the file's 'regions' list")
+    ap.add_argument("--deadline-min", type=float, default=None, metavar="T",
+                    help="cut every episode at T min: only a success by T counts, and the others are shaped by "
+                         "the closest they held the box over a hold window (default: the env's max_time_min)")
+    ap.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: CMA-ES's own, 4 + 3 ln n)")
+    ap.add_argument("--ipop", action="store_true", help="restart CMA-ES with a doubled population when it stalls")
     ap.add_argument("--sampler-seed", type=int, default=None, help="CMA-ES seed (default: --seed)")
     ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
@@ -247,6 +273,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--missions 0 needs --exact or --paper-starts (the training set would be empty)")
     if not args.sigma0 > 0:
         ap.error(f"--sigma0 must be > 0, got {args.sigma0}")
+    hold_min = make_params(args.scenario).hold_min
+    if args.deadline_min is not None and not (math.isfinite(args.deadline_min) and args.deadline_min > hold_min):
+        ap.error(f"--deadline-min must be a time (min) longer than the {hold_min:g}-min hold, got {args.deadline_min}")
+    if args.popsize is not None and args.popsize < 2:
+        ap.error(f"--popsize must be >= 2, got {args.popsize}")
     r0 = MISSION_RANGES_KM[args.scenario]["l0_km"]
     if not (args.l0_min_km == 0.0 or r0[0] < args.l0_min_km < r0[1]):
         ap.error(f"--l0-min-km must be 0 or inside the l0 range {r0}, got {args.l0_min_km}")
@@ -281,17 +312,18 @@ def main(argv: list[str] | None = None) -> int:
         warnings.simplefilter("ignore", FutureWarning)
         sampler = optuna.samplers.CmaEsSampler(x0={k: x0[k] for k in space}, sigma0=args.sigma0,
                                                seed=args.seed if args.sampler_seed is None else args.sampler_seed,
-                                               restart_strategy=None)
+                                               restart_strategy="ipop" if args.ipop else None, popsize=args.popsize)
     study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
                                 study_name=f"rate_tracking_{args.scenario}" + (f"_l0_min_{args.l0_min_km:g}km" if args.l0_min_km else "")
-                                + (f"_region_{args.region}" if region else ""),
+                                + (f"_region_{args.region}" if region else "")
+                                + (f"_deadline_{args.deadline_min:g}min" if args.deadline_min is not None else ""),
                                 load_if_exists=True)
     t0 = time.time()
 
     def objective(trial):
         kw = {**x0, **{k: trial.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in space.items()}}
         val, succ = objective_value(RateTrackingGains(**kw), args.scenario, missions, rand, args.starts, args.seed,
-                                    args.paper_starts, args.exact)
+                                    args.paper_starts, args.exact, args.deadline_min)
         trial.set_user_attr("success_rate", succ)
         return val
 
@@ -316,7 +348,10 @@ def main(argv: list[str] | None = None) -> int:
                  "training_success_rate": study.best_trial.user_attrs["success_rate"],
                  "trials": n_done, "missions": args.missions, "starts": args.starts, "seed": args.seed,
                  "paper_starts": args.paper_starts, "exact": args.exact,
-                 "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"}
+                 "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"
+                 + (f", episodes cut at {args.deadline_min:g} min (--deadline-min)" if args.deadline_min is not None else "")}
+        if args.deadline_min is not None:
+            entry["deadline_min"] = args.deadline_min
         old = data.get(args.scenario, {})
         if region:
             prev = next((e for e in old.get("regions", []) if check_region(e["l0_km"], e["lm_km"]) == region), None)

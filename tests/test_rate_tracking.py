@@ -123,7 +123,8 @@ def test_tuner_cli_runs_and_refuses_bad_input(capsys):
     from agents import tune_classical
 
     for bad in (["--x0", "bad"], ["--x0", '{"nope": 1}'], ["--x0", '{"kp": 9.0}'], ["--missions", "0"], ["--trials", "0"],
-                ["--paper-starts", "-1"], ["--exact", "-2"], ["--sigma0", "0"]):
+                ["--paper-starts", "-1"], ["--exact", "-2"], ["--sigma0", "0"], ["--deadline-min", "5"],
+                ["--deadline-min", "nan"], ["--popsize", "1"]):
         with pytest.raises(SystemExit) as e:
             tune_classical.main(["--scenario", "deploy", *bad])
         assert e.value.code == 2
@@ -154,6 +155,31 @@ def test_tuning_objective_counts_the_paper_starts_and_the_exact_start():
     for sc in ("deploy", "retrieve"):  # the starting gains lie inside their search boxes
         x0 = tune_classical.DEFAULT_X0[sc].__dict__
         assert all(lo <= x0[k] <= hi for k, (lo, hi, _) in tune_classical.SEARCH_SPACES[sc].items())
+
+
+def test_deadline_cuts_episodes_and_shapes_by_the_closest_hold_window():
+    # The shipped base gains succeed on the exact paper deployment at 62.7 min: a later deadline changes
+    # nothing, an earlier one makes it a time-out at the deadline whose hold-window distance is
+    # above 0 and at least the closest single step.
+    from agents import tune_classical as tc
+
+    from agents.rate_tracking import load_tuned_gains
+
+    g = load_tuned_gains("deploy")
+    exact = {k: 0.0 for k in tc.PAPER_RANDOMIZE["deploy"]}
+    [full] = tc.run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact)
+    assert full[0] and 60.0 < full[1] < 65.0
+    [late] = tc.run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=80.0)
+    assert late[:3] == full[:3] and late[3] == 0.0
+    [cut] = tc.run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=50.0)
+    [cut_step] = tc.run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [(1.0, 100.0)], 1, 0, exact)
+    assert not cut[0] and cut[1] == pytest.approx(50.0) and cut[3] > 0.0 and cut[3] >= cut_step[3]
+    val, succ = tc.objective_value(g, "deploy", [], exact, 1, 0, exact=1, deadline_min=50.0)
+    assert succ == 0.0 and val == tc.score([cut], 50.0) and 50.0 + 0.5 * tc.FAIL_EXTRA_MIN <= val
+    assert tc.objective_value(g, "deploy", [], exact, 1, 0, exact=1, deadline_min=80.0)[0] == pytest.approx(full[1])
+    for bad in (5.0, -1.0, float("inf")):
+        with pytest.raises(ValueError, match="deadline_min"):
+            tc.run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=bad)
 
 
 def test_gain_schedule_picks_each_rows_entry_by_start_length():
