@@ -437,7 +437,7 @@ def evaluate_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] |
 # Validation during training (model selection on training seeds)
 # ---------------------------------------------------------------------------------------------
 #: Reset seeds of the validation set: disjoint from learned-policy training (small integers),
-#: from the classical tuning (1000..1503) and from the comparison (12345.., 54321..).
+#: from the classical tuning (1000..1539) and from the comparison (12345.., 54321..).
 VALIDATION_SEED = 2000
 VALIDATION_MISSIONS = 64
 VALIDATION_PAPER_STARTS = 8
