@@ -196,11 +196,14 @@ def test_law_headroom_runs_each_row_on_its_own_gains_from_a_shared_start():
     assert same[0] == same[1] == tc.run_law(mod.shipped_gains("deploy", missions[0]), "deploy", [missions[0]], 1, 3000, rand)[0]
     # Per-row gains, each row the episode its own gains fly alone, also after the first row ends
     # (the rows are renumbered then: set_rows keeps each row on its gains).
-    slow = replace(g, u_max=0.2)
+    from agents.rate_tracking import load_tuned_gains
+
+    base = load_tuned_gains("deploy")  # the base entry (the paper's mission flies a region's gains)
+    slow = replace(base, u_max=0.2)
     exact = {k: 0.0 for k in rand}
-    rows = tc.run_policy(lambda fam: mod.RowGainsLaw(fam, [g, slow]), "deploy", [(1.0, 100.0)] * 2, 1, 0, exact,
+    rows = tc.run_policy(lambda fam: mod.RowGainsLaw(fam, [base, slow]), "deploy", [(1.0, 100.0)] * 2, 1, 0, exact,
                          seeds=[7, 7])
-    alone = [tc.run_law(x, "deploy", [(1.0, 100.0)], 1, 7, exact)[0] for x in (g, slow)]
+    alone = [tc.run_law(x, "deploy", [(1.0, 100.0)], 1, 7, exact)[0] for x in (base, slow)]
     assert rows == alone and alone[0][1] < alone[1][1]
     with pytest.raises(ValueError, match="one reset seed per episode"):
         tc.run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", missions, 1, 0, rand, seeds=[1])
