@@ -162,7 +162,6 @@ def test_deadline_cuts_episodes_and_shapes_by_the_closest_hold_window():
     # nothing, an earlier one makes it a time-out at the deadline whose hold-window distance is
     # above 0 and at least the closest single step.
     from agents import tune_classical as tc
-
     from agents.rate_tracking import load_tuned_gains
 
     g = load_tuned_gains("deploy")
