@@ -307,11 +307,18 @@ class RateTrackingPolicy(TensionLawPolicy):
     def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
         idx = self.entry_index(mission.l0_km, mission.lm_km)
         entries = self.entries()
-        t_hat = rate_tracking_tension_hat(state, mission.lam_m, entries[0], mission.tension_max_hat)
-        for k in range(1, len(entries)):
-            use = idx == k
-            if np.any(use):
-                t_hat = np.where(use, rate_tracking_tension_hat(state, mission.lam_m, entries[k], mission.tension_max_hat), t_hat)
+        first = int(idx.flat[0])
+        if np.all(idx == first):  # one gain set for every row (a fixed mission, or one entry's missions)
+            return rate_tracking_tension_hat(state, mission.lam_m, entries[first], mission.tension_max_hat)
+        # Each gain set only on its own rows: the law runs on every policy step.
+        shape = state[0].shape
+        lam_m = np.broadcast_to(np.asarray(mission.lam_m, dtype=float), shape)
+        t_max = None if mission.tension_max_hat is None else np.broadcast_to(np.asarray(mission.tension_max_hat, dtype=float), shape)
+        t_hat = np.empty(shape)
+        for k in np.unique(idx):
+            rows = idx == k
+            t_hat[rows] = rate_tracking_tension_hat(state[:, rows], lam_m[rows], entries[k],
+                                                    None if t_max is None else t_max[rows])
         return t_hat
 
     def gains_dict(self) -> dict[str, float]:

@@ -110,8 +110,7 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     least, over the episode, of the largest :func:`box_distance` over a hold window (0 only for a
     success), instead of the least of the step's own.
     """
-    if deadline_min is not None and not (math.isfinite(deadline_min) and deadline_min > make_params(scenario).hold_min):
-        raise ValueError(f"deadline_min must be a finite time (min) longer than the hold, got {deadline_min}")
+    check_deadline(scenario, deadline_min)
     fam = family_params(scenario, randomize, deadline_min)
     ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
     n = len(ms)
@@ -126,7 +125,8 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     alive = np.ones(n, dtype=bool)
     t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
     closest = np.full(n, np.inf)
-    hold = np.full((fam.hold_steps, n), np.inf)  # the last hold window's distances (deadline only)
+    if deadline_min is not None:
+        hold = np.full((fam.hold_steps, n), np.inf)  # the last hold window's distances
     with np.errstate(all="ignore"):
         while alive.any():
             idx = np.flatnonzero(alive)
@@ -146,6 +146,13 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
             reason[end] = b.reason[end]
             alive[end] = False
     return [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
+
+
+def check_deadline(scenario: str, deadline_min: float | None) -> None:
+    """ValueError unless ``deadline_min`` is None or a finite time (min) longer than the hold."""
+    hold_min = make_params(scenario).hold_min
+    if deadline_min is not None and not (math.isfinite(deadline_min) and deadline_min > hold_min):
+        raise ValueError(f"deadline_min must be a finite time (min) longer than the {hold_min:g}-min hold, got {deadline_min}")
 
 
 def box_distance(state: np.ndarray, p) -> np.ndarray:
@@ -222,18 +229,28 @@ PAPER_RANDOMIZE = {
 }
 
 
+def run_training_set(make_policy, scenario: str, missions, rand, n_starts: int, seed: int, paper_starts: int = 0,
+                     exact: int = 0, deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
+    """:func:`run_policy` over a tuning or validation set: the missions x ``n_starts`` (reset seeds
+    ``seed..``, half-widths ``rand``), ``paper_starts`` randomized paper-case starts
+    (:data:`PAPER_RANDOMIZE`, seeds ``seed + 500..``) and the exact paper start counted ``exact`` times."""
+    dl = deadline_min
+    res = run_policy(make_policy, scenario, missions, n_starts, seed, rand, deadline_min=dl) if missions else []
+    paper = [paper_case(scenario)]
+    if paper_starts:
+        res += run_policy(make_policy, scenario, paper, paper_starts, seed + 500, PAPER_RANDOMIZE[scenario], deadline_min=dl)
+    if exact:
+        res += exact * run_policy(make_policy, scenario, paper, 1, seed, {k: 0.0 for k in rand}, deadline_min=dl)
+    return res
+
+
 def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int,
                     paper_starts: int = 0, exact: int = 0, deadline_min: float | None = None) -> tuple[float, float]:
-    """(score, success rate) over the missions x n_starts, ``paper_starts`` randomized paper-case
-    starts (:data:`PAPER_RANDOMIZE`) and the exact paper start counted ``exact`` times; with
+    """(score, success rate) of the law with ``gains`` on :func:`run_training_set`'s episodes; with
     ``deadline_min``, each episode cut at that time (see :func:`run_policy`)."""
-    dl = deadline_min
-    res = run_law(gains, scenario, missions, n_starts, seed, rand, dl) if missions else []
-    if paper_starts:
-        res += run_law(gains, scenario, [paper_case(scenario)], paper_starts, seed + 500, PAPER_RANDOMIZE[scenario], dl)
-    if exact:
-        res += exact * run_law(gains, scenario, [paper_case(scenario)], 1, seed, {k: 0.0 for k in rand}, dl)
-    t_max = make_params(scenario).max_time_min if dl is None else dl
+    res = run_training_set(lambda fam: RateTrackingPolicy(fam, gains), scenario, missions, rand, n_starts, seed,
+                           paper_starts, exact, deadline_min)
+    t_max = make_params(scenario).max_time_min if deadline_min is None else deadline_min
     return score(res, t_max), float(np.mean([r[0] for r in res]))
 
 
@@ -273,9 +290,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--missions 0 needs --exact or --paper-starts (the training set would be empty)")
     if not args.sigma0 > 0:
         ap.error(f"--sigma0 must be > 0, got {args.sigma0}")
-    hold_min = make_params(args.scenario).hold_min
-    if args.deadline_min is not None and not (math.isfinite(args.deadline_min) and args.deadline_min > hold_min):
-        ap.error(f"--deadline-min must be a time (min) longer than the {hold_min:g}-min hold, got {args.deadline_min}")
+    try:
+        check_deadline(args.scenario, args.deadline_min)
+    except ValueError as e:
+        ap.error(f"--deadline-min: {e}")
     if args.popsize is not None and args.popsize < 2:
         ap.error(f"--popsize must be >= 2, got {args.popsize}")
     r0 = MISSION_RANGES_KM[args.scenario]["l0_km"]

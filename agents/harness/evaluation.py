@@ -455,13 +455,8 @@ def policy_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_pa
     from agents import tune_classical as tc
 
     sc = env_scenario(env_id)
-    paper = [tc.paper_case(sc)]
     missions, rand = tc.training_set(sc, n_missions, seed)
-    res: list = tc.run_policy(make_policy, sc, missions, 1, seed, rand) if missions else []
-    if n_paper_starts:
-        res += tc.run_policy(make_policy, sc, paper, n_paper_starts, seed + 500, tc.PAPER_RANDOMIZE[sc])
-    if exact:
-        res += tc.run_policy(make_policy, sc, paper, 1, seed, {k: 0.0 for k in rand})
+    res = tc.run_training_set(make_policy, sc, missions, rand, 1, seed, n_paper_starts, exact)
     if not res:
         raise ValueError("n_missions + n_paper_starts + exact must be >= 1")
     return tc.score(res, make_params(sc).max_time_min), float(np.mean([r[0] for r in res]))
