@@ -375,7 +375,10 @@ def _model_data(model_zip: str | os.PathLike) -> dict:
 
 
 def detect_algo(model_zip: str | os.PathLike) -> str:
-    """The algorithm of a saved SB3 ``.zip`` (from its stored policy class module)."""
+    """The algorithm of a saved SB3 ``.zip`` (from its stored policy class module); ``"selector"``
+    for a gain selector's ``selector.json``."""
+    if Path(model_zip).name == SELECTOR_MODEL_FILE:
+        return SELECTOR_ALGO
     data = _model_data(model_zip)
     pc = data.get("policy_class")
     module = str(pc.get("__module__", "")) if isinstance(pc, dict) else ""
@@ -419,15 +422,17 @@ def _visible(p: Path) -> bool:
 def find_run_files(path: str | os.PathLike) -> RunFiles:
     """Locate a model zip and its companions from a run directory, a checkpoint directory or a ``.zip``.
 
-    In a directory: ``model.zip``, else ``checkpoint/model.zip`` (or ``.checkpoint.old/``), else the single visible
-    ``*.zip`` (hidden files, such as atomic-write temp files, are ignored). Companions are looked
+    In a directory: ``model.zip``, else ``checkpoint/model.zip`` (or ``.checkpoint.old/``), else a learned
+    gain selector's ``selector.json``, else the single visible ``*.zip`` (hidden files, such as
+    atomic-write temp files, are ignored). Companions are looked
     for next to the zip as ``vecnormalize.npz`` / ``replay_buffer.pkl`` / ``config.yaml`` or as
     ``<stem>_vecnormalize.npz`` etc.; a checkpoint directory's ``../config.yaml`` is used too.
     """
     p = Path(path)
     if p.is_dir():
         # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
-        for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip"):
+        for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip",
+                     p / SELECTOR_MODEL_FILE):
             if cand.is_file():
                 p = cand
                 break
@@ -515,6 +520,15 @@ def load_learned_policy(
     refuse_legacy_pickle(files)
     cfg = read_config(files.config)
     algo = algo or cfg.get("algo") or detect_algo(files.model)
+    if algo == SELECTOR_ALGO or files.model.name == SELECTOR_MODEL_FILE:
+        from agents.gain_selector import GainSelector, GainSelectorPolicy
+
+        sel = GainSelector.load(files.model)
+        kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
+        params = make_params(sel.scenario, **{k: v for k, v in kw.items() if k != "render_mode"})
+        if env_id is not None and env_scenario(env_id) != sel.scenario:
+            raise ValueError(f"{files.model} is a gain selector for {sel.scenario!r} missions, not for {env_id}")
+        return GainSelectorPolicy(params, sel, name=name or SELECTOR_ALGO)
     model = load_model(files.model, algo, device=device)
     norm = ObsNormalizer.load(files.vecnormalize) if files.vecnormalize else None
     residual = None
@@ -531,6 +545,12 @@ def load_learned_policy(
 
 #: The config record of a run whose output layer was fine-tuned by :mod:`agents.harness.es`.
 ES_RECORD_KEY = "es_finetuned"
+#: The config record of a learned gain selector (:mod:`agents.harness.selector`).
+SELECTOR_RECORD_KEY = "selector_fit"
+#: The algorithm name of a learned gain selector (not an SB3 algorithm; :mod:`agents.gain_selector`).
+SELECTOR_ALGO = "selector"
+#: Its model file in a run dir (:data:`agents.gain_selector.SELECTOR_FILE`).
+SELECTOR_MODEL_FILE = "selector.json"
 
 
 def policy_label(cfg: dict[str, Any], algo: str) -> str:

@@ -209,6 +209,9 @@ def resolve(args: argparse.Namespace) -> Plan:
     if mode != "train" or args.seed != [0] or saved is None:
         changes["seed"] = args.seed[0]
     cfg = cfg.replace(**changes)
+    if mode != "evaluate" and cfg.algo == C.SELECTOR_ALGO:
+        raise UsageError(f"--{mode}: a gain selector is not trained by train.py; fit one with "
+                         "python -m agents.harness.selector (train.py --evaluate reloads it)")
     if mode != "evaluate":
         _check_env_kwargs(env_id, env_kwargs, "--env-kwargs / config env_kwargs")
     _check_env_kwargs(env_id, eval_kwargs, "--eval-env-kwargs / config eval_env_kwargs")
@@ -248,11 +251,12 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
         raise UsageError(f"--evaluate: {e}") from None
     out.mkdir(parents=True, exist_ok=True)
     d = cfg.to_dict()
-    from agents.learned import ES_RECORD_KEY, read_config
+    from agents.learned import ES_RECORD_KEY, SELECTOR_RECORD_KEY, read_config
 
-    record = read_config(plan.files.config).get(ES_RECORD_KEY) if plan.files.config else None
-    if record is not None:  # keep the fine-tuning record (and so the policy's name) with the evaluation
-        d[ES_RECORD_KEY] = record
+    saved = read_config(plan.files.config) if plan.files.config else {}
+    for key in (ES_RECORD_KEY, SELECTOR_RECORD_KEY):  # keep the training record (and so the policy's name)
+        if saved.get(key) is not None:
+            d[key] = saved[key]
     d["evaluated"] = str(plan.files.model)
     write_text(out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
     write_command(out)

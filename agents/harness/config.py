@@ -43,6 +43,8 @@ __all__ = [
 
 ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
 ALGO_NAMES = ("ppo", "sac", "td3", "a2c", "ddpg")
+#: A learned gain selector (agents.gain_selector): evaluated by train.py, trained by agents.harness.selector.
+SELECTOR_ALGO = "selector"  # agents.learned.SELECTOR_ALGO (that module is imported lazily here)
 OFF_POLICY = ("sac", "td3", "ddpg")
 #: The shipped hyperparameter files (beside this package in a clone and in site-packages alike).
 HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "tether_env" / "hyperparams"
@@ -76,7 +78,7 @@ ACTIVATIONS = (
 _ACTIVATION_MODULES = ("nn", "torch.nn", "th.nn", "torch.nn.modules.activation", "torch.nn.modules.linear")
 
 #: Keys of a saved config.yaml that are records, not settings.
-_INFO_KEYS = ("vec_env", "resumed_from", "evaluated", "obs_dim", "es_finetuned")
+_INFO_KEYS = ("vec_env", "resumed_from", "evaluated", "obs_dim", "es_finetuned", "selector_fit")
 
 #: Algorithm kwargs a resumed model can take on (SB3 ``load(**kwargs)`` sets them before
 #: ``_setup_model`` rebuilds schedules and buffers); any other change is refused.
@@ -283,6 +285,10 @@ def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str
 
     import inspect
 
+    if algo == SELECTOR_ALGO:  # a gain selector's settings live in its config record, not here
+        if hp:
+            raise UsageError(f"a gain selector takes no hyperparameters (its fit is in the 'selector_fit' record), got {sorted(hp)}")
+        return {}
     cls = algo_class(algo)
     allowed = set(inspect.signature(cls.__init__).parameters) - {
         "self", "env", "policy", "verbose", "tensorboard_log", "seed", "device", "_init_setup_model"}
@@ -462,8 +468,9 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         s = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen: normalize in place
-        if self.algo not in ALGO_NAMES:
-            raise UsageError(f"algo must be one of {ALGO_NAMES}, got {self.algo!r}")
+        if self.algo not in ALGO_NAMES + (SELECTOR_ALGO,):
+            raise UsageError(f"algo must be one of {ALGO_NAMES} (or {SELECTOR_ALGO!r}, a saved gain selector), "
+                             f"got {self.algo!r}")
         if self.env_id not in ENV_IDS:
             raise UsageError(f"env_id must be one of {ENV_IDS}, got {self.env_id!r}")
         for k in ("env_kwargs", "eval_env_kwargs", "hyperparams"):

@@ -306,9 +306,10 @@ def base_law_validation(model_dir: str | Path) -> tuple[str, float] | None:
     return name, validation_score(lambda fam: base_law(name, fam), cfg["env_id"])[0]
 
 
-def plot_curves(outs: dict[int, Path], path: Path, reference: tuple[str, float] | None = None) -> bool:
-    """Validation score of the CMA mean per generation, one line per seed, with the seed band and
-    (``reference``) the base law's score."""
+def plot_validation_curves(curves: dict[int, tuple[np.ndarray, np.ndarray]], path: Path, xlabel: str,
+                           reference: tuple[str, float] | None = None) -> bool:
+    """Validation score against ``curves[seed] = (x, score)``, one line per seed, with the seed band
+    and (``reference``) a law's score; False when matplotlib is missing."""
     try:
         import matplotlib
 
@@ -316,10 +317,6 @@ def plot_curves(outs: dict[int, Path], path: Path, reference: tuple[str, float] 
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    curves = {}
-    for s, o in outs.items():
-        rows = list(csv.DictReader(io.StringIO((o / "es_log.csv").read_text())))
-        curves[s] = (np.array([int(r["generation"]) + 1 for r in rows]), np.array([float(r["validation_score"]) for r in rows]))
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for s, (g, v) in curves.items():
         ax.plot(g, v, lw=1, label=f"seed {s}")
@@ -330,13 +327,23 @@ def plot_curves(outs: dict[int, Path], path: Path, reference: tuple[str, float] 
         ax.fill_between(g0, vs.min(0), vs.max(0), alpha=0.2, label="seed range")
     if reference is not None:
         ax.axhline(reference[1], color="k", ls="--", lw=1, label=f"{reference[0]} law ({reference[1]:.1f})")
-    ax.set_xlabel("CMA generation (0: the starting weights)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("validation score [min]")
     ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
     return True
+
+
+def plot_curves(outs: dict[int, Path], path: Path, reference: tuple[str, float] | None = None) -> bool:
+    """Validation score of the CMA mean per generation, one line per seed, with the seed band and
+    (``reference``) the base law's score."""
+    curves = {}
+    for s, o in outs.items():
+        rows = list(csv.DictReader(io.StringIO((o / "es_log.csv").read_text())))
+        curves[s] = (np.array([int(r["generation"]) + 1 for r in rows]), np.array([float(r["validation_score"]) for r in rows]))
+    return plot_validation_curves(curves, path, "CMA generation (0: the starting weights)", reference)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

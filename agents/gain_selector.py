@@ -1,0 +1,286 @@
+"""A learned gain scheduler: which of the tuned law's gain sets a mission flies.
+
+The tuned rate-tracking law (:mod:`agents.rate_tracking`) flies one of a few gain sets on each
+mission, picked by hand-drawn boxes in (l0, lm): its gain schedule by start length and its gain
+regions. A :class:`GainSelector` replaces the boxes with a small network fitted to data, and
+:class:`GainSelectorPolicy` flies the law with it.
+
+Training (:func:`episode_costs`, :func:`fit_selector`; the CLI is :mod:`agents.harness.selector`):
+every candidate gain set flies the same training episodes, each episode from the same start under
+every set (missions drawn from the issue's ranges, plus randomized starts of the paper's mission,
+on reset seeds disjoint from validation and evaluation). An episode's cost under a set is its
+mission time, or ``max_time_min + FAIL_EXTRA_MIN`` for a failure (min). The network regresses
+every set's cost on the mission's normalized ``(ln l0, ln lm)`` (mean squared error), so it learns
+each set's expected cost over the start distribution; a mission then flies the set of least
+predicted cost. This is a contextual bandit with one decision per episode and full-information
+feedback (every arm's outcome is measured), solved by regression.
+
+The inputs are the mission alone, so the choice is a function of the observation's entries 9-10
+(``ln l0``, ``ln lm``) and stays fixed for the whole episode: the policy is stateless, like the
+law. Where a mission lies outside the training ranges the network extrapolates; the comparison's
+missions lie inside them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from agents.mission_function import find_task_params
+from agents.learned import SELECTOR_MODEL_FILE
+from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
+from tether_env.envs.core import MISSION_RANGES_KM
+
+__all__ = ["GainSelector", "GainSelectorPolicy", "SELECTOR_FILE", "check_fit_args", "episode_costs", "fit_selector",
+           "mission_features"]
+
+#: The file a selector is saved in (its run dir's model file).
+SELECTOR_FILE = SELECTOR_MODEL_FILE
+
+
+def mission_features(scenario: str, l0_km: Any, lm_km: Any) -> np.ndarray:
+    """``(N, 2)`` network inputs: ``ln l0`` and ``ln lm`` (broadcast together, flattened) mapped
+    affinely from the scenario's mission ranges (:data:`tether_env.envs.core.MISSION_RANGES_KM`) onto [-1, 1]."""
+    r = MISSION_RANGES_KM[scenario]
+    out = []
+    l0_km, lm_km = np.broadcast_arrays(np.asarray(l0_km, dtype=np.float64), np.asarray(lm_km, dtype=np.float64))
+    for key, v in (("l0_km", l0_km), ("lm_km", lm_km)):
+        lo, hi = math.log(r[key][0]), math.log(r[key][1])
+        x = np.log(np.asarray(v, dtype=np.float64).reshape(-1))
+        out.append(2.0 * (x - lo) / (hi - lo) - 1.0)
+    return np.stack(out, axis=1)
+
+
+@dataclass
+class GainSelector:
+    """A tanh MLP from the mission to each candidate gain set's predicted cost (min).
+
+    Attributes:
+        scenario: ``"deploy"`` or ``"retrieve"``.
+        entries: the candidate gain sets (the network's outputs, in order).
+        weights, biases: the layers, ``weights[i]`` of shape ``(n_in, n_out)``; tanh between layers,
+            the last layer linear.
+        cost_scale_min: the network's outputs times this are minutes.
+        record: how it was trained (free-form, saved with it).
+    """
+
+    scenario: str
+    entries: list[RateTrackingGains]
+    weights: list[np.ndarray]
+    biases: list[np.ndarray]
+    cost_scale_min: float = 100.0
+    record: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.scenario not in MISSION_RANGES_KM:
+            raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {self.scenario!r}")
+        if not self.entries or not all(isinstance(g, RateTrackingGains) for g in self.entries):
+            raise ValueError("entries must be a non-empty list of RateTrackingGains")
+        if len(self.weights) != len(self.biases) or not self.weights:
+            raise ValueError(f"need as many weight matrices as bias vectors (>= 1), got {len(self.weights)} and "
+                             f"{len(self.biases)}")
+        self.weights = [np.asarray(w, dtype=np.float64) for w in self.weights]
+        self.biases = [np.asarray(b, dtype=np.float64) for b in self.biases]
+        n_in = 2
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if w.ndim != 2 or w.shape[0] != n_in or b.shape != (w.shape[1],):
+                raise ValueError(f"layer {i}: weights {w.shape} and bias {b.shape} do not take {n_in} inputs")
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                raise ValueError(f"layer {i}: weights and biases must be finite")
+            n_in = w.shape[1]
+        if n_in != len(self.entries):
+            raise ValueError(f"the network gives {n_in} costs for {len(self.entries)} gain sets")
+        if not (math.isfinite(self.cost_scale_min) and self.cost_scale_min > 0):
+            raise ValueError(f"cost_scale_min must be a positive number, got {self.cost_scale_min!r}")
+
+    def predict_cost_min(self, l0_km: Any, lm_km: Any) -> np.ndarray:
+        """``(N, K)`` predicted cost (min) of each gain set on missions ``l0_km -> lm_km`` (arrays or
+        scalars, broadcast together and flattened)."""
+        h = mission_features(self.scenario, l0_km, lm_km)
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w + b
+            if i < len(self.weights) - 1:
+                h = np.tanh(h)
+        return h * self.cost_scale_min
+
+    def choose(self, l0_km: Any, lm_km: Any) -> np.ndarray:
+        """Index in :attr:`entries` of the gain set each mission flies (least predicted cost), shaped
+        like the broadcast of the inputs."""
+        l0, lm = np.broadcast_arrays(np.asarray(l0_km, dtype=np.float64), np.asarray(lm_km, dtype=np.float64))
+        return np.argmin(self.predict_cost_min(l0, lm), axis=1).reshape(l0.shape)
+
+    # -- saving ---------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {"scenario": self.scenario, "entries": [asdict(g) for g in self.entries],
+                "weights": [w.tolist() for w in self.weights], "biases": [b.tolist() for b in self.biases],
+                "cost_scale_min": self.cost_scale_min, "record": self.record}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "GainSelector":
+        try:
+            return cls(scenario=d["scenario"], entries=[RateTrackingGains(**g) for g in d["entries"]],
+                       weights=[np.array(w, dtype=np.float64) for w in d["weights"]],
+                       biases=[np.array(b, dtype=np.float64) for b in d["biases"]],
+                       cost_scale_min=float(d.get("cost_scale_min", 100.0)), record=dict(d.get("record") or {}))
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"not a gain selector ({type(e).__name__}: {e})") from None
+
+    def save(self, path: str | Path) -> None:
+        """Write the selector as JSON, atomically (a crash leaves the old file or the new one)."""
+        from tether_env.atomic import write_text_atomic
+
+        write_text_atomic(Path(path), json.dumps(self.to_dict()) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> "GainSelector":
+        """Read a saved selector; ValueError naming the file for anything that is not one."""
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"cannot read {path}: {e}") from None
+        if not isinstance(d, dict):
+            raise ValueError(f"{path}: not a gain selector (a JSON object)")
+        try:
+            return cls.from_dict(d)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+
+
+class GainSelectorPolicy(RateTrackingPolicy):
+    """The rate-tracking law flying, on each mission, the gain set a :class:`GainSelector` picks.
+
+    Args:
+        env: a tether env (possibly wrapped or vectorized), an SB3 VecEnv, or its TaskParams; its
+            scenario must be the selector's.
+        selector: the fitted selector (or the path of a saved one).
+        name: label in tables.
+    """
+
+    def __init__(self, env: Any, selector: GainSelector | str | Path, name: str = "selector"):
+        if not isinstance(selector, GainSelector):
+            selector = GainSelector.load(selector)
+        params = find_task_params(env)
+        if params.scenario != selector.scenario:
+            raise ValueError(f"the selector was fitted for {selector.scenario!r} missions; the env is {params.scenario!r}")
+        super().__init__(params, gains=selector.entries[0], regions=[])
+        self.selector = selector
+        self.name = name
+
+    def entries(self) -> list[RateTrackingGains]:
+        return list(self.selector.entries)
+
+    def entry_index(self, l0_km: Any, lm_km: Any) -> np.ndarray:
+        return self.selector.choose(l0_km, lm_km)
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------
+def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions: Sequence[tuple[float, float]],
+                  seeds: Sequence[int], randomize: Sequence[dict], log: Callable[[str], None] | None = None
+                  ) -> np.ndarray:
+    """``(N, K)`` cost (min) of each gain set on each episode: the mission time, or
+    ``max_time_min + FAIL_EXTRA_MIN`` for a failure.
+
+    ``missions[i]`` starts from reset seed ``seeds[i]`` with the start half-widths
+    ``randomize[i]`` (episodes with equal widths run in one batch); every gain set flies the same
+    episodes."""
+    from agents import tune_classical as tc
+    from tether_env.envs.core import make_params
+
+    n = len(missions)
+    if len(seeds) != n or len(randomize) != n or n == 0:
+        raise ValueError(f"need one seed and one start width per mission (>= 1), got {n}, {len(seeds)}, {len(randomize)}")
+    fail_min = make_params(scenario).max_time_min + tc.FAIL_EXTRA_MIN
+    groups: dict[str, list[int]] = {}
+    for i, w in enumerate(randomize):
+        groups.setdefault(json.dumps(w, sort_keys=True), []).append(i)
+    cost = np.empty((n, len(entries)))
+    for k, g in enumerate(entries):
+        for key, rows in groups.items():
+            res = tc.run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in rows], 1,
+                                0, json.loads(key), seeds=[seeds[i] for i in rows])
+            cost[rows, k] = [t if ok else fail_min for ok, t, *_ in res]
+        if log is not None:
+            log(f"[selector] gain set {k + 1}/{len(entries)}: mean cost {cost[:, k].mean():.1f} min")
+    return cost
+
+
+def check_fit_args(hidden: Sequence[int], epochs: int, lr: float, batch_size: int, check_every: int) -> None:
+    """ValueError naming the first bad setting of :func:`fit_selector`."""
+    for name, v in (("epochs", epochs), ("batch_size", batch_size), ("check_every", check_every)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden):
+        raise ValueError(f"hidden must be a non-empty list of layer widths >= 1, got {hidden!r}")
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not (math.isfinite(lr) and lr > 0):
+        raise ValueError(f"lr must be a positive number, got {lr!r}")
+
+
+def fit_selector(scenario: str, entries: Sequence[RateTrackingGains], l0_km: np.ndarray, lm_km: np.ndarray,
+                 cost_min: np.ndarray, seed: int = 0, hidden: Sequence[int] = (64, 64), epochs: int = 6000,
+                 lr: float = 1e-3, batch_size: int = 256, check_every: int = 500,
+                 check: Callable[[GainSelector, int], float] | None = None, cost_scale_min: float = 100.0,
+                 log: Callable[[str], None] | None = None) -> tuple[GainSelector, list[dict[str, float]]]:
+    """Fit a :class:`GainSelector` to measured costs (Adam on the mean squared error, in units of
+    ``cost_scale_min``), seeded by ``seed`` (torch's generator; one thread gives the same weights
+    every run).
+
+    ``epochs`` are minibatch steps of ``batch_size`` episodes drawn with replacement. Every
+    ``check_every`` steps (and at the end) ``check(selector, step)`` scores the current network
+    (lower is better, e.g. the validation set's score); the best-checked network is returned, the
+    last one when ``check`` is None. Returns ``(selector, log rows)``.
+    """
+    import torch
+
+    cost = np.asarray(cost_min, dtype=np.float64)
+    l0, lm = np.asarray(l0_km, dtype=np.float64).reshape(-1), np.asarray(lm_km, dtype=np.float64).reshape(-1)
+    if cost.ndim != 2 or cost.shape != (l0.size, len(entries)) or lm.shape != l0.shape:
+        raise ValueError(f"cost_min must be (N, {len(entries)}) for N missions, got {cost.shape} for {l0.size}")
+    if not np.all(np.isfinite(cost)):
+        raise ValueError("cost_min must be finite (a failure costs max_time_min + FAIL_EXTRA_MIN)")
+    check_fit_args(hidden, epochs, lr, batch_size, check_every)
+    gen = torch.Generator().manual_seed(int(seed))
+    sizes = [2, *hidden, len(entries)]
+    layers = []
+    for a, b in zip(sizes, sizes[1:]):
+        lin = torch.nn.Linear(a, b, dtype=torch.float64)
+        bound = 1.0 / math.sqrt(a)  # torch's default init, from our own generator
+        with torch.no_grad():
+            lin.weight.uniform_(-bound, bound, generator=gen)
+            lin.bias.uniform_(-bound, bound, generator=gen)
+        layers += [lin, torch.nn.Tanh()]
+    net = torch.nn.Sequential(*layers[:-1])
+    x = torch.as_tensor(mission_features(scenario, l0, lm))
+    y = torch.as_tensor(cost / cost_scale_min)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+
+    def snapshot(step: int) -> GainSelector:
+        lins = [m for m in net if isinstance(m, torch.nn.Linear)]
+        return GainSelector(scenario, list(entries), [m.weight.detach().numpy().T.copy() for m in lins],
+                            [m.bias.detach().numpy().copy() for m in lins], cost_scale_min, {"step": step})
+
+    best, best_score, rows = None, math.inf, []
+    for step in range(1, epochs + 1):
+        idx = torch.randint(0, len(x), (batch_size,), generator=gen)
+        loss = ((net(x[idx]) - y[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % check_every == 0 or step == epochs:
+            with torch.no_grad():
+                full = float(((net(x) - y) ** 2).mean())
+            sel = snapshot(step)
+            score = check(sel, step) if check is not None else math.nan
+            rows.append({"step": step, "train_rmse_min": math.sqrt(full) * cost_scale_min, "check_score": score})
+            if log is not None:
+                log(f"[selector] step {step}: train rmse {math.sqrt(full) * cost_scale_min:.1f} min"
+                    + ("" if check is None else f", check score {score:.2f}"))
+            if check is None or score < best_score:
+                best, best_score = sel, score
+    return best, rows

@@ -1,0 +1,255 @@
+"""Train a learned gain scheduler (:mod:`agents.gain_selector`) and compare it, per seed.
+
+    python -m agents.harness.selector --env TetherDeploy-v0 --seed 0 1 2 --out runs/selector_deploy
+
+Per seed ``s``:
+
+1. **Data.** The candidates are the shipped law's distinct gain sets
+   (``RateTrackingPolicy.entries``). ``--episodes`` missions from the issue's ranges (the comparison's
+   start widths) and ``--paper-starts`` randomized starts of the paper's mission
+   (:data:`agents.tune_classical.PAPER_RANDOMIZE`) are flown under every candidate, on reset seeds
+   :func:`data_seeds` ``(s)``: ``SELECTOR_SEED + 100000 s ..`` for the missions and ``.. + 50000 ..``
+   for the paper starts, disjoint from PPO training (small integers), the classical tuning
+   (1000..1539), validation (2000..2063, 2500..2507), ES fine-tuning (4000 + 100000 seed + ...)
+   and the comparison (12345.., 54321..); :func:`agents.harness.es.check_disjoint`'s blocks are
+   checked. The costs go to ``dataset.npz`` (``--resume`` reuses them).
+2. **Fit.** :func:`agents.gain_selector.fit_selector` (torch seeded by ``s``); every
+   ``--check-every`` steps the network is scored on the validation set
+   (:func:`agents.harness.evaluation.validation_score`), and the best-validated one is kept.
+3. **Compare.** ``selector.json`` and ``config.yaml`` make a run dir that ``train.py --evaluate``
+   reloads; the comparison (``comparison.json``/``.md``) is written as for any learned policy.
+
+With several seeds: ``summary.json``/``summary.md`` (mean and 95 % bootstrap CI over seeds) and
+``selector_curve_seeds.png`` (validation score per fitting step, the seed band and the law's score)
+in ``--out``. Ctrl-C while flying the data loses only the unfinished seed's data; while fitting, the
+best network so far is saved first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from agents.gain_selector import (SELECTOR_FILE, GainSelector, GainSelectorPolicy, check_fit_args, episode_costs,
+                                  fit_selector)
+from agents.learned import SELECTOR_RECORD_KEY
+from tether_env.atomic import atomic_write, write_text_atomic
+
+__all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector"]
+
+#: First reset seed of the selector's training episodes (see the module docstring).
+SELECTOR_SEED = 10_000_000
+#: Per seed, the missions' seeds and the paper starts' seeds are two blocks of this many.
+BLOCK = 50_000
+
+
+def data_seeds(seed: int, n_missions: int, n_paper_starts: int) -> tuple[range, range]:
+    """The reset seeds of seed ``seed``'s training episodes: its missions, then its paper starts."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    for name, n in (("episodes", n_missions), ("paper_starts", n_paper_starts)):
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= BLOCK:
+            raise ValueError(f"{name} must be an integer in [0, {BLOCK}], got {n!r}")
+    s = SELECTOR_SEED + 2 * BLOCK * seed
+    return range(s, s + n_missions), range(s + BLOCK, s + BLOCK + n_paper_starts)
+
+
+def distinct_entries(entries: Sequence[Any]) -> list[Any]:
+    """The gain sets in order, each once (two regions may fly the same gains)."""
+    out: list[Any] = []
+    for g in entries:
+        if g not in out:
+            out.append(g)
+    return out
+
+
+def _check_disjoint(seed: int, n_missions: int, n_paper: int, cfg: dict[str, Any]) -> None:
+    from agents.harness.es import reserved_seeds
+
+    for used in data_seeds(seed, n_missions, n_paper):
+        for what, r in reserved_seeds(cfg).items():
+            if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
+                raise ValueError(f"selector seed {seed}: training seeds {used.start}..{used.stop - 1} overlap the "
+                                 f"{what} ({r.start}..{r.stop - 1})")
+
+
+def _dataset(env_id: str, seed: int, n_missions: int, n_paper: int, entries: list, path: Path, resume: bool,
+             log) -> dict[str, np.ndarray]:
+    """Every candidate's cost on the seed's training episodes (``dataset.npz``, reused with ``resume``)."""
+    from agents import tune_classical as tc
+    from agents.harness.evaluation import env_scenario
+
+    if resume and path.is_file():
+        d = dict(np.load(path))
+        if d["cost_min"].shape != (n_missions + n_paper, len(entries)):
+            raise ValueError(f"--resume: {path} holds {d['cost_min'].shape} costs, not ({n_missions + n_paper}, "
+                             f"{len(entries)}); it was made with other settings")
+        log(f"[selector] seed {seed}: reusing {path}")
+        return d
+    sc = env_scenario(env_id)
+    m_seeds, p_seeds = data_seeds(seed, n_missions, n_paper)
+    missions, rand = tc.training_set(sc, n_missions, m_seeds.start) if n_missions else ([], {})
+    missions = list(missions) + [tc.paper_case(sc)] * n_paper
+    widths = [rand] * n_missions + [tc.PAPER_RANDOMIZE[sc]] * n_paper
+    seeds = list(m_seeds) + list(p_seeds)
+    t0 = time.perf_counter()
+    cost = episode_costs(entries, sc, missions, seeds, widths, log=log)
+    d = {"l0_km": np.array([m[0] for m in missions]), "lm_km": np.array([m[1] for m in missions]),
+         "seed": np.array(seeds), "cost_min": cost, "wall_time_s": np.array(time.perf_counter() - t0)}
+
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, **d)
+
+    atomic_write(path, w)
+    return d
+
+
+def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int = 6000, n_paper_starts: int = 600,
+                   hidden: Sequence[int] = (64, 64), steps: int = 6000, check_every: int = 500, lr: float = 1e-3,
+                   batch_size: int = 256, resume: bool = False, evaluate: bool = True, log=print) -> dict[str, Any]:
+    """Data, fit and (``evaluate``) comparison of one seed into the run dir ``out`` (module docstring).
+
+    Returns ``{"validation_score", "validation_success", "law_validation_score", "best_step",
+    "wall_time_s", ...}``."""
+    import yaml
+
+    from agents.harness.config import RunConfig
+    from agents.harness.evaluation import env_scenario, validation_score
+    from agents.rate_tracking import RateTrackingPolicy
+    from tether_env.envs.core import make_params
+
+    cfg = RunConfig(algo="selector", env_id=env_id, seed=seed, timesteps=0)
+    _check_disjoint(seed, n_missions, n_paper_starts, cfg.to_dict())
+    if n_missions + n_paper_starts < 1:
+        raise ValueError("episodes + paper_starts must be >= 1")
+    check_fit_args(list(hidden), steps, lr, batch_size, check_every)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = env_scenario(env_id)
+    entries = distinct_entries(RateTrackingPolicy(make_params(sc)).entries())
+    t0 = time.perf_counter()
+    data = _dataset(env_id, seed, n_missions, n_paper_starts, entries, out / "dataset.npz", resume, log)
+    law_val, law_succ = validation_score(lambda fam: RateTrackingPolicy(fam), env_id)
+    log(f"[selector] seed {seed}: {len(entries)} gain sets, {len(data['cost_min'])} episodes; the law validates at "
+        f"{law_val:.2f} min ({law_succ:.3f})")
+    best: dict[str, Any] = {"score": math.inf}
+
+    def check(sel: GainSelector, step: int) -> float:
+        v, s = validation_score(lambda fam: GainSelectorPolicy(fam, sel), env_id)
+        if v < best["score"]:
+            best.update(score=v, success=s, step=step, selector=sel)
+        return v
+
+    rows: list[dict[str, float]] = []
+    try:
+        _, rows = fit_selector(sc, entries, data["l0_km"], data["lm_km"], data["cost_min"], seed=seed, hidden=list(hidden),
+                               epochs=steps, lr=lr, batch_size=batch_size, check_every=check_every, check=check, log=log)
+    finally:  # Ctrl-C while fitting: keep the best network so far
+        if "selector" in best:
+            record = {"seed": seed, "episodes": n_missions, "paper_starts": n_paper_starts,
+                      "data_seeds": [data_seeds(seed, n_missions, n_paper_starts)[0].start,
+                                     data_seeds(seed, n_missions, n_paper_starts)[1].start],
+                      "hidden": list(hidden), "steps": steps, "check_every": check_every, "lr": lr,
+                      "batch_size": batch_size, "best_step": best["step"], "validation_score": best["score"],
+                      "validation_success": best["success"], "law_validation_score": law_val,
+                      "law_validation_success": law_succ, "gain_sets": len(entries)}
+            sel = best["selector"]
+            sel.record = record
+            sel.save(out / SELECTOR_FILE)
+            d = cfg.to_dict()
+            d[SELECTOR_RECORD_KEY] = record
+            write_text_atomic(out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
+            buf = io.StringIO()
+            if rows:
+                wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
+                wr.writeheader()
+                wr.writerows(rows)
+                write_text_atomic(out / "selector_log.csv", buf.getvalue())
+    wall = time.perf_counter() - t0
+    summary = {"best_step": best["step"], "validation_score": best["score"], "validation_success": best["success"],
+               "law_validation_score": law_val, "law_validation_success": law_succ, "wall_time_s": wall,
+               "data_wall_time_s": float(data["wall_time_s"]), "seed": seed, "gain_sets": len(entries),
+               "chosen_share": np.bincount(best["selector"].choose(data["l0_km"], data["lm_km"]),
+                                           minlength=len(entries)).tolist()}
+    write_text_atomic(out / "train_summary.json", json.dumps(summary, indent=2) + "\n")
+    log(f"[selector] seed {seed}: kept step {best['step']} (validation {best['score']:.2f} min, success "
+        f"{best['success']:.3f}; the law {law_val:.2f}); {wall:.0f} s")
+    if evaluate:
+        from agents.harness.experiment import Experiment
+
+        Experiment(cfg, out).evaluate(GainSelectorPolicy(make_params(sc), best["selector"]))
+    return summary
+
+
+def plot_curves(outs: dict[int, Path], path: Path, reference: float | None = None) -> bool:
+    """Validation score per fitting step, one line per seed, the seed band and the law's score."""
+    from agents.harness.es import plot_validation_curves
+
+    curves = {}
+    for s, o in outs.items():
+        rows = list(csv.DictReader(io.StringIO((o / "selector_log.csv").read_text())))
+        curves[s] = (np.array([int(r["step"]) for r in rows]), np.array([float(r["check_score"]) for r in rows]))
+    return plot_validation_curves(curves, path, "fitting step", None if reference is None else ("rate_tracking", reference))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m agents.harness.selector", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--env", required=True, choices=("TetherDeploy-v0", "TetherRetrieve-v0"))
+    ap.add_argument("--out", required=True, type=Path, help="output dir (seed<s>/ per seed when several seeds)")
+    ap.add_argument("--seed", type=int, nargs="+", default=[0])
+    ap.add_argument("--episodes", type=int, default=6000, help="training missions per seed")
+    ap.add_argument("--paper-starts", type=int, default=600, help="randomized paper-case starts per seed")
+    ap.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden layer widths")
+    ap.add_argument("--steps", type=int, default=6000, help="Adam minibatch steps")
+    ap.add_argument("--check-every", type=int, default=500, help="steps between validations")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--resume", action="store_true", help="reuse each out dir's dataset.npz")
+    ap.add_argument("--no-evaluate", action="store_true", help="skip the comparison at the end")
+    args = ap.parse_args(argv)
+    if len(set(args.seed)) != len(args.seed) or min(args.seed) < 0:
+        ap.error(f"--seed: distinct integers >= 0, got {args.seed}")
+    import torch
+
+    torch.set_num_threads(1)
+    from agents.harness.rundir import write_command
+
+    outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
+    results, law = {}, None
+    for s, o in outs.items():
+        if (o / SELECTOR_FILE).exists() and not args.resume:
+            ap.error(f"{o / SELECTOR_FILE} exists; pass --resume to refit it from its dataset, or another --out")
+        try:
+            summ = train_selector(args.env, o, seed=s, n_missions=args.episodes, n_paper_starts=args.paper_starts,
+                                  hidden=args.hidden, steps=args.steps, check_every=args.check_every, lr=args.lr,
+                                  resume=args.resume, evaluate=not args.no_evaluate, log=lambda m: print(m, flush=True))
+        except ValueError as e:
+            ap.error(str(e))
+        except KeyboardInterrupt:
+            return 130
+        law = summ["law_validation_score"]
+        write_command(o)
+        if not args.no_evaluate:
+            from agents.harness.multiseed import run_result
+
+            results[s] = run_result(o, "selector")
+    if len(outs) > 1:
+        plot_curves(outs, args.out / "selector_curve_seeds.png", law)
+        if results:
+            from agents.harness.multiseed import write_summary
+
+            write_summary(results, args.out, title="Learned gain selector across seeds")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
