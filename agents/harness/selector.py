@@ -44,7 +44,7 @@ from agents.gain_selector import (SELECTOR_FILE, GainSelector, GainSelectorPolic
 from agents.learned import SELECTOR_RECORD_KEY
 from tether_env.atomic import atomic_write, write_text_atomic
 
-__all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector"]
+__all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector", "write_seed_summary"]
 
 #: First reset seed of the selector's training episodes (see the module docstring).
 SELECTOR_SEED = 10_000_000
@@ -215,9 +215,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--resume", action="store_true", help="reuse each out dir's dataset.npz")
     ap.add_argument("--no-evaluate", action="store_true", help="skip the comparison at the end")
+    ap.add_argument("--summary-only", action="store_true",
+                    help="fit nothing: write the summary across the seeds' finished run dirs (seeds run as separate processes)")
     args = ap.parse_args(argv)
     if len(set(args.seed)) != len(args.seed) or min(args.seed) < 0:
         ap.error(f"--seed: distinct integers >= 0, got {args.seed}")
+    if args.summary_only:
+        if len(args.seed) < 2:
+            ap.error("--summary-only needs at least two --seed values")
+        try:
+            write_seed_summary(args.out, args.seed)
+        except (ValueError, FileNotFoundError) as e:
+            ap.error(str(e))
+        return 0
     import torch
 
     torch.set_num_threads(1)
@@ -249,6 +259,23 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             write_summary(results, args.out, title="Learned gain selector across seeds")
     return 0
+
+
+def write_seed_summary(out: str | Path, seeds: Sequence[int]) -> dict[str, Any]:
+    """``summary.json``/``summary.md`` and ``selector_curve_seeds.png`` in ``out`` from the finished
+    run dirs ``out/seed<s>`` (each with its comparison); FileNotFoundError naming a missing one."""
+    from agents.harness.multiseed import run_result, write_summary
+
+    out = Path(out)
+    outs = {int(s): out / f"seed{s}" for s in seeds}
+    for o in outs.values():
+        for f in ("comparison.json", "selector_log.csv", "train_summary.json"):
+            if not (o / f).is_file():
+                raise FileNotFoundError(f"{o / f} is missing: that seed has not finished")
+    law = json.loads((next(iter(outs.values())) / "train_summary.json").read_text())["law_validation_score"]
+    plot_curves(outs, out / "selector_curve_seeds.png", law)
+    return write_summary({s: run_result(o, "selector") for s, o in outs.items()}, out,
+                         title="Learned gain selector across seeds")
 
 
 if __name__ == "__main__":

@@ -91,3 +91,13 @@ def test_bad_settings_are_refused_before_any_episode(tmp_path, monkeypatch):
                     (dict(steps=0), "epochs"), (dict(lr=-1.0), "lr"), (dict(seed=-2), "seed")):
         with pytest.raises(ValueError, match=msg):
             selector.train_selector("TetherDeploy-v0", tmp_path / "x", evaluate=False, **kw)
+
+
+def test_summary_only_needs_finished_seeds(tmp_path, capsys):
+    (tmp_path / "seed0").mkdir()
+    with pytest.raises(FileNotFoundError, match="seed0.*comparison.json is missing"):
+        selector.write_seed_summary(tmp_path, [0, 1])
+    for argv, msg in ((["--seed", "0"], "at least two"), (["--seed", "0", "1"], "has not finished")):
+        with pytest.raises(SystemExit):
+            selector.main(["--env", "TetherDeploy-v0", "--out", str(tmp_path), "--summary-only", *argv])
+        assert msg in capsys.readouterr().err
