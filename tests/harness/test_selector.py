@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,3 +102,19 @@ def test_summary_only_needs_finished_seeds(tmp_path, capsys):
         with pytest.raises(SystemExit):
             selector.main(["--env", "TetherDeploy-v0", "--out", str(tmp_path), "--summary-only", *argv])
         assert msg in capsys.readouterr().err
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "selector_TetherDeploy-v0"
+
+
+def test_the_shipped_selector_reproduces_its_validation_score_and_flies_any_mission(tmp_path):
+    rec = read_config(SHIPPED / "config.yaml")["selector_fit"]
+    pol = load_learned_policy(SHIPPED)
+    score, success = evaluation.validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector),
+                                                 "TetherDeploy-v0")
+    assert (score, success) == (rec["validation_score"], rec["validation_success"])
+    out = tmp_path / "ev"
+    assert train.main(["--evaluate", str(SHIPPED), "--eval-env-kwargs", "l0_km=3", "lm_km=60", "--eval-sets", "paper",
+                       "--out", str(out), "--no-plots", "--no-progress"]) == 0
+    comp = json.loads((out / "comparison.json").read_text())
+    assert comp["env_kwargs"] == {"l0_km": 3, "lm_km": 60} and "selector" in comp["policies"]
