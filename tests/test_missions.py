@@ -296,3 +296,17 @@ def test_policies_accept_the_clipped_observation_of_a_collapse(policy_cls):
         assert env.observation_space.contains(o)
         a, _ = pol.predict(o)
         assert np.isfinite(a).all() and env.action_space.contains(a)
+
+
+def test_a_batch_of_more_missions_than_the_old_cache_decodes_from_the_cache(monkeypatch):
+    # Every policy step decodes each row's mission; an LRU smaller than the batch rebuilt them all.
+    fam = core.make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
+    l0 = np.exp(np.linspace(np.log(0.6), np.log(4.9), 3000))
+    obs = np.zeros((3000, core.OBS_DIM))
+    obs[:, 0], obs[:, 4], obs[:, 9], obs[:, 10] = 0.01, 1.0, np.log(l0).astype(np.float32), np.float32(np.log(60.0))
+    first = core.state_and_mission_from_obs(obs, fam)[1]
+    built = []
+    real = core._build_mission
+    monkeypatch.setattr(core, "_build_mission", lambda *a: built.append(a) or real(*a))
+    again = core.state_and_mission_from_obs(obs, fam)[1]
+    assert built == [] and np.array_equal(again.lam_m, first.lam_m)

@@ -370,7 +370,10 @@ MISSION_FIELDS = (
     "newton_per_hat", "tension_min_hat", "tension_max_hat", "tol_lam", "tol_dlam", "lam_min", "lam_max", "m_tol",
 )
 
-_MISSION_CACHE_SIZE = 1024
+#: Missions kept per family by :func:`params_for_mission` (about 2.5 kB each). A batch decodes every
+#: row's mission on every step, and an LRU cache smaller than the batch's missions misses on every
+#: row (at 3000 missions a deploy episode cost 49 ms against 9 ms at 1000), so it holds 8192.
+_MISSION_CACHE_SIZE = 8192
 
 
 def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: float,
@@ -423,7 +426,7 @@ def _mission_where(l0_km: float, lm_km: float) -> str:
 
 
 def params_for_mission(p: TaskParams, l0_km: float, lm_km: float) -> TaskParams:
-    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 1024 missions).
+    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 8192 missions).
 
     The MISSION_KEYS follow the mission by :func:`mission_defaults` unless ``p`` fixes them
     (``p.fixed_keys``); everything else is ``p``'s. The initial rates are ``p``'s. The result has no
