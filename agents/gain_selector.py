@@ -203,7 +203,7 @@ def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions:
     cost = np.empty((n, len(entries)))
     for k, g in enumerate(entries):
         for key, rows in groups.items():
-            for c in range(0, len(rows), chunk):  # the batched step slows down per episode past ~1000 rows
+            for c in range(0, len(rows), chunk):  # per episode, a batch of 3000 costs 1.5x one of 1000
                 part = rows[c:c + chunk]
                 res = tc.run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in part],
                                     1, 0, json.loads(key), seeds=[seeds[i] for i in part])
