@@ -514,6 +514,8 @@ def load_learned_policy(
     A model with an action map (``residual_scale``, ``equilibrium_scale`` or ``obs_features`` in
     its ``config.yaml``) needs the env it will run in (``env_id``, ``env_kwargs``; default: the
     saved config's ``env_id`` and ``eval_env_kwargs``) for the law's gains and tension range.
+    A gain selector's run (``selector.json``) loads as an
+    :class:`agents.gain_selector.GainSelectorPolicy` (the same ``predict``).
     Bad or corrupt files raise ValueError naming the file.
     """
     files = find_run_files(path)
