@@ -22,13 +22,16 @@ import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
 import tether_env  # noqa: F401  (registers the env ids)
 from tether_env.envs.core import make_params
+
+if TYPE_CHECKING:
+    from agents.gain_selector import GainSelectorPolicy
 
 __all__ = [
     "ALGOS",
@@ -508,7 +511,7 @@ def load_learned_policy(
     env_id: str | None = None,
     env_kwargs: dict[str, Any] | None = None,
     device: str = "cpu",
-) -> LearnedPolicy:
+) -> "LearnedPolicy | GainSelectorPolicy":
     """Load a saved model (+ observation statistics and config found beside it) as a :class:`LearnedPolicy`.
 
     A model with an action map (``residual_scale``, ``equilibrium_scale`` or ``obs_features`` in
