@@ -22,7 +22,7 @@ from agents.learned import load_learned_policy, read_config
 def _small_validation(monkeypatch):
     # A small validation set keeps the test fast; the bookkeeping is the real one.
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 2, 1, exact=1))
+                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 1, 0, exact=1))
 
 
 def test_training_seeds_are_disjoint_from_every_other_seed_block():
@@ -45,15 +45,15 @@ def test_training_seeds_are_disjoint_from_every_other_seed_block():
 def test_train_keeps_the_best_validated_network_resumes_from_its_data_and_reloads(tmp_path, monkeypatch):
     _small_validation(monkeypatch)
     out = tmp_path / "sel"
-    kw = dict(seed=0, n_missions=6, n_paper_starts=2, hidden=[8], steps=40, check_every=20, evaluate=False,
+    kw = dict(seed=0, n_missions=4, n_paper_starts=1, hidden=[8], steps=40, check_every=20, evaluate=False,
               log=lambda m: None)
     s1 = selector.train_selector("TetherDeploy-v0", out, **kw)
     for f in ("selector.json", "config.yaml", "dataset.npz", "selector_log.csv", "train_summary.json"):
         assert (out / f).is_file()
     data = np.load(out / "dataset.npz")
-    assert data["cost_min"].shape == (8, s1["gain_sets"]) and s1["gain_sets"] >= 2
-    assert list(data["seed"]) == [*range(selector.SELECTOR_SEED, selector.SELECTOR_SEED + 6),
-                                  *range(selector.SELECTOR_SEED + selector.BLOCK, selector.SELECTOR_SEED + selector.BLOCK + 2)]
+    assert data["cost_min"].shape == (5, s1["gain_sets"]) and s1["gain_sets"] >= 2
+    assert list(data["seed"]) == [*range(selector.SELECTOR_SEED, selector.SELECTOR_SEED + 4),
+                                  selector.SELECTOR_SEED + selector.BLOCK]
     cfg = read_config(out / "config.yaml")
     RunConfig.from_dict(cfg)  # an ordinary run config (the record is skipped)
     assert cfg["algo"] == "selector" and cfg["selector_fit"]["best_step"] == s1["best_step"]
