@@ -1,0 +1,63 @@
+"""Saved policies against the tuned law on many fresh missions, paired mission by mission.
+
+The comparison's mission set has 40 missions; this flies ``--missions`` more, drawn like the
+classical tuner's training missions (``agents.tune_classical.training_set``: the issue's ranges
+and the comparison's start widths) on reset seeds ``--seed..``, which must stay clear of every
+training block. Per policy it prints the success rate, the success-weighted mission time (a
+failure or time-out counts as ``max_time_min``) and the mean paired difference from the law with
+its 95 % normal interval, and on how many missions it is faster or slower (by more than 0.05 min).
+
+Usage: ``python benchmarks/heldout_missions.py --env TetherDeploy-v0 --missions 400 --seed 9500
+runs/selector_deploy/seed0 runs/selector_deploy/seed1 runs/selector_deploy/seed2``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from agents import tune_classical as tc
+from agents.harness.evaluation import env_scenario
+from agents.learned import load_learned_policy
+from agents.rate_tracking import RateTrackingPolicy
+from tether_env.envs.core import make_params
+
+
+def mission_times(make_policy, scenario: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(success, success-weighted time in min) per mission of ``training_set(scenario, n, seed)``."""
+    missions, rand = tc.training_set(scenario, n, seed)
+    res = tc.run_policy(make_policy, scenario, missions, 1, seed, rand)
+    ok = np.array([r[0] for r in res])
+    return ok, np.where(ok, [r[1] for r in res], make_params(scenario).max_time_min)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("models", nargs="*", help="saved policies (run dirs) to compare with the law")
+    ap.add_argument("--env", required=True, choices=("TetherDeploy-v0", "TetherRetrieve-v0"))
+    ap.add_argument("--missions", type=int, default=400)
+    ap.add_argument("--seed", type=int, default=9500, help="first reset seed (clear of 1000..2507, 4000.., 12345.., 54321..)")
+    args = ap.parse_args(argv)
+    if args.missions < 2:
+        ap.error(f"--missions must be >= 2, got {args.missions}")
+    if args.seed < 0:
+        ap.error(f"--seed must be >= 0, got {args.seed}")
+    sc = env_scenario(args.env)
+    law_ok, law_t = mission_times(lambda fam: RateTrackingPolicy(fam), sc, args.missions, args.seed)
+    print(f"{args.missions} missions of {args.env}, reset seeds {args.seed}..{args.seed + args.missions - 1}")
+    print(f"{'law (rate_tracking)':40s} success {law_ok.mean():.3f}, success-weighted {law_t.mean():6.1f} min")
+    for path in args.models:
+        pol = load_learned_policy(path, env_id=args.env)
+        ok, t = mission_times(lambda fam: pol, sc, args.missions, args.seed)
+        d = t - law_t
+        half = 1.96 * d.std(ddof=1) / math.sqrt(len(d))
+        print(f"{path:40s} success {ok.mean():.3f}, success-weighted {t.mean():6.1f} min; against the law "
+              f"{d.mean():+.2f} +- {half:.2f} min per mission, faster on {int(np.sum(d < -0.05))}, slower on "
+              f"{int(np.sum(d > 0.05))}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
