@@ -209,3 +209,17 @@ def test_law_headroom_runs_each_row_on_its_own_gains_from_a_shared_start():
         tc.run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", missions, 1, 0, rand, seeds=[1])
     with pytest.raises(SystemExit):
         mod.main(["--missions", "0"])
+
+
+def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
+    mod = _load(ROOT / "benchmarks" / "heldout_missions.py")
+    sel = str(ROOT / "models" / "selector_TetherDeploy-v0")
+    assert mod.main(["--env", "TetherDeploy-v0", "--missions", "3", "--seed", "9500", sel]) == 0
+    out = capsys.readouterr().out
+    assert "3 missions of TetherDeploy-v0, reset seeds 9500..9502" in out and "against the law" in out
+    from agents.rate_tracking import RateTrackingPolicy
+
+    ok, t = mod.mission_times(lambda fam: RateTrackingPolicy(fam), "deploy", 3, 9500)
+    assert ok.shape == t.shape == (3,) and np.all(t[~ok] == 200.0)
+    with pytest.raises(SystemExit):
+        mod.main(["--env", "TetherDeploy-v0", "--missions", "1"])
