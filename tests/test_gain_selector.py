@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from agents import tune_classical as tc
 from agents.gain_selector import (GainSelector, GainSelectorPolicy, check_fit_args, episode_costs, fit_selector,
                                   mission_features)
-from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, load_tuned_regions
+from agents.rate_tracking import RateTrackingPolicy
 from tether_env.envs.core import make_params
 
 
