@@ -182,14 +182,14 @@ class GainSelectorPolicy(RateTrackingPolicy):
 # Training
 # ---------------------------------------------------------------------------------------------
 def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions: Sequence[tuple[float, float]],
-                  seeds: Sequence[int], randomize: Sequence[dict], log: Callable[[str], None] | None = None,
-                  chunk: int = 1000) -> np.ndarray:
+                  seeds: Sequence[int], randomize: Sequence[dict], log: Callable[[str], None] | None = None
+                  ) -> np.ndarray:
     """``(N, K)`` cost (min) of each gain set on each episode: the mission time, or
     ``max_time_min + FAIL_EXTRA_MIN`` for a failure.
 
     ``missions[i]`` starts from reset seed ``seeds[i]`` with the start half-widths
-    ``randomize[i]`` (episodes with equal widths run in batches of up to ``chunk``); every gain set
-    flies the same episodes."""
+    ``randomize[i]`` (episodes with equal widths run in one batch); every gain set flies the same
+    episodes."""
     from agents import tune_classical as tc
     from tether_env.envs.core import make_params
 
@@ -203,11 +203,9 @@ def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions:
     cost = np.empty((n, len(entries)))
     for k, g in enumerate(entries):
         for key, rows in groups.items():
-            for c in range(0, len(rows), chunk):  # per episode, a batch of 3000 costs 1.5x one of 1000
-                part = rows[c:c + chunk]
-                res = tc.run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in part],
-                                    1, 0, json.loads(key), seeds=[seeds[i] for i in part])
-                cost[part, k] = [t if ok else fail_min for ok, t, *_ in res]
+            res = tc.run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in rows], 1,
+                                0, json.loads(key), seeds=[seeds[i] for i in rows])
+            cost[rows, k] = [t if ok else fail_min for ok, t, *_ in res]
         if log is not None:
             log(f"[selector] gain set {k + 1}/{len(entries)}: mean cost {cost[:, k].mean():.1f} min")
     return cost

@@ -51,7 +51,7 @@ from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, find_ru
                             policy_label, read_config)
 from tether_env.atomic import atomic_write, write_text_atomic
 
-__all__ = ["ES_SEED", "OutputLayer", "check_disjoint", "finetune", "main", "reserved_seeds", "train_seed",
+__all__ = ["ES_SEED", "OutputLayer", "check_clear", "check_disjoint", "finetune", "main", "reserved_seeds", "train_seed",
            "used_seeds"]
 
 #: First reset seed of the ES training episodes (see the module docstring).
@@ -91,16 +91,22 @@ def reserved_seeds(cfg: dict[str, Any]) -> dict[str, range]:
             "classical tuning": range(tc.TRAIN_SEED, tc.TRAIN_SEED + 540)}
 
 
+def check_clear(used_blocks: Sequence[range], cfg: dict[str, Any], who: str, advice: str = "") -> None:
+    """ValueError naming ``who`` and the reserved block (:func:`reserved_seeds`) that a block of
+    ``used_blocks`` reaches."""
+    reserved = reserved_seeds(cfg)
+    for used in used_blocks:
+        for what, r in reserved.items():
+            if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
+                raise ValueError(f"{who}: training seeds {used.start}..{used.stop - 1} overlap the {what} "
+                                 f"({r.start}..{r.stop - 1}){advice}")
+
+
 def check_disjoint(seed: int, generations: int, n_missions: int, n_paper_starts: int, cfg: dict[str, Any]) -> None:
     """ValueError naming the first generation whose training episodes would reuse a reserved seed."""
-    reserved = reserved_seeds(cfg)
     for g in range(generations):
-        for used in used_seeds(seed, g, n_missions, n_paper_starts):
-            for what, r in reserved.items():
-                if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
-                    raise ValueError(f"ES seed {seed}, generation {g}: training seeds {used.start}..{used.stop - 1} "
-                                     f"overlap the {what} ({r.start}..{r.stop - 1}); use fewer missions, "
-                                     f"generations or another seed")
+        check_clear(used_seeds(seed, g, n_missions, n_paper_starts), cfg, f"ES seed {seed}, generation {g}",
+                    "; use fewer missions, generations or another seed")
 
 
 class OutputLayer:

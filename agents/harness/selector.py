@@ -73,13 +73,9 @@ def distinct_entries(entries: Sequence[Any]) -> list[Any]:
 
 
 def _check_disjoint(seed: int, n_missions: int, n_paper: int, cfg: dict[str, Any]) -> None:
-    from agents.harness.es import reserved_seeds
+    from agents.harness.es import check_clear
 
-    for used in data_seeds(seed, n_missions, n_paper):
-        for what, r in reserved_seeds(cfg).items():
-            if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
-                raise ValueError(f"selector seed {seed}: training seeds {used.start}..{used.stop - 1} overlap the "
-                                 f"{what} ({r.start}..{r.stop - 1})")
+    check_clear(data_seeds(seed, n_missions, n_paper), cfg, f"selector seed {seed}")
 
 
 def _dataset(env_id: str, seed: int, n_missions: int, n_paper: int, entries: list, path: Path, resume: bool,
@@ -157,8 +153,7 @@ def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int 
     finally:  # Ctrl-C while fitting: keep the best network so far
         if "selector" in best:
             record = {"seed": seed, "episodes": n_missions, "paper_starts": n_paper_starts,
-                      "data_seeds": [data_seeds(seed, n_missions, n_paper_starts)[0].start,
-                                     data_seeds(seed, n_missions, n_paper_starts)[1].start],
+                      "data_seeds": [r.start for r in data_seeds(seed, n_missions, n_paper_starts)],
                       "hidden": list(hidden), "steps": steps, "check_every": check_every, "lr": lr,
                       "batch_size": batch_size, "best_step": best["step"], "validation_score": best["score"],
                       "validation_success": best["success"], "law_validation_score": law_val,
@@ -234,7 +229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from agents.harness.rundir import write_command
 
     outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
-    results, law = {}, None
+    law = None
     for s, o in outs.items():
         if (o / SELECTOR_FILE).exists() and not args.resume:
             ap.error(f"{o / SELECTOR_FILE} exists; pass --resume to refit it from its dataset, or another --out")
@@ -248,16 +243,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 130
         law = summ["law_validation_score"]
         write_command(o)
-        if not args.no_evaluate:
-            from agents.harness.multiseed import run_result
-
-            results[s] = run_result(o, "selector")
     if len(outs) > 1:
-        plot_curves(outs, args.out / "selector_curve_seeds.png", law)
-        if results:
-            from agents.harness.multiseed import write_summary
-
-            write_summary(results, args.out, title="Learned gain selector across seeds")
+        if args.no_evaluate:
+            plot_curves(outs, args.out / "selector_curve_seeds.png", law)
+        else:
+            write_seed_summary(args.out, args.seed)
     return 0
 
 

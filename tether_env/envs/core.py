@@ -146,10 +146,12 @@ class TaskParams:
     ln_l0_km: float = field(init=False)
     ln_lm_km: float = field(init=False)
     _missions: OrderedDict = field(init=False, repr=False, compare=False)
+    _missions_cap: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         s = object.__setattr__
         s(self, "_missions", OrderedDict())
+        s(self, "_missions_cap", _MISSION_CACHE_SIZE)
         s(self, "ln_l0_km", math.log(self.l0_km))
         s(self, "ln_lm_km", math.log(self.lm_km))
         L = abs(self.l0_km - self.lm_km)
@@ -370,10 +372,10 @@ MISSION_FIELDS = (
     "newton_per_hat", "tension_min_hat", "tension_max_hat", "tol_lam", "tol_dlam", "lam_min", "lam_max", "m_tol",
 )
 
-#: Missions kept per family by :func:`params_for_mission` (about 2.5 kB each). A batch decodes every
-#: row's mission on every step, and an LRU cache smaller than the batch's missions misses on every
-#: row (at 3000 missions a deploy episode cost 49 ms against 9 ms at 1000), so it holds 8192.
-_MISSION_CACHE_SIZE = 8192
+#: Missions kept per family by :func:`params_for_mission` (about 2.5 kB each), at least. A batch
+#: decodes every row's mission on every step, and an LRU smaller than the batch's missions would
+#: miss on every row, so a batch raises its family's cache to its own count of missions.
+_MISSION_CACHE_SIZE = 1024
 
 
 def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: float,
@@ -426,7 +428,8 @@ def _mission_where(l0_km: float, lm_km: float) -> str:
 
 
 def params_for_mission(p: TaskParams, l0_km: float, lm_km: float) -> TaskParams:
-    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 8192 missions).
+    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 1024 missions, or
+    the most missions one decoded batch held).
 
     The MISSION_KEYS follow the mission by :func:`mission_defaults` unless ``p`` fixes them
     (``p.fixed_keys``); everything else is ``p``'s. The initial rates are ``p``'s. The result has no
@@ -445,7 +448,7 @@ def params_for_mission(p: TaskParams, l0_km: float, lm_km: float) -> TaskParams:
         return mp
     mp = _build_mission(p, l0, lm)
     cache[key] = mp
-    if len(cache) > _MISSION_CACHE_SIZE:
+    if len(cache) > p._missions_cap:
         cache.popitem(last=False)
     return mp
 
@@ -645,6 +648,8 @@ def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
     if (ln == ln[0]).all():  # one mission (the common case): no unique()
         return _decode_mission(p, ln[0])
     uniq, inv = np.unique(ln, axis=0, return_inverse=True)
+    if len(uniq) > p._missions_cap:  # the whole batch must fit, or the LRU misses on every row
+        object.__setattr__(p, "_missions_cap", len(uniq))
     missions = [_decode_mission(p, row) for row in uniq]
     return MissionBatch(p, [missions[i] for i in inv.reshape(-1)]).reshape(o.shape[:-1])
 
