@@ -45,11 +45,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < 0:
         ap.error(f"--seed must be >= 0, got {args.seed}")
     sc = env_scenario(args.env)
+    try:  # every policy loads before any episode flies
+        policies = {path: load_learned_policy(path, env_id=args.env) for path in args.models}
+    except (ValueError, FileNotFoundError) as e:
+        ap.error(str(e))
     law_ok, law_t = mission_times(lambda fam: RateTrackingPolicy(fam), sc, args.missions, args.seed)
     print(f"{args.missions} missions of {args.env}, reset seeds {args.seed}..{args.seed + args.missions - 1}")
     print(f"{'law (rate_tracking)':40s} success {law_ok.mean():.3f}, success-weighted {law_t.mean():6.1f} min")
-    for path in args.models:
-        pol = load_learned_policy(path, env_id=args.env)
+    for path, pol in policies.items():
         ok, t = mission_times(lambda fam: pol, sc, args.missions, args.seed)
         d = t - law_t
         half = 1.96 * d.std(ddof=1) / math.sqrt(len(d))

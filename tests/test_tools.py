@@ -223,3 +223,6 @@ def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
     assert ok.shape == t.shape == (3,) and np.all(t[~ok] == 200.0)
     with pytest.raises(SystemExit):
         mod.main(["--env", "TetherDeploy-v0", "--missions", "1"])
+    with pytest.raises(SystemExit):
+        mod.main(["--env", "TetherDeploy-v0", "--missions", "3", str(ROOT / "no-such-model")])
+    assert "not found" in capsys.readouterr().err
