@@ -26,7 +26,7 @@ def test_yaml_round_trip_and_shipped_configs():
     assert cfg.env_kwargs["l0_range_km"] == [20.0, 150.0] and cfg.env_kwargs["lm_range_km"] == [0.5, 5.0]
     dep = from_zoo("ppo", "TetherDeploy-v0", load_zoo_config("ppo", "TetherDeploy-v0"))
     assert dep.action_map.residual_units == "law" and RunConfig.from_yaml(dep.to_yaml()) == dep
-    for d in ("ppo_TetherDeploy-v0", "ppo_TetherRetrieve-v0", "selector_TetherDeploy-v0"):
+    for d in ("ppo_TetherDeploy-v0", "ppo_TetherRetrieve-v0", "selector_TetherDeploy-v0", "ppo_es_TetherRetrieve-v0"):
         saved = RunConfig.from_yaml(ROOT / "models" / d / "config.yaml")
         assert RunConfig.from_yaml(saved.to_yaml()) == saved
     with pytest.raises(Exception):

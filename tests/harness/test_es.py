@@ -134,3 +134,20 @@ def test_cli_reports_a_missing_model_or_a_bad_flag_as_a_usage_error(tmp_path, ca
             es.main(argv)
         assert e.value.code == 2 and msg in capsys.readouterr().err
 
+
+
+SHIPPED_RETRIEVE = ROOT / "models" / "ppo_es_TetherRetrieve-v0"
+
+
+def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
+    from agents.learned import LearnedPolicy, ResidualMixer
+
+    cfg = read_config(SHIPPED_RETRIEVE / "config.yaml")
+    rec = cfg[es.RECORD_KEY]
+    RunConfig.from_dict(cfg)
+    pol = load_learned_policy(SHIPPED_RETRIEVE)
+    assert pol.name == "ppo_es" and rec["seed"] == 0 and rec["n_missions"] == 120
+    score = evaluation.validation_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
+                                                                  residual=ResidualMixer.from_config(fam, cfg)),
+                                        "TetherRetrieve-v0")
+    assert score == (rec["validation_score"], rec["validation_success"])
