@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Mapping, Sequence
 
-__all__ = ["atomic_write", "write_text_atomic"]
+__all__ = ["atomic_write", "savez_atomic", "write_csv_atomic", "write_text_atomic"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
@@ -40,3 +40,26 @@ def write_text_atomic(path: str | os.PathLike, text: str, newline: str | None = 
             f.write(text)
 
     return atomic_write(path, w)
+
+
+def savez_atomic(path: str | os.PathLike, **arrays: Any) -> Path:
+    """``numpy.savez`` of ``arrays`` to ``path`` atomically."""
+    import numpy as np
+
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+    return atomic_write(path, w)
+
+
+def write_csv_atomic(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """Write ``rows`` (dicts with the first row's keys) as a CSV with a header line, atomically."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    wr.writeheader()
+    wr.writerows(rows)
+    return write_text_atomic(path, buf.getvalue())

@@ -49,7 +49,7 @@ import numpy as np
 
 from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, find_run_files, load_learned_policy,
                             policy_label, read_config)
-from tether_env.atomic import atomic_write, write_text_atomic
+from tether_env.atomic import atomic_write, savez_atomic, write_csv_atomic, write_text_atomic
 
 __all__ = ["ES_SEED", "OutputLayer", "check_clear", "check_disjoint", "finetune", "main", "reserved_seeds", "train_seed",
            "used_seeds"]
@@ -169,14 +169,6 @@ class _Candidate:
         return validation_score(self, self.env_id)
 
 
-def _save_npz(path: Path, **arrays: Any) -> None:
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-
-    atomic_write(path, w)
-
-
 def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any]) -> None:
     """model.zip (atomically), the observation statistics and config.yaml with the ES record."""
     import yaml
@@ -253,13 +245,9 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
 
     def save(gen_done: int) -> None:
         elapsed = elapsed0 + time.perf_counter() - t0
-        _save_npz(state_path, mean=opt.mean, sigma=opt._sigma, generation=gen_done, best_x=best_x, best_val=best_val,
+        savez_atomic(state_path, mean=opt.mean, sigma=opt._sigma, generation=gen_done, best_x=best_x, best_val=best_val,
                   best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed)
-        buf = io.StringIO()
-        wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        wr.writeheader()
-        wr.writerows(rows)
-        write_text_atomic(log_path, buf.getvalue())
+        write_csv_atomic(log_path, rows)
         _write_run(cand, best_x, out, record(gen_done))
 
     gen = start_gen

@@ -42,7 +42,7 @@ import numpy as np
 from agents.gain_selector import (SELECTOR_FILE, GainSelector, GainSelectorPolicy, check_fit_args, episode_costs,
                                   fit_selector)
 from agents.learned import SELECTOR_RECORD_KEY
-from tether_env.atomic import atomic_write, write_text_atomic
+from tether_env.atomic import savez_atomic, write_csv_atomic, write_text_atomic
 
 __all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector", "write_seed_summary"]
 
@@ -102,11 +102,7 @@ def _dataset(env_id: str, seed: int, n_missions: int, n_paper: int, entries: lis
     d = {"l0_km": np.array([m[0] for m in missions]), "lm_km": np.array([m[1] for m in missions]),
          "seed": np.array(seeds), "cost_min": cost, "wall_time_s": np.array(time.perf_counter() - t0)}
 
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            np.savez(f, **d)
-
-    atomic_write(path, w)
+    savez_atomic(path, **d)
     return d
 
 
@@ -164,12 +160,8 @@ def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int 
             d = cfg.to_dict()
             d[SELECTOR_RECORD_KEY] = record
             write_text_atomic(out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
-            buf = io.StringIO()
             if rows:
-                wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
-                wr.writeheader()
-                wr.writerows(rows)
-                write_text_atomic(out / "selector_log.csv", buf.getvalue())
+                write_csv_atomic(out / "selector_log.csv", rows)
     wall = time.perf_counter() - t0
     summary = {"best_step": best["step"], "validation_score": best["score"], "validation_success": best["success"],
                "law_validation_score": law_val, "law_validation_success": law_succ, "wall_time_s": wall,
