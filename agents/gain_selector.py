@@ -170,12 +170,20 @@ class GainSelectorPolicy(RateTrackingPolicy):
         super().__init__(params, gains=selector.entries[0], regions=[])
         self.selector = selector
         self.name = name
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (l0, lm, choice) of the last call
 
     def entries(self) -> list[RateTrackingGains]:
         return list(self.selector.entries)
 
     def entry_index(self, l0_km: Any, lm_km: Any) -> np.ndarray:
-        return self.selector.choose(l0_km, lm_km)
+        # The law asks on every step, and the missions change only when rows join or leave the batch.
+        l0, lm = np.asarray(l0_km, dtype=np.float64), np.asarray(lm_km, dtype=np.float64)
+        last = self._last
+        if last is not None and np.array_equal(last[0], l0) and np.array_equal(last[1], lm):
+            return last[2]
+        idx = self.selector.choose(l0, lm)
+        self._last = (l0.copy(), lm.copy(), idx)
+        return idx
 
 
 # ---------------------------------------------------------------------------------------------

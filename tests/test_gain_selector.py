@@ -86,6 +86,18 @@ def test_the_policy_flies_each_row_on_the_chosen_gains_exactly():
         GainSelectorPolicy(make_params("retrieve"), sel)
 
 
+def test_the_policy_reuses_its_choice_only_for_the_same_missions():
+    sel = _by_l0(_entries())
+    pol = GainSelectorPolicy(make_params("deploy"), sel)
+    l0, lm = np.array([0.6, 4.9, 1.9]), np.full(3, 50.0)
+    np.testing.assert_array_equal(pol.entry_index(l0, lm), [0, 1, 0])
+    np.testing.assert_array_equal(pol.entry_index(l0, lm), [0, 1, 0])
+    np.testing.assert_array_equal(pol.entry_index(l0[1:], lm[1:]), [1, 0])  # a row left the batch
+    l0[2] = 2.1  # the caller's array changed in place
+    np.testing.assert_array_equal(pol.entry_index(l0, lm), [0, 1, 1])
+    assert pol.entry_index(1.0, 100.0).shape == ()
+
+
 def test_episode_costs_are_the_mission_times_or_the_failure_cost():
     entries = _entries()
     missions = [(1.0, 100.0), (4.8, 25.0), (1.0, 100.0)]
