@@ -32,15 +32,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from agents.mission_function import find_task_params
-from agents.learned import SELECTOR_MODEL_FILE
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
 from tether_env.envs.core import MISSION_RANGES_KM
 
-__all__ = ["GainSelector", "GainSelectorPolicy", "SELECTOR_FILE", "check_fit_args", "episode_costs", "fit_selector",
+__all__ = ["GainSelector", "GainSelectorPolicy", "check_fit_args", "episode_costs", "fit_selector",
            "mission_features"]
 
-#: The file a selector is saved in (its run dir's model file).
-SELECTOR_FILE = SELECTOR_MODEL_FILE
 
 
 def mission_features(scenario: str, l0_km: Any, lm_km: Any) -> np.ndarray:

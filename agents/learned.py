@@ -17,7 +17,6 @@ sources.
 from __future__ import annotations
 
 import json
-import math
 import os
 import zipfile
 from dataclasses import dataclass
@@ -554,7 +553,7 @@ ES_RECORD_KEY = "es_finetuned"
 SELECTOR_RECORD_KEY = "selector_fit"
 #: The algorithm name of a learned gain selector (not an SB3 algorithm; :mod:`agents.gain_selector`).
 SELECTOR_ALGO = "selector"
-#: Its model file in a run dir (:data:`agents.gain_selector.SELECTOR_FILE`).
+#: Its model file in a run dir (what :meth:`agents.gain_selector.GainSelector.save` writes there).
 SELECTOR_MODEL_FILE = "selector.json"
 
 

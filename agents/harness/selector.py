@@ -39,9 +39,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from agents.gain_selector import (SELECTOR_FILE, GainSelector, GainSelectorPolicy, check_fit_args, episode_costs,
+from agents.gain_selector import (GainSelector, GainSelectorPolicy, check_fit_args, episode_costs,
                                   fit_selector)
-from agents.learned import SELECTOR_RECORD_KEY
+from agents.learned import SELECTOR_MODEL_FILE, SELECTOR_RECORD_KEY
 from tether_env.atomic import savez_atomic, write_csv_atomic, write_text_atomic
 
 __all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector", "write_seed_summary"]
@@ -156,7 +156,7 @@ def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int 
                       "law_validation_success": law_succ, "gain_sets": len(entries)}
             sel = best["selector"]
             sel.record = record
-            sel.save(out / SELECTOR_FILE)
+            sel.save(out / SELECTOR_MODEL_FILE)
             d = cfg.to_dict()
             d[SELECTOR_RECORD_KEY] = record
             write_text_atomic(out / "config.yaml", yaml.safe_dump(d, sort_keys=False))
@@ -223,8 +223,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
     law = None
     for s, o in outs.items():
-        if (o / SELECTOR_FILE).exists() and not args.resume:
-            ap.error(f"{o / SELECTOR_FILE} exists; pass --resume to refit it from its dataset, or another --out")
+        if (o / SELECTOR_MODEL_FILE).exists() and not args.resume:
+            ap.error(f"{o / SELECTOR_MODEL_FILE} exists; pass --resume to refit it from its dataset, or another --out")
         try:
             summ = train_selector(args.env, o, seed=s, n_missions=args.episodes, n_paper_starts=args.paper_starts,
                                   hidden=args.hidden, steps=args.steps, check_every=args.check_every, lr=args.lr,
