@@ -2,8 +2,11 @@
 
 The comparison's mission set has 40 missions; this flies ``--missions`` more, drawn like the
 classical tuner's training missions (``agents.tune_classical.training_set``: the issue's ranges
-and the comparison's start widths) on reset seeds ``--seed..``, which must stay clear of every
-training block. Per policy it prints the success rate, the success-weighted mission time (a
+and the comparison's start widths) on reset seeds ``--seed..``, which must stay clear of the
+classical tuning, validation and evaluation blocks (``agents.harness.es.reserved_seeds``; checked).
+ES training episodes use ``4000 + 100000 s + 1000 g``.. (seed s, generation g), and the selector's
+``10000000``..; the default 9500 shares reset seeds only with ES seed 0's generation-5 paper starts,
+which are other episodes (the paper's mission, other start widths). Per policy it prints the success rate, the success-weighted mission time (a
 failure or time-out counts as ``max_time_min``) and the mean paired difference from the law with
 its 95 % normal interval, and on how many missions it is faster or slower (by more than 0.05 min).
 
@@ -19,6 +22,7 @@ import math
 import numpy as np
 
 from agents import tune_classical as tc
+from agents.harness.es import check_clear
 from agents.harness.evaluation import env_scenario
 from agents.learned import load_learned_policy
 from agents.rate_tracking import RateTrackingPolicy
@@ -38,12 +42,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("models", nargs="*", help="saved policies (run dirs) to compare with the law")
     ap.add_argument("--env", required=True, choices=("TetherDeploy-v0", "TetherRetrieve-v0"))
     ap.add_argument("--missions", type=int, default=400)
-    ap.add_argument("--seed", type=int, default=9500, help="first reset seed (clear of 1000..2507, 4000.., 12345.., 54321..)")
+    ap.add_argument("--seed", type=int, default=9500,
+                    help="first reset seed, clear of the tuning, validation and evaluation blocks (checked)")
     args = ap.parse_args(argv)
     if args.missions < 2:
         ap.error(f"--missions must be >= 2, got {args.missions}")
     if args.seed < 0:
         ap.error(f"--seed must be >= 0, got {args.seed}")
+    try:
+        check_clear([range(args.seed, args.seed + args.missions)], {}, "--seed", kind="reset seeds")
+    except ValueError as e:
+        ap.error(str(e))
     sc = env_scenario(args.env)
     try:  # every policy loads before any episode flies
         policies = {path: load_learned_policy(path, env_id=args.env) for path in args.models}

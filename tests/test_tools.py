@@ -226,3 +226,6 @@ def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
     with pytest.raises(SystemExit):
         mod.main(["--env", "TetherDeploy-v0", "--missions", "3", str(ROOT / "no-such-model")])
     assert "not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        mod.main(["--env", "TetherDeploy-v0", "--missions", "3", "--seed", "54320"])
+    assert "reset seeds 54320..54322 overlap the mission evaluation set" in capsys.readouterr().err

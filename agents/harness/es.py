@@ -91,14 +91,15 @@ def reserved_seeds(cfg: dict[str, Any]) -> dict[str, range]:
             "classical tuning": range(tc.TRAIN_SEED, tc.TRAIN_SEED + 540)}
 
 
-def check_clear(used_blocks: Sequence[range], cfg: dict[str, Any], who: str, advice: str = "") -> None:
+def check_clear(used_blocks: Sequence[range], cfg: dict[str, Any], who: str, advice: str = "",
+                kind: str = "training seeds") -> None:
     """ValueError naming ``who`` and the reserved block (:func:`reserved_seeds`) that a block of
-    ``used_blocks`` reaches."""
+    ``used_blocks`` (``kind``, in the message) reaches."""
     reserved = reserved_seeds(cfg)
     for used in used_blocks:
         for what, r in reserved.items():
             if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
-                raise ValueError(f"{who}: training seeds {used.start}..{used.stop - 1} overlap the {what} "
+                raise ValueError(f"{who}: {kind} {used.start}..{used.stop - 1} overlap the {what} "
                                  f"({r.start}..{r.stop - 1}){advice}")
 
 
