@@ -17,7 +17,7 @@ feedback (every arm's outcome is measured), solved by regression.
 
 The inputs are the mission alone, so the choice is a function of the observation's entries 9-10
 (``ln l0``, ``ln lm``) and stays fixed for the whole episode: the policy is stateless, like the
-law. Where a mission lies outside the training ranges the network extrapolates; the comparison's
+law (it only keeps its last answer, to skip the network while the batch's missions stay the same). Where a mission lies outside the training ranges the network extrapolates; the comparison's
 missions lie inside them.
 """
 
@@ -39,7 +39,6 @@ __all__ = ["GainSelector", "GainSelectorPolicy", "check_fit_args", "episode_cost
            "mission_features"]
 
 
-
 def mission_features(scenario: str, l0_km: Any, lm_km: Any) -> np.ndarray:
     """``(N, 2)`` network inputs: ``ln l0`` and ``ln lm`` (broadcast together, flattened) mapped
     affinely from the scenario's mission ranges (:data:`tether_env.envs.core.MISSION_RANGES_KM`) onto [-1, 1]."""
@@ -48,7 +47,7 @@ def mission_features(scenario: str, l0_km: Any, lm_km: Any) -> np.ndarray:
     l0_km, lm_km = np.broadcast_arrays(np.asarray(l0_km, dtype=np.float64), np.asarray(lm_km, dtype=np.float64))
     for key, v in (("l0_km", l0_km), ("lm_km", lm_km)):
         lo, hi = math.log(r[key][0]), math.log(r[key][1])
-        x = np.log(np.asarray(v, dtype=np.float64).reshape(-1))
+        x = np.log(v.reshape(-1))
         out.append(2.0 * (x - lo) / (hi - lo) - 1.0)
     return np.stack(out, axis=1)
 
