@@ -14,7 +14,7 @@ Each generation draws fresh training episodes (so the search cannot fit one fixe
 missions from the issue's ranges and ``n_paper_starts`` randomized paper-case starts, on reset seeds
 :func:`train_seed` ``(seed, generation)`` = ``ES_SEED + 100000 seed + 1000 generation`` and onwards,
 disjoint from PPO training (small integers), the classical tuning (1000..1539), the validation set
-(2000..2063, 2500..2507) and the comparison (12345.., 54321..). Every candidate of a generation flies
+(2000..2499, 2500..2507) and the comparison (12345.., 54321..). Every candidate of a generation flies
 the same episodes; :func:`check_disjoint` refuses a run whose seeds would reach a reserved block
 (e.g. seed 0 past generation 8 with 500 missions). The score is
 :func:`agents.harness.evaluation.policy_score` (success-weighted mission time, min). After each
@@ -77,8 +77,7 @@ def reserved_seeds(cfg: dict[str, Any]) -> dict[str, range]:
     """Seed blocks the ES episodes must not touch: the comparison's (with the run's own set sizes),
     the validation set's and the classical tuner's."""
     from agents import tune_classical as tc
-    from agents.harness.evaluation import (EVAL_SEEDS, VALIDATION_MISSIONS, VALIDATION_PAPER_STARTS,
-                                           VALIDATION_SEED)
+    from agents.harness.evaluation import EVAL_SEEDS, VALIDATION_MAX_MISSIONS, VALIDATION_PAPER_STARTS, VALIDATION_SEED
 
     n_rand = int(cfg.get("eval_episodes", 10))
     n_miss = int(cfg.get("eval_missions", 40))
@@ -86,7 +85,7 @@ def reserved_seeds(cfg: dict[str, Any]) -> dict[str, range]:
     m_seed = int(cfg.get("eval_mission_seed", EVAL_SEEDS["missions"]))
     return {"randomized evaluation set": range(r_seed, r_seed + n_rand),
             "mission evaluation set": range(m_seed, m_seed + n_miss),
-            "validation missions": range(VALIDATION_SEED, VALIDATION_SEED + VALIDATION_MISSIONS),
+            "validation missions": range(VALIDATION_SEED, VALIDATION_SEED + VALIDATION_MAX_MISSIONS),
             "validation paper starts": range(VALIDATION_SEED + 500, VALIDATION_SEED + 500 + VALIDATION_PAPER_STARTS),
             "classical tuning": range(tc.TRAIN_SEED, tc.TRAIN_SEED + 540)}
 
@@ -163,11 +162,11 @@ class _Candidate:
 
         return policy_score(self, self.env_id, seed, n_missions, n_paper)
 
-    def validate(self, x: np.ndarray) -> tuple[float, float]:
+    def validate(self, x: np.ndarray, n_missions: int) -> tuple[float, float]:
         from agents.harness.evaluation import validation_score
 
         self.layer.set(x)
-        return validation_score(self, self.env_id)
+        return validation_score(self, self.env_id, n_missions)
 
 
 def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any]) -> None:
@@ -186,7 +185,7 @@ def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any
 
 def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations: int = 20, popsize: int = 12,
              sigma0: float = 0.02, n_missions: int = 40, n_paper_starts: int = 8, resume: bool = False,
-             evaluate: bool = True, log=print) -> dict[str, Any]:
+             evaluate: bool = True, validation_missions: int | None = None, log=print) -> dict[str, Any]:
     """CMA-ES on the output layer of the policy saved in ``model_dir``; writes the run dir ``out``.
 
     Args:
@@ -198,6 +197,9 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         n_missions, n_paper_starts: training episodes per generation.
         resume: continue from ``out/es_state.npz``.
         evaluate: run the comparison (``train.py --evaluate``'s) on the kept weights at the end.
+        validation_missions: missions of the validation set that picks the kept weights
+            (:func:`agents.harness.evaluation.validation_score`; default its 64). More missions make
+            the pick less of a lottery over the rare episodes that change by a whole libration crossing.
 
     Returns ``{"best_generation", "validation_score", "validation_success", "wall_time_s", ...}``.
     """
@@ -214,6 +216,10 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                          f"train_seed), got {n_missions}, {n_paper_starts}, {generations}")
     if not (math.isfinite(sigma0) and sigma0 > 0):
         raise ValueError(f"sigma0 must be a positive number, got {sigma0!r}")
+    from agents.harness.evaluation import VALIDATION_MISSIONS, check_validation_missions
+
+    n_val = VALIDATION_MISSIONS if validation_missions is None else validation_missions
+    check_validation_missions(n_val)
     out = Path(out)
     cand = _Candidate(Path(model_dir))
     check_disjoint(seed, generations, n_missions, n_paper_starts, cand.cfg)
@@ -226,12 +232,16 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         mean, sigma, start_gen = st["mean"], float(st["sigma"]), int(st["generation"])
         best_x, best_val, best_gen = st["best_x"], float(st["best_val"]), int(st["best_generation"])
         best_succ, x_start = float(st["best_success"]), st["x_start"]
+        saved_val = int(st["validation_missions"]) if "validation_missions" in st.files else VALIDATION_MISSIONS
+        if saved_val != n_val:
+            raise ValueError(f"--resume: {state_path} validated on {saved_val} missions, not {n_val}; "
+                             "its kept weights were picked on that set")
         elapsed0 = float(st["wall_time_s"])
         rows = list(csv.DictReader(io.StringIO(log_path.read_text()))) if log_path.is_file() else []
     else:
         x_start = cand.layer.get()
         mean, sigma, start_gen, elapsed0 = x_start.copy(), float(sigma0), 0, 0.0
-        best_val, best_succ = cand.validate(x_start)
+        best_val, best_succ = cand.validate(x_start, n_val)
         best_x, best_gen = x_start.copy(), -1
         rows = [{"generation": -1, "train_best": "", "train_median": "", "validation_score": best_val,
                  "validation_success": best_succ, "sigma": sigma, "wall_time_s": 0.0}]
@@ -242,12 +252,13 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         return {"from": str(model_dir), "seed": seed, "generations": gen_done, "popsize": popsize, "sigma0": sigma0,
                 "n_missions": n_missions, "n_paper_starts": n_paper_starts, "train_seed": train_seed(seed, 0),
                 "best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
-                "parameters": int(best_x.size)}
+                "validation_missions": n_val, "parameters": int(best_x.size)}
 
     def save(gen_done: int) -> None:
         elapsed = elapsed0 + time.perf_counter() - t0
         savez_atomic(state_path, mean=opt.mean, sigma=opt._sigma, generation=gen_done, best_x=best_x, best_val=best_val,
-                  best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed)
+                  best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed,
+                  validation_missions=n_val)
         write_csv_atomic(log_path, rows)
         _write_run(cand, best_x, out, record(gen_done))
 
@@ -262,7 +273,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                 sols.append((x, cand.score(x, s, n_missions, n_paper_starts)[0]))
             opt.tell(sols)
             fs = np.array([f for _, f in sols])
-            val, succ = cand.validate(opt.mean)
+            val, succ = cand.validate(opt.mean, n_val)
             if val < best_val:
                 best_val, best_succ, best_x, best_gen = val, succ, opt.mean.copy(), gen
             rows.append({"generation": gen, "train_best": float(fs.min()), "train_median": float(np.median(fs)),
@@ -277,7 +288,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         raise
     wall = elapsed0 + time.perf_counter() - t0
     summary = {"best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
-               "wall_time_s": wall, "generations": generations, "seed": seed, "from": str(model_dir)}
+               "validation_missions": n_val, "wall_time_s": wall, "generations": generations, "seed": seed, "from": str(model_dir)}
     write_text_atomic(out / "train_summary.json", json.dumps(summary, indent=2) + "\n")
     if evaluate:
         from agents.harness.config import RunConfig
@@ -351,6 +362,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sigma0", type=float, default=0.02)
     ap.add_argument("--missions", type=int, default=40, help="training missions per generation")
     ap.add_argument("--paper-starts", type=int, default=8, help="randomized paper starts per generation")
+    ap.add_argument("--validation-missions", type=int, default=None,
+                    help="missions of the validation set that picks the kept weights (default 64, at most 500)")
     ap.add_argument("--resume", action="store_true", help="continue from each out dir's es_state.npz")
     ap.add_argument("--no-evaluate", action="store_true", help="skip the comparison at the end")
     args = ap.parse_args(argv)
@@ -371,7 +384,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             finetune(model, o, seed=s, generations=args.generations, popsize=args.popsize, sigma0=args.sigma0,
                      n_missions=args.missions, n_paper_starts=args.paper_starts, resume=args.resume,
-                     evaluate=not args.no_evaluate)
+                     evaluate=not args.no_evaluate, validation_missions=args.validation_missions)
         except (ValueError, FileNotFoundError) as e:
             ap.error(str(e))
         except KeyboardInterrupt:

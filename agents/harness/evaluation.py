@@ -33,7 +33,7 @@ from agents.learned import env_scenario
 from tether_env.envs.core import MISSION_RANGES_KM, RANDOMIZE_KEYS, make_params
 
 __all__ = [
-    "VALIDATION_SEED", "policy_score", "validation_score",
+    "VALIDATION_SEED", "check_validation_missions", "policy_score", "validation_score",
     "DEFAULT_EVAL_MISSIONS", "EVAL_RANDOMIZE", "EVAL_SEEDS", "EVAL_SET_NAMES", "HISTORY_KEYS", "MISSION_RANGES",
     "SEED_POLICY", "EvalResult", "EvalSet", "eval_sets", "evaluate_scenarios", "make_eval_env", "mission_randomize",
     "mission_set", "paper_set", "parse_eval_sets", "randomized_set", "run_scenarios", "run_set", "scenario_set",
@@ -441,6 +441,10 @@ def evaluate_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] |
 VALIDATION_SEED = 2000
 VALIDATION_MISSIONS = 64
 VALIDATION_PAPER_STARTS = 8
+#: A larger validation set (``n_missions`` of :func:`validation_score`) may use mission seeds up to
+#: ``VALIDATION_SEED + VALIDATION_MAX_MISSIONS - 1``, below the paper starts' ``VALIDATION_SEED + 500``;
+#: the whole block is reserved (:func:`agents.harness.es.reserved_seeds`).
+VALIDATION_MAX_MISSIONS = 500
 
 
 def policy_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_paper_starts: int,
@@ -462,8 +466,17 @@ def policy_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_pa
     return tc.score(res, make_params(sc).max_time_min), float(np.mean([r[0] for r in res]))
 
 
-def validation_score(make_policy: Any, env_id: str) -> tuple[float, float]:
+def validation_score(make_policy: Any, env_id: str, n_missions: int = VALIDATION_MISSIONS) -> tuple[float, float]:
     """(score, success rate) of a policy on the validation set (:func:`policy_score`), lower is better:
-    :data:`VALIDATION_MISSIONS` missions, :data:`VALIDATION_PAPER_STARTS` randomized paper-case
-    starts and the exact paper start, all on seeds from :data:`VALIDATION_SEED`."""
-    return policy_score(make_policy, env_id, VALIDATION_SEED, VALIDATION_MISSIONS, VALIDATION_PAPER_STARTS, exact=1)
+    ``n_missions`` missions (default :data:`VALIDATION_MISSIONS`, at most
+    :data:`VALIDATION_MAX_MISSIONS`; the first 64 are the default set's), :data:`VALIDATION_PAPER_STARTS`
+    randomized paper-case starts and the exact paper start, all on seeds from :data:`VALIDATION_SEED`."""
+    check_validation_missions(n_missions)
+    return policy_score(make_policy, env_id, VALIDATION_SEED, n_missions, VALIDATION_PAPER_STARTS, exact=1)
+
+
+def check_validation_missions(n_missions: Any) -> None:
+    """ValueError unless ``n_missions`` is an integer in 1..:data:`VALIDATION_MAX_MISSIONS`."""
+    if isinstance(n_missions, bool) or not isinstance(n_missions, int) or not 1 <= n_missions <= VALIDATION_MAX_MISSIONS:
+        raise ValueError(f"validation missions must be an integer in 1..{VALIDATION_MAX_MISSIONS} (the seed block "
+                         f"{VALIDATION_SEED}..{VALIDATION_SEED + VALIDATION_MAX_MISSIONS - 1}), got {n_missions!r}")

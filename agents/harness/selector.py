@@ -10,7 +10,7 @@ Per seed ``s``:
    (:data:`agents.tune_classical.PAPER_RANDOMIZE`) are flown under every candidate, on reset seeds
    :func:`data_seeds` ``(s)``: ``SELECTOR_SEED + 100000 s ..`` for the missions and ``.. + 50000 ..``
    for the paper starts, disjoint from PPO training (small integers), the classical tuning
-   (1000..1539), validation (2000..2063, 2500..2507), ES fine-tuning (4000 + 100000 seed + ...)
+   (1000..1539), validation (2000..2499, 2500..2507), ES fine-tuning (4000 + 100000 seed + ...)
    and the comparison (12345.., 54321..); :func:`agents.harness.es.check_disjoint`'s blocks are
    checked. The costs go to ``dataset.npz`` (``--resume`` reuses them).
 2. **Fit.** :func:`agents.gain_selector.fit_selector` (torch seeded by ``s``); every

@@ -62,7 +62,7 @@ def test_output_layer_round_trip_changes_the_action_and_refuses_bad_vectors():
 def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path, monkeypatch):
     # A small validation set keeps the test fast; the objective and the bookkeeping are the real ones.
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
     src = tmp_path / "src"
     shutil.copytree(MODEL, src)
     out = tmp_path / "es"
@@ -77,6 +77,10 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
     assert [int(r["generation"]) for r in rows] == [-1, 0, 1]
     assert int(np.load(out / "es_state.npz")["generation"]) == 2
     assert s2["validation_score"] == min(float(r["validation_score"]) for r in rows)
+    # The kept weights were picked on a validation set of a recorded size; a resume on another size is refused.
+    assert s2["validation_missions"] == 64 and read_config(out / "config.yaml")[es.RECORD_KEY]["validation_missions"] == 64
+    with pytest.raises(ValueError, match="validated on 64 missions, not 100"):
+        es.finetune(src, out, generations=3, resume=True, validation_missions=100, **kw)
     # The run dir is an ordinary run: its config reads back and its model reloads with the kept weights.
     cfg = read_config(out / "config.yaml")
     assert cfg[es.RECORD_KEY]["best_generation"] == s2["best_generation"]
@@ -95,7 +99,7 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
 
 def test_ctrl_c_saves_the_best_weights_and_state(tmp_path, monkeypatch):
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
     calls = {"n": 0}
     real = es._Candidate.score
 
@@ -124,6 +128,17 @@ def test_bad_arguments_are_refused_with_the_value(tmp_path):
         es.finetune(MODEL, tmp_path / "x", n_missions=0, n_paper_starts=0)
     with pytest.raises(ValueError, match="es_state"):
         es.finetune(MODEL, tmp_path / "x", resume=True)
+    for bad in (0, 501, 64.0, True):
+        with pytest.raises(ValueError, match=r"validation missions must be an integer in 1\.\.500.*got"):
+            es.finetune(MODEL, tmp_path / "x", validation_missions=bad)
+
+
+def test_the_whole_validation_block_is_reserved():
+    # A validation set of up to 500 missions uses reset seeds 2000..2499: no other block may touch them.
+    reserved = es.reserved_seeds({})
+    assert reserved["validation missions"] == range(2000, 2500)
+    with pytest.raises(ValueError, match="validation missions"):
+        es.check_clear([range(2400, 2410)], {}, "test")
 
 
 def test_cli_reports_a_missing_model_or_a_bad_flag_as_a_usage_error(tmp_path, capsys):
@@ -149,5 +164,5 @@ def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
     assert pol.name == "ppo_es" and rec["seed"] == 0 and rec["n_missions"] == 120
     score = evaluation.validation_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
                                                                   residual=ResidualMixer.from_config(fam, cfg)),
-                                        "TetherRetrieve-v0")
+                                        "TetherRetrieve-v0", rec.get("validation_missions", 64))
     assert score == (rec["validation_score"], rec["validation_success"])
