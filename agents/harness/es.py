@@ -19,8 +19,11 @@ the same episodes; :func:`check_disjoint` refuses a run whose seeds would reach 
 (e.g. seed 0 past generation 8 with 500 missions). The score is
 :func:`agents.harness.evaluation.policy_score` (success-weighted mission time, min). After each
 generation the distribution's mean is scored on the validation set
-(:func:`agents.harness.evaluation.validation_score`); the best-validated weights are kept, the
-starting weights included, so the result is never worse on validation than its start.
+(:func:`agents.harness.evaluation.validation_score`; ``--validation-missions`` sets its size, 64 by
+default, up to 500 on seeds 2000..2499); the best-validated weights are kept, the starting weights
+included, so the result is never worse on validation than its start. The kept weights are the best
+of many noisy validations, so a small validation set flatters them; a larger one makes the pick
+less of a lottery over the rare missions whose time jumps by a whole libration crossing.
 
 Output, in ``--out`` (``seed<s>/`` per seed): a run dir that ``train.py --evaluate`` reloads
 (``model.zip``, ``vecnormalize.npz``, ``config.yaml`` with an ``es_finetuned`` record), ``es_log.csv``

@@ -56,15 +56,16 @@ tensorboard_log: null
 obs_dim: 11
 vec_env: tether_env.sb3.TetherSB3VecEnv
 es_finetuned:
-  from: runs/ppo_retrieve_v6/seed0
+  from: runs/ppo_retrieve_v6_seed0
   seed: 0
-  generations: 28
+  generations: 16
   popsize: 10
   sigma0: 0.02
-  n_missions: 120
+  n_missions: 340
   n_paper_starts: 8
   train_seed: 4000
-  best_generation: 10
-  validation_score: 134.70958904109588
+  best_generation: 13
+  validation_score: 134.2320293398533
   validation_success: 1.0
+  validation_missions: 400
   parameters: 65
