@@ -8,7 +8,10 @@ ES training episodes use ``4000 + 100000 s + 1000 g``.. (seed s, generation g), 
 ``10000000``..; the default 9500 shares reset seeds only with ES seed 0's generation-5 paper starts,
 which are other episodes (the paper's mission, other start widths). Per policy it prints the success rate, the success-weighted mission time (a
 failure or time-out counts as ``max_time_min``) and the mean paired difference from the law with
-its 95 % normal interval, and on how many missions it is faster or slower (by more than 0.05 min).
+its 95 % normal interval, on how many missions it is faster or slower (by more than 0.05 min),
+its worst loss and on how many missions it loses more than 20 min (a whole out-of-plane crossing,
+about 22 min, is the usual size of a jump). ``--region L0LO:L0HI,LMLO:LMHI`` (km) draws the missions
+from a box inside the issue's ranges instead, to look at one corner.
 
 Usage: ``python benchmarks/heldout_missions.py --env TetherDeploy-v0 --missions 400 --seed 9500
 runs/selector_deploy/seed0 runs/selector_deploy/seed1 runs/selector_deploy/seed2``
@@ -29,9 +32,10 @@ from agents.rate_tracking import RateTrackingPolicy
 from tether_env.envs.core import make_params
 
 
-def mission_times(make_policy, scenario: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(success, success-weighted time in min) per mission of ``training_set(scenario, n, seed)``."""
-    missions, rand = tc.training_set(scenario, n, seed)
+def mission_times(make_policy, scenario: str, n: int, seed: int, region: tuple | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(success, success-weighted time in min) per mission of ``training_set(scenario, n, seed, region=region)``."""
+    missions, rand = tc.training_set(scenario, n, seed, region=region)
     res = tc.run_policy(make_policy, scenario, missions, 1, seed, rand)
     ok = np.array([r[0] for r in res])
     return ok, np.where(ok, [r[1] for r in res], make_params(scenario).max_time_min)
@@ -44,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--missions", type=int, default=400)
     ap.add_argument("--seed", type=int, default=9500,
                     help="first reset seed, clear of the tuning, validation and evaluation blocks (checked)")
+    ap.add_argument("--region", default=None, help="L0LO:L0HI,LMLO:LMHI in km: draw the missions from this box")
     args = ap.parse_args(argv)
     if args.missions < 2:
         ap.error(f"--missions must be >= 2, got {args.missions}")
@@ -54,20 +59,26 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     sc = env_scenario(args.env)
+    try:
+        region = None if args.region is None else tc.parse_region(args.region, sc)
+    except ValueError as e:
+        ap.error(str(e))
     try:  # every policy loads before any episode flies
         policies = {path: load_learned_policy(path, env_id=args.env) for path in args.models}
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
-    law_ok, law_t = mission_times(lambda fam: RateTrackingPolicy(fam), sc, args.missions, args.seed)
-    print(f"{args.missions} missions of {args.env}, reset seeds {args.seed}..{args.seed + args.missions - 1}")
+    law_ok, law_t = mission_times(lambda fam: RateTrackingPolicy(fam), sc, args.missions, args.seed, region)
+    where = "" if region is None else f", l0 in {list(region[0])} km, lm in {list(region[1])} km"
+    print(f"{args.missions} missions of {args.env}{where}, reset seeds {args.seed}..{args.seed + args.missions - 1}")
     print(f"{'law (rate_tracking)':40s} success {law_ok.mean():.3f}, success-weighted {law_t.mean():6.1f} min")
     for path, pol in policies.items():
-        ok, t = mission_times(lambda fam: pol, sc, args.missions, args.seed)
+        ok, t = mission_times(lambda fam: pol, sc, args.missions, args.seed, region)
         d = t - law_t
         half = 1.96 * d.std(ddof=1) / math.sqrt(len(d))
         print(f"{path:40s} success {ok.mean():.3f}, success-weighted {t.mean():6.1f} min; against the law "
               f"{d.mean():+.2f} +- {half:.2f} min per mission, faster on {int(np.sum(d < -0.05))}, slower on "
-              f"{int(np.sum(d > 0.05))}", flush=True)
+              f"{int(np.sum(d > 0.05))}; worst loss {d.max():.1f} min, losses over 20 min {int(np.sum(d > 20.0))}",
+              flush=True)
     return 0
 
 

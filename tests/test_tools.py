@@ -217,6 +217,17 @@ def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
     assert mod.main(["--env", "TetherDeploy-v0", "--missions", "3", "--seed", "9500", sel]) == 0
     out = capsys.readouterr().out
     assert "3 missions of TetherDeploy-v0, reset seeds 9500..9502" in out and "against the law" in out
+    assert "worst loss" in out
+    # A region draws every mission inside its box.
+    assert mod.main(["--env", "TetherDeploy-v0", "--missions", "2", "--seed", "9500", "--region", "1:2,30:40"]) == 0
+    assert "l0 in [1.0, 2.0] km, lm in [30.0, 40.0] km" in capsys.readouterr().out
+    from agents import tune_classical as tc
+
+    missions, _ = tc.training_set("deploy", 5, 9500, region=((1.0, 2.0), (30.0, 40.0)))
+    assert all(1.0 <= a <= 2.0 and 30.0 <= b <= 40.0 for a, b in missions)
+    with pytest.raises(SystemExit):
+        mod.main(["--env", "TetherDeploy-v0", "--missions", "2", "--region", "0.1:2,30:40"])
+    assert "must lie in the deploy range" in capsys.readouterr().err
     from agents.rate_tracking import RateTrackingPolicy
 
     ok, t = mod.mission_times(lambda fam: RateTrackingPolicy(fam), "deploy", 3, 9500)
