@@ -89,7 +89,7 @@ def test_ppo_deploy_command_as_documented(tmp_path):
 def test_sac_train_save_resume(tmp_path):
     out = tmp_path / "sac"
     args = ["--algo", "sac", "--env", "TetherRetrieve-v0", "--env-kwargs", "max_time_min=10", "--n-envs", "2",
-            "--hyperparams", "learning_starts=100", "batch_size=64", "train_freq=4", "--eval-episodes", "2", "--no-progress", "--no-plots",
+            "--hyperparams", "learning_starts=100", "batch_size=64", "train_freq=4", "buffer_size=5000", "--val-freq", "0", "--eval-episodes", "2", "--no-progress", "--no-plots",
             "--checkpoint-freq", "200", *FAST_SETS]
     assert train.main([*args, "--timesteps", "600", "--out", str(out)]) == 0
     _check_comparison(out, "sac", 2)

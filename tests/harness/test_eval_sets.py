@@ -190,7 +190,7 @@ def test_train_on_the_mission_distribution_and_resume(tmp_path):
     out = tmp_path / "m"
     args = ["--algo", "ppo", "--env", "TetherDeploy-v0", "--env-kwargs", "l0_range_km=[0.5,5]", "lm_range_km=(20,150)",
             "max_time_min=3", "--hyperparams", "n_steps=32", "batch_size=32", "--n-envs", "2", "--eval-episodes", "1",
-            "--eval-sets", "paper", "--no-progress", "--no-plots"]
+            "--eval-sets", "paper", "--val-freq", "0", "--no-progress", "--no-plots"]
     assert cli.main([*args, "--timesteps", "64", "--out", str(out)]) == 0
     saved = yaml.safe_load((out / "config.yaml").read_text())
     assert saved["env_kwargs"]["l0_range_km"] == [0.5, 5] and saved["env_kwargs"]["lm_range_km"] == [20, 150]

@@ -72,7 +72,7 @@ def test_crash_inside_learn_saves_the_model(tmp_path):
 
 def test_resume_applies_overrides_and_refuses_the_rest(tmp_path, capsys):
     out = tmp_path / "a"
-    base = [*QUICK, "--algo", "ppo", "--hyperparams", "n_steps=64", "batch_size=64"]
+    base = [*QUICK, "--algo", "ppo", "--val-freq", "0", "--hyperparams", "n_steps=64", "batch_size=64"]
     assert cli.main([*base, "--timesteps", "128", "--out", str(out)]) == 0
     # The saved config is the base (not the shipped ppo.yml): n_steps stays 64; the override applies.
     out2 = tmp_path / "b"
