@@ -239,6 +239,11 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         if saved_val != n_val:
             raise ValueError(f"--resume: {state_path} validated on {saved_val} missions, not {n_val}; "
                              "its kept weights were picked on that set")
+        # The record names one setting for the whole run, so a resume keeps the run's own.
+        for key, now in (("n_missions", n_missions), ("n_paper_starts", n_paper_starts), ("popsize", popsize)):
+            if key in st.files and int(st[key]) != now:
+                raise ValueError(f"--resume: {state_path} ran with {key} = {int(st[key])}, not {now}; "
+                                 "pass the run's own setting or start another --out")
         elapsed0 = float(st["wall_time_s"])
         rows = list(csv.DictReader(io.StringIO(log_path.read_text()))) if log_path.is_file() else []
     else:
@@ -261,7 +266,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         elapsed = elapsed0 + time.perf_counter() - t0
         savez_atomic(state_path, mean=opt.mean, sigma=opt._sigma, generation=gen_done, best_x=best_x, best_val=best_val,
                   best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed,
-                  validation_missions=n_val)
+                  validation_missions=n_val, n_missions=n_missions, n_paper_starts=n_paper_starts, popsize=popsize)
         write_csv_atomic(log_path, rows)
         _write_run(cand, best_x, out, record(gen_done))
 

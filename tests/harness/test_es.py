@@ -81,6 +81,10 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
     assert s2["validation_missions"] == 64 and read_config(out / "config.yaml")[es.RECORD_KEY]["validation_missions"] == 64
     with pytest.raises(ValueError, match="validated on 64 missions, not 100"):
         es.finetune(src, out, generations=3, resume=True, validation_missions=100, **kw)
+    for key, other in (("n_paper_starts", 2), ("popsize", 5), ("n_missions", 3)):
+        with pytest.raises(ValueError, match=f"ran with {key} = {kw[key]}, not {other}"):
+            es.finetune(src, out, generations=3, resume=True, **{**kw, key: other})
+    assert int(np.load(out / "es_state.npz")["generation"]) == 2  # a refused resume changes nothing
     # The run dir is an ordinary run: its config reads back and its model reloads with the kept weights.
     cfg = read_config(out / "config.yaml")
     assert cfg[es.RECORD_KEY]["best_generation"] == s2["best_generation"]
