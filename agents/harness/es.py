@@ -28,7 +28,8 @@ less of a lottery over the rare missions whose time jumps by a whole libration c
 Output, in ``--out`` (``seed<s>/`` per seed): a run dir that ``train.py --evaluate`` reloads
 (``model.zip``, ``vecnormalize.npz``, ``config.yaml`` with an ``es_finetuned`` record), ``es_log.csv``
 (one row per generation), ``es_state.npz`` (for ``--resume``: the mean, step size and generation;
-the covariance restarts), ``train_summary.json`` and the comparison of ``train.py --evaluate``.
+the covariance restarts; and the run's missions, paper starts, popsize and validation size, which a
+resume must repeat), ``train_summary.json`` and the comparison of ``train.py --evaluate``.
 With several seeds: ``summary.json``/``summary.md`` (mean and 95 % bootstrap CI) and
 ``es_curve_seeds.png`` in ``--out``. Ctrl-C saves the best weights so far before it exits.
 
