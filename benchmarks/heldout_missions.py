@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="first reset seed, clear of the tuning, validation and evaluation blocks (checked)")
     ap.add_argument("--region", default=None, help="L0LO:L0HI,LMLO:LMHI in km: draw the missions from this box")
     args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # as in training, ES and train.py --evaluate: the same rounding on any machine
     if args.missions < 2:
         ap.error(f"--missions must be >= 2, got {args.missions}")
     if args.seed < 0:

@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--val-freq", type=_int_ge(0), default=None, help="timesteps between validations on training-seed missions (seeds 2000..); the best-validated weights are saved (default: config val_freq or 0 = off)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (on by default, via tqdm)")
     ap.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
-    ap.add_argument("--torch-threads", type=_int_ge(1), default=1, help="torch.set_num_threads (default 1)")
+    ap.add_argument("--torch-threads", type=_int_ge(1), default=1, help="torch.set_num_threads, in training and in --evaluate (default 1: results do not depend on the machine's cores)")
     ap.add_argument("--device", default="cpu", help="torch device (default cpu)")
     ap.add_argument("--verbose", type=_int_ge(0), default=0, help="SB3 verbosity (0, 1, 2)")
     from agents.harness.tuning import add_arguments
@@ -249,6 +249,11 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
                                      device=cfg.device)
     except ValueError as e:  # a corrupt or foreign file: the user's input
         raise UsageError(f"--evaluate: {e}") from None
+    import torch
+
+    # Float32 matmuls round differently with other thread counts (7th digit of a final state), so the
+    # comparison follows --torch-threads (default 1, as in training and ES), not the machine's cores.
+    torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
     d = cfg.to_dict()
     from agents.learned import ES_RECORD_KEY, SELECTOR_RECORD_KEY, read_config

@@ -207,3 +207,23 @@ def test_train_on_the_mission_distribution_and_resume(tmp_path):
     resumed = yaml.safe_load((out2 / "config.yaml").read_text())
     assert resumed["env_kwargs"] == saved["env_kwargs"] and resumed["eval_sets"] == ["paper"]
     assert json.loads((out2 / "train_summary.json").read_text())["num_timesteps"] == 128
+
+
+@pytest.mark.parametrize("flag, want", [([], 1), (["--torch-threads", "3"], 3)])
+def test_evaluate_follows_torch_threads_not_the_callers(tmp_path, monkeypatch, flag, want):
+    """--evaluate runs the policy on --torch-threads (default 1), whatever the process had set: float32
+    matmuls round differently with another thread count, which changed a shipped comparison's 7th digit."""
+    import torch
+
+    from agents.harness.experiment import Experiment
+
+    seen = []
+    monkeypatch.setattr(Experiment, "evaluate", lambda self, policy: seen.append(torch.get_num_threads()))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2 if want == 1 else 1)
+    try:
+        assert cli.main(["--evaluate", str(ROOT / "models" / "ppo_TetherRetrieve-v0"), "--out", str(tmp_path / "ev"),
+                         "--no-plots", *flag]) == 0
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [want]
