@@ -17,6 +17,7 @@ sources.
 from __future__ import annotations
 
 import json
+import math
 import os
 import zipfile
 from dataclasses import dataclass
@@ -87,6 +88,11 @@ class ResidualMixer:
     resolution shrinks with the tether (at 1 km that tension is 2 N of a 1040 N range).
     ``mode="plain"``: the learned action is the env action (used with ``features`` only).
 
+    ``finish`` (config key ``residual_finish``, a length ratio g >= 1, residual mode only): the
+    residual is off, and the base law flies alone, once the tether is within a factor g of the target
+    length or past it (retrieving ``l < g lm``, deploying ``l > lm / g``). The law's own finish is
+    robust where a residual trained mostly on the approach can overshoot the box and hunt outside it.
+
     ``3 Lambda`` is the nondimensional tension that holds the tether at rest on the local vertical
     at its current length. The result is mapped to the env's action and clipped, like the
     baseline's. Every method takes the env's full observation (``OBS_DIM`` entries) and reads each
@@ -110,9 +116,16 @@ class ResidualMixer:
     N_FEATURES = 2
 
     def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False,
-                 base: str = "mission_function", units: str = "equilibrium"):
+                 base: str = "mission_function", units: str = "equilibrium", finish: float | None = None):
         if mode not in self.MODES:
             raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
+        if finish is not None:
+            if isinstance(finish, bool) or not isinstance(finish, (int, float)) or not finish >= 1.0 \
+                    or not math.isfinite(finish):
+                raise ValueError(f"residual_finish must be a finite length ratio >= 1 (or None: off), got {finish!r}")
+            if mode != "residual":
+                raise ValueError(f"residual_finish needs a residual policy (residual_scale), not mode {mode!r}")
+        self.finish = None if finish is None else float(finish)
         if units not in self.UNITS:
             raise ValueError(f"residual_units must be one of {self.UNITS}, got {units!r}")
         self.units = units
@@ -158,6 +171,10 @@ class ResidualMixer:
             return a.astype(np.float32)[..., None]
         mp = self._mission(raw_obs)
         t_eq = 3.0 * obs[..., 0] * mp.lam_ref  # 3 Lambda of each row's mission
+        if self.finish is not None:
+            lam = obs[..., 0] * mp.lam_ref
+            finishing = np.where(mp.l0_km > mp.lm_km, lam < self.finish * mp.lam_m, lam > mp.lam_m / self.finish)
+            a = np.where(finishing, 0.0, a)
         if self.mode == "residual":
             t_base = self.base.tension_hat(obs)
             if self.units == "equilibrium":
@@ -177,7 +194,7 @@ class ResidualMixer:
         feats = bool(cfg.get("obs_features"))
         if cfg.get("residual_scale"):
             return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base") or "mission_function",
-                       cfg.get("residual_units") or "equilibrium")
+                       cfg.get("residual_units") or "equilibrium", cfg.get("residual_finish"))
         if cfg.get("equilibrium_scale"):
             return cls(params, cfg["equilibrium_scale"], "equilibrium", feats)
         if feats:

@@ -67,6 +67,7 @@ SPECIAL_KEYS = {
     "residual_base": "the law under residual_scale: mission_function (default), length_rate or rate_tracking",
     "residual_units": "the unit of a residual: equilibrium (3 Lambda, default) or law (the larger of the clipped base tension and 3 Lambda)",
     "obs_features": "append ln(l/lm)/ln(l_max/l_min) and asinh(Lambda'/Lambda) to the policy's observation",
+    "residual_finish": "a length ratio g >= 1: the residual is off once l is within g of lm or past it (the base law flies the finish; absent: off)",
     "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
 }
 
@@ -343,6 +344,7 @@ class ActionMapConfig:
     equilibrium_scale: float = 0.0
     obs_features: bool = False
     residual_units: str = "equilibrium"
+    residual_finish: float | None = None
 
     def __post_init__(self) -> None:
         from agents.learned import ResidualMixer
@@ -364,6 +366,13 @@ class ActionMapConfig:
         object.__setattr__(self, "residual_units", units)
         if not isinstance(self.obs_features, bool):
             raise UsageError(f"obs_features must be true or false, got {self.obs_features!r}")
+        g = self.residual_finish
+        if g is not None:
+            if isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g) or g < 1:
+                raise UsageError(f"residual_finish must be a finite length ratio >= 1 (or absent: off), got {g!r}")
+            if not self.residual_scale:
+                raise UsageError("residual_finish turns a residual off in the finish; it needs residual_scale > 0")
+            object.__setattr__(self, "residual_finish", float(g))
 
     @property
     def active(self) -> bool:
@@ -378,6 +387,8 @@ class ActionMapConfig:
                 out["residual_base"] = self.residual_base
             if self.residual_units != "equilibrium":
                 out["residual_units"] = self.residual_units
+            if self.residual_finish is not None:
+                out["residual_finish"] = self.residual_finish
         if self.equilibrium_scale:
             out["equilibrium_scale"] = self.equilibrium_scale
         if self.obs_features:
@@ -551,7 +562,8 @@ class RunConfig:
         d = dict(d)
         for k in _INFO_KEYS:
             d.pop(k, None)
-        am = {k: d.pop(k) for k in ("residual_scale", "residual_base", "residual_units", "equilibrium_scale", "obs_features")
+        am = {k: d.pop(k) for k in ("residual_scale", "residual_base", "residual_units", "equilibrium_scale", "obs_features",
+                                         "residual_finish")
               if k in d}
         kw: dict[str, Any] = {}
         if "n_timesteps" in d:
@@ -664,7 +676,7 @@ def resume_changes(saved: RunConfig, new: RunConfig) -> dict[str, Any]:
         raise UsageError(f"--resume: the run was trained on {saved.env_id}; it cannot continue on {new.env_id}")
     refused = []
     if new.action_map != saved.action_map:
-        refused.append("the action map (residual_scale/residual_base/residual_units/equilibrium_scale/obs_features)")
+        refused.append("the action map (residual_scale/residual_base/residual_units/residual_finish/equilibrium_scale/obs_features)")
     if bool(new.normalize) != bool(saved.normalize):
         refused.append("normalize on/off")
     if new.policy != saved.policy:

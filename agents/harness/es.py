@@ -8,7 +8,9 @@ measures.
 
 What it searches: the weights and bias of the policy's last layer (PPO's ``action_net``, SAC's
 ``actor.mu``): 65 numbers for a 64-unit network; the hidden layers, the observation statistics and
-the action map stay as saved.
+the action map stay as saved. ``--residual-finish G`` sets the action map's finish gate (the base law
+flies alone once the tether is within a length ratio G of lm; :class:`agents.learned.ResidualMixer`)
+for the run and its output; ``--generations 0`` then only validates and writes the start with it.
 
 Each generation draws fresh training episodes (so the search cannot fit one fixed set): ``n_missions``
 missions from the issue's ranges and ``n_paper_starts`` randomized paper-case starts, on reset seeds
@@ -189,7 +191,8 @@ def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any
 
 def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations: int = 20, popsize: int = 12,
              sigma0: float = 0.02, n_missions: int = 40, n_paper_starts: int = 8, resume: bool = False,
-             evaluate: bool = True, validation_missions: int | None = None, log=print) -> dict[str, Any]:
+             evaluate: bool = True, validation_missions: int | None = None, residual_finish: float | None = None,
+             log=print) -> dict[str, Any]:
     """CMA-ES on the output layer of the policy saved in ``model_dir``; writes the run dir ``out``.
 
     Args:
@@ -204,6 +207,10 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         validation_missions: missions of the validation set that picks the kept weights
             (:func:`agents.harness.evaluation.validation_score`; default its 64). More missions make
             the pick less of a lottery over the rare episodes that change by a whole libration crossing.
+        residual_finish: set the policy's ``residual_finish`` (:class:`agents.learned.ResidualMixer`:
+            the base law flies alone within that length ratio of lm) for the whole run and the saved
+            run dir; None keeps the saved config's. With ``generations=0`` this only validates and
+            writes the start with the finish set.
 
     Returns ``{"best_generation", "validation_score", "validation_success", "wall_time_s", ...}``.
     """
@@ -226,6 +233,12 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
     check_validation_missions(n_val)
     out = Path(out)
     cand = _Candidate(Path(model_dir))
+    if residual_finish is not None:
+        if not cand.cfg.get("residual_scale"):
+            raise ValueError(f"{model_dir}: residual_finish needs a residual policy (residual_scale in its config)")
+        ResidualMixer.from_config(cand.policy.residual.params, {**cand.cfg, "residual_finish": residual_finish})
+        cand.cfg["residual_finish"] = float(residual_finish)
+    finish = cand.cfg.get("residual_finish")
     check_disjoint(seed, generations, n_missions, n_paper_starts, cand.cfg)
     state_path, log_path = out / "es_state.npz", out / "es_log.csv"
     t0 = time.perf_counter()
@@ -245,6 +258,11 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
             if key in st.files and int(st[key]) != now:
                 raise ValueError(f"--resume: {state_path} ran with {key} = {int(st[key])}, not {now}; "
                                  "pass the run's own setting or start another --out")
+        was = float(st["residual_finish"]) if "residual_finish" in st.files else math.nan
+        was = None if math.isnan(was) else was
+        if was != finish:
+            raise ValueError(f"--resume: {state_path} ran with residual_finish = {was}, not {finish}; "
+                             "pass the run's own setting or start another --out")
         elapsed0 = float(st["wall_time_s"])
         rows = list(csv.DictReader(io.StringIO(log_path.read_text()))) if log_path.is_file() else []
     else:
@@ -261,13 +279,15 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         return {"from": str(model_dir), "seed": seed, "generations": gen_done, "popsize": popsize, "sigma0": sigma0,
                 "n_missions": n_missions, "n_paper_starts": n_paper_starts, "train_seed": train_seed(seed, 0),
                 "best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
-                "validation_missions": n_val, "parameters": int(best_x.size)}
+                "validation_missions": n_val, "parameters": int(best_x.size), "residual_finish": finish,
+                **({"previous": cand.cfg[RECORD_KEY]} if cand.cfg.get(RECORD_KEY) else {})}
 
     def save(gen_done: int) -> None:
         elapsed = elapsed0 + time.perf_counter() - t0
         savez_atomic(state_path, mean=opt.mean, sigma=opt._sigma, generation=gen_done, best_x=best_x, best_val=best_val,
                   best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed,
-                  validation_missions=n_val, n_missions=n_missions, n_paper_starts=n_paper_starts, popsize=popsize)
+                  validation_missions=n_val, n_missions=n_missions, n_paper_starts=n_paper_starts, popsize=popsize,
+                  residual_finish=math.nan if finish is None else finish)
         write_csv_atomic(log_path, rows)
         _write_run(cand, best_x, out, record(gen_done))
 
@@ -373,6 +393,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--paper-starts", type=int, default=8, help="randomized paper starts per generation")
     ap.add_argument("--validation-missions", type=int, default=None,
                     help="missions of the validation set that picks the kept weights (default 64, at most 500)")
+    ap.add_argument("--residual-finish", type=float, default=None,
+                    help="the base law flies alone once l is within this length ratio (>= 1) of lm; "
+                         "with --generations 0 this only validates and writes the start with it")
     ap.add_argument("--resume", action="store_true", help="continue from each out dir's es_state.npz")
     ap.add_argument("--no-evaluate", action="store_true", help="skip the comparison at the end")
     args = ap.parse_args(argv)
@@ -393,7 +416,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             finetune(model, o, seed=s, generations=args.generations, popsize=args.popsize, sigma0=args.sigma0,
                      n_missions=args.missions, n_paper_starts=args.paper_starts, resume=args.resume,
-                     evaluate=not args.no_evaluate, validation_missions=args.validation_missions)
+                     evaluate=not args.no_evaluate, validation_missions=args.validation_missions,
+                     residual_finish=args.residual_finish)
         except (ValueError, FileNotFoundError) as e:
             ap.error(str(e))
         except KeyboardInterrupt:

@@ -170,3 +170,29 @@ def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
                                                                   residual=ResidualMixer.from_config(fam, cfg)),
                                         "TetherRetrieve-v0", rec.get("validation_missions", 64))
     assert score == (rec["validation_score"], rec["validation_success"])
+
+
+def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatch):
+    """--residual-finish with 0 generations validates and writes the start with the gate; the run dir
+    flies it, the record keeps the source's ES record, and a resume with another gate is refused."""
+    monkeypatch.setattr(evaluation, "validation_score",
+                        lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
+    src = tmp_path / "src"
+    shutil.copytree(ROOT / "models" / "ppo_es_TetherDeploy-v0", src)
+    out = tmp_path / "gated"
+    kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, log=lambda m: None)
+    s = es.finetune(src, out, generations=0, residual_finish=1.25, **kw)
+    cfg = read_config(out / "config.yaml")
+    assert cfg["residual_finish"] == 1.25 and RunConfig.from_dict(cfg).action_map.residual_finish == 1.25
+    rec = cfg[es.RECORD_KEY]
+    assert rec["residual_finish"] == 1.25 and rec["generations"] == 0 and rec["best_generation"] == -1
+    assert rec["previous"] == read_config(src / "config.yaml")[es.RECORD_KEY]
+    pol = load_learned_policy(out)
+    assert pol.residual.finish == 1.25 and load_learned_policy(src).residual.finish is None
+    np.testing.assert_array_equal(es.OutputLayer(pol.model).get(), es.OutputLayer(load_learned_policy(src).model).get())
+    again = evaluation.policy_score(lambda fam: es._Candidate(out)(fam), cfg["env_id"], 2000, 0, 1)
+    assert again[0] == pytest.approx(s["validation_score"])
+    with pytest.raises(ValueError, match="ran with residual_finish = 1.25, not 1.5"):
+        es.finetune(src, out, generations=1, resume=True, residual_finish=1.5, **kw)
+    with pytest.raises(ValueError, match="residual_finish must be a finite length ratio"):
+        es.finetune(src, tmp_path / "bad", generations=0, residual_finish=0.9, **kw)

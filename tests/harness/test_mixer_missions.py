@@ -159,3 +159,48 @@ def test_law_units_let_the_residual_cut_full_braking():
     np.testing.assert_allclose(law.combine(obs, cut)[:, 0], -0.6, atol=1e-6)  # 0.2 of the ceiling
     with pytest.raises(ValueError, match="residual_units"):
         ResidualMixer(env, 0.8, "residual", False, "rate_tracking", "newtons")
+
+
+@pytest.mark.parametrize("env_id", sorted(RANGES))
+def test_residual_finish_hands_the_finish_to_the_law(env_id):
+    """With residual_finish = g the residual is off, row by row, once l is within g of lm or past it
+    (retrieving l < g lm, deploying l > lm / g); elsewhere it acts as without the gate."""
+    from tether_env.envs.core import mission_params_from_obs
+
+    scenario, kw = RANGES[env_id]
+    env = gym.make_vec(env_id, num_envs=6, **kw)
+    obs, _ = env.reset(seed=3)
+    params = env.unwrapped.mission_params[0]
+    mp = mission_params_from_obs(obs, params)
+    retrieving = scenario == "retrieve"
+    # Put rows 0-2 in the finish (0.3, 0.9 and 1.4 of lm retrieving; 3.3, 1.1, 0.7 deploying), 3-5 not.
+    ratio = np.array([0.3, 0.9, 1.4, 1.6, 3.0, 10.0]) if retrieving else 1.0 / np.array([0.3, 0.9, 1.4, 1.6, 3.0, 10.0])
+    obs = obs.copy()
+    obs[:, 0] = (ratio * mp.lam_m / mp.lam_ref).astype(np.float32)
+    gated = ResidualMixer(params, 0.5, "residual", False, "length_rate", finish=1.5)
+    plain = ResidualMixer(params, 0.5, "residual", False, "length_rate")
+    push = np.full(6, 0.7)
+    law = plain.combine(obs, np.zeros(6))
+    np.testing.assert_array_equal(gated.combine(obs, push)[:3], law[:3])
+    np.testing.assert_array_equal(gated.combine(obs, push)[3:], plain.combine(obs, push)[3:])
+    assert (plain.combine(obs, push)[:3] != law[:3]).all()  # the gate, not a saturated law, made them equal
+    env.close()
+
+
+def test_residual_finish_refuses_bad_values():
+    from agents.harness.config import ActionMapConfig, RunConfig, UsageError
+
+    p = make_params("retrieve")
+    for bad in (0.5, float("nan"), float("inf"), True, "1.5"):
+        with pytest.raises(ValueError, match="residual_finish must be a finite length ratio >= 1"):
+            ResidualMixer(p, 0.5, "residual", finish=bad)
+        with pytest.raises(UsageError, match="residual_finish must be a finite length ratio >= 1"):
+            ActionMapConfig(residual_scale=0.5, residual_finish=bad)
+    with pytest.raises(ValueError, match="needs a residual policy"):
+        ResidualMixer(p, 0.5, "equilibrium", finish=1.5)
+    with pytest.raises(UsageError, match="needs residual_scale"):
+        ActionMapConfig(equilibrium_scale=0.5, residual_finish=1.5)
+    am = ActionMapConfig(residual_scale=0.5, residual_base="rate_tracking", residual_finish=2)
+    assert am.as_flat()["residual_finish"] == 2.0 and "residual_finish" not in ActionMapConfig(residual_scale=0.5).as_flat()
+    cfg = RunConfig(algo="ppo", env_id="TetherRetrieve-v0", action_map=am)
+    assert RunConfig.from_dict(cfg.to_dict()).action_map == am

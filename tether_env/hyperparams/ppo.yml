@@ -10,6 +10,8 @@
 #                    T_hat = T_base + residual_scale * U * a, U per residual_units
 #   residual_base    that law: mission_function (default), length_rate or rate_tracking
 #   residual_units   equilibrium (3 Lambda, default) or law (the law's applied tension, >= 3 Lambda)
+#   residual_finish  a length ratio g >= 1: the residual is off once l < g lm retrieving (l > lm/g
+#                    deploying), so the base law flies the finish (absent: off)
 #   val_freq         steps between validations on training-seed missions (2000..); the saved
 #                    model is the best-validated one, the start (the base law) included
 #   equilibrium_scale  the policy acts in units of the local equilibrium tension:
