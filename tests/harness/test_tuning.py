@@ -334,8 +334,8 @@ def test_search_spaces_and_best_config():
 # ---------------------------------------------------------------------------------------------
 # train.py --optimize and multi-seed runs, with real (tiny) training
 # ---------------------------------------------------------------------------------------------
-TINY = ["--env", "TetherDeploy-v0", "--env-kwargs", "max_time_min=12", "--n-envs", "1", "--timesteps", "256",
-        "--eval-episodes", "2", "--no-progress", "--no-plots"]
+TINY = ["--env", "TetherDeploy-v0", "--env-kwargs", "max_time_min=12", "--n-envs", "1", "--timesteps", "256", "--val-freq", "0",
+        "--eval-episodes", "2", "--eval-missions", "2", "--no-progress", "--no-plots"]  # no step-0 validation: these test tuning, not it
 
 
 def test_tuning_scenarios_are_disjoint_from_the_comparison():
