@@ -119,13 +119,9 @@ class ResidualMixer:
                  base: str = "mission_function", units: str = "equilibrium", finish: float | None = None):
         if mode not in self.MODES:
             raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
-        if finish is not None:
-            if isinstance(finish, bool) or not isinstance(finish, (int, float)) or not finish >= 1.0 \
-                    or not math.isfinite(finish):
-                raise ValueError(f"residual_finish must be a finite length ratio >= 1 (or None: off), got {finish!r}")
-            if mode != "residual":
-                raise ValueError(f"residual_finish needs a residual policy (residual_scale), not mode {mode!r}")
-        self.finish = None if finish is None else float(finish)
+        self.finish = self.check_finish(finish)
+        if self.finish is not None and mode != "residual":
+            raise ValueError(f"residual_finish needs a residual policy (residual_scale), not mode {mode!r}")
         if units not in self.UNITS:
             raise ValueError(f"residual_units must be one of {self.UNITS}, got {units!r}")
         self.units = units
@@ -135,6 +131,15 @@ class ResidualMixer:
         self.scale = float(scale)
         self.mode = mode
         self.features = bool(features)
+
+    @staticmethod
+    def check_finish(value: Any) -> float | None:
+        """``residual_finish`` as a float, or None (off); ValueError unless a finite length ratio >= 1."""
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 1:
+            raise ValueError(f"residual_finish must be a finite length ratio >= 1 (or absent: off), got {value!r}")
+        return float(value)
 
     def _mission(self, obs: np.ndarray):
         from tether_env.envs.core import mission_params_from_obs

@@ -251,7 +251,7 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
         raise UsageError(f"--evaluate: {e}") from None
     import torch
 
-    # Float32 matmuls round differently with other thread counts (7th digit of a final state), so the
+    # Float32 matmuls round differently with other thread counts (final states by ~1e-5), so the
     # comparison follows --torch-threads (default 1, as in training and ES), not the machine's cores.
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)

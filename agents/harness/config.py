@@ -366,13 +366,13 @@ class ActionMapConfig:
         object.__setattr__(self, "residual_units", units)
         if not isinstance(self.obs_features, bool):
             raise UsageError(f"obs_features must be true or false, got {self.obs_features!r}")
-        g = self.residual_finish
-        if g is not None:
-            if isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g) or g < 1:
-                raise UsageError(f"residual_finish must be a finite length ratio >= 1 (or absent: off), got {g!r}")
-            if not self.residual_scale:
-                raise UsageError("residual_finish turns a residual off in the finish; it needs residual_scale > 0")
-            object.__setattr__(self, "residual_finish", float(g))
+        try:
+            finish = ResidualMixer.check_finish(self.residual_finish)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if finish is not None and not self.residual_scale:
+            raise UsageError("residual_finish turns a residual off in the finish; it needs residual_scale > 0")
+        object.__setattr__(self, "residual_finish", finish)
 
     @property
     def active(self) -> bool:

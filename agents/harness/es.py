@@ -236,8 +236,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
     if residual_finish is not None:
         if not cand.cfg.get("residual_scale"):
             raise ValueError(f"{model_dir}: residual_finish needs a residual policy (residual_scale in its config)")
-        ResidualMixer.from_config(cand.policy.residual.params, {**cand.cfg, "residual_finish": residual_finish})
-        cand.cfg["residual_finish"] = float(residual_finish)
+        cand.cfg["residual_finish"] = ResidualMixer.check_finish(residual_finish)
     finish = cand.cfg.get("residual_finish")
     check_disjoint(seed, generations, n_missions, n_paper_starts, cand.cfg)
     state_path, log_path = out / "es_state.npz", out / "es_log.csv"
