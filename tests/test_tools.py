@@ -240,3 +240,22 @@ def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
     with pytest.raises(SystemExit):
         mod.main(["--env", "TetherDeploy-v0", "--missions", "3", "--seed", "54320"])
     assert "reset seeds 54320..54322 overlap the mission evaluation set" in capsys.readouterr().err
+
+
+def test_paper_case_line_flies_the_exact_start_along_the_line(capsys):
+    mod = _load(ROOT / "benchmarks" / "paper_case_line.py")
+    ret = str(ROOT / "models" / "ppo_es_TetherRetrieve-v0")
+    assert mod.main(["--from", ret, "--to", ret, "--points", "2", "--perturb", "0.001", "--draws", "1"]) == 0
+    out = capsys.readouterr().out
+    line = out.split("along the line from --from to --to [min]:")[1].split("\n")[0].split()
+    # One network, the same layer at both ends: the same episode, bit for bit; the shipped model's
+    # paper case is a success well inside the 300-min limit.
+    assert len(line) == 2 and line[0] == line[1] and 150.0 < float(line[0]) < 190.0
+    assert "1 changes of sd 0.001 around --to" in out
+    for argv, msg in ((["--from", ret, "--to", str(ROOT / "models" / "ppo_TetherDeploy-v0")], "TetherRetrieve-v0 policy"),
+                      (["--from", ret, "--to", ret, "--points", "1"], "--points must be >= 2"),
+                      (["--from", ret, "--to", ret, "--perturb", "-1"], "positive sds"),
+                      (["--from", str(ROOT / "no-such-run"), "--to", ret], "not found")):
+        with pytest.raises(SystemExit):
+            mod.main(argv)
+        assert msg in capsys.readouterr().err
