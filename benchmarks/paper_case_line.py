@@ -75,7 +75,6 @@ def main(argv: list[str] | None = None) -> int:
         ts = np.sort([at(x_to + sd * rng.standard_normal(x_to.size)) for _ in range(args.draws)])
         print(f"{args.draws} changes of sd {sd:g} around --to: mean {ts.mean():.1f}, min {ts.min():.1f}, "
               f"max {ts.max():.1f} min; sorted", " ".join(f"{t:.1f}" for t in ts), flush=True)
-    layer.set(x_to)
     return 0
 
 
