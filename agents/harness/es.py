@@ -33,7 +33,8 @@ Output, in ``--out`` (``seed<s>/`` per seed): a run dir that ``train.py --evalua
 the covariance restarts; and the run's missions, paper starts, popsize and validation size, which a
 resume must repeat), ``train_summary.json`` and the comparison of ``train.py --evaluate``.
 With several seeds: ``summary.json``/``summary.md`` (mean and 95 % bootstrap CI) and
-``es_curve_seeds.png`` in ``--out``. Ctrl-C saves the best weights so far before it exits.
+``es_curve_seeds.png`` in ``--out``. Ctrl-C or SIGTERM saves the best weights so far and the state
+of the last finished generation before it exits (status 130).
 
     python -m agents.harness.es --model runs/ppo_deploy_v5/seed{seed} --seed 0 1 2 --out runs/es_deploy
 """
@@ -53,6 +54,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from agents.harness.rundir import signals_held, sigterm_as_ctrl_c, write_command
 from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, find_run_files, load_learned_policy,
                             policy_label, read_config)
 from tether_env.atomic import atomic_write, savez_atomic, write_csv_atomic, write_text_atomic
@@ -281,18 +283,19 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                 "validation_missions": n_val, "parameters": int(best_x.size), "residual_finish": finish,
                 **({"previous": cand.cfg[RECORD_KEY]} if cand.cfg.get(RECORD_KEY) else {})}
 
-    def save(gen_done: int) -> None:
+    def save(gen_done: int, mean: np.ndarray, sigma: float) -> None:
         elapsed = elapsed0 + time.perf_counter() - t0
-        savez_atomic(state_path, mean=opt.mean, sigma=opt._sigma, generation=gen_done, best_x=best_x, best_val=best_val,
+        savez_atomic(state_path, mean=mean, sigma=sigma, generation=gen_done, best_x=best_x, best_val=best_val,
                   best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed,
                   validation_missions=n_val, n_missions=n_missions, n_paper_starts=n_paper_starts, popsize=popsize,
                   residual_finish=math.nan if finish is None else finish)
         write_csv_atomic(log_path, rows)
         _write_run(cand, best_x, out, record(gen_done))
 
-    gen = start_gen
+    # The last finished generation: what an interrupt saves (the mean before a half-done generation's tell).
+    done, committed = start_gen, (opt.mean.copy(), float(opt._sigma))
     try:
-        save(gen)
+        save(done, *committed)
         for gen in range(start_gen, generations):
             s = train_seed(seed, gen)
             sols = []
@@ -302,16 +305,19 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
             opt.tell(sols)
             fs = np.array([f for _, f in sols])
             val, succ = cand.validate(opt.mean, n_val)
-            if val < best_val:
-                best_val, best_succ, best_x, best_gen = val, succ, opt.mean.copy(), gen
-            rows.append({"generation": gen, "train_best": float(fs.min()), "train_median": float(np.median(fs)),
-                         "validation_score": val, "validation_success": succ, "sigma": float(opt._sigma),
-                         "wall_time_s": elapsed0 + time.perf_counter() - t0})
-            log(f"[es] gen {gen}: train best {fs.min():.2f} median {np.median(fs):.2f}; mean validates {val:.2f} min "
-                f"({succ:.3f}); best {best_val:.2f} (gen {best_gen}); sigma {opt._sigma:.4f}")
-            save(gen + 1)
+            with signals_held():  # the generation is recorded whole or not at all
+                if val < best_val:
+                    best_val, best_succ, best_x, best_gen = val, succ, opt.mean.copy(), gen
+                rows.append({"generation": gen, "train_best": float(fs.min()), "train_median": float(np.median(fs)),
+                             "validation_score": val, "validation_success": succ, "sigma": float(opt._sigma),
+                             "wall_time_s": elapsed0 + time.perf_counter() - t0})
+                log(f"[es] gen {gen}: train best {fs.min():.2f} median {np.median(fs):.2f}; mean validates {val:.2f} "
+                    f"min ({succ:.3f}); best {best_val:.2f} (gen {best_gen}); sigma {opt._sigma:.4f}")
+                save(gen + 1, opt.mean, opt._sigma)
+                done, committed = gen + 1, (opt.mean.copy(), float(opt._sigma))
     except KeyboardInterrupt:
-        save(gen)
+        with signals_held():
+            save(done, *committed)
         log(f"[es] interrupted: saved the best weights so far (gen {best_gen}) to {out}; --resume continues")
         raise
     wall = elapsed0 + time.perf_counter() - t0
@@ -403,8 +409,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from agents.harness.rundir import write_command
-
     outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
     results = {}
     for s, o in outs.items():
@@ -413,10 +417,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             if p.exists() and not args.resume:
                 ap.error(f"{p} exists; pass --resume to continue it, or another --out")
         try:
-            finetune(model, o, seed=s, generations=args.generations, popsize=args.popsize, sigma0=args.sigma0,
-                     n_missions=args.missions, n_paper_starts=args.paper_starts, resume=args.resume,
-                     evaluate=not args.no_evaluate, validation_missions=args.validation_missions,
-                     residual_finish=args.residual_finish)
+            with sigterm_as_ctrl_c():  # kill saves as Ctrl-C does
+                finetune(model, o, seed=s, generations=args.generations, popsize=args.popsize, sigma0=args.sigma0,
+                         n_missions=args.missions, n_paper_starts=args.paper_starts, resume=args.resume,
+                         evaluate=not args.no_evaluate, validation_missions=args.validation_missions,
+                         residual_finish=args.residual_finish)
         except (ValueError, FileNotFoundError) as e:
             ap.error(str(e))
         except KeyboardInterrupt:

@@ -23,11 +23,13 @@ import argparse
 import os
 import shlex
 import shutil
+import signal
 import sys
 import tempfile
+from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from agents.learned import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer, RunFiles, find_run_files
 from tether_env.atomic import atomic_write, write_text_atomic
@@ -47,6 +49,50 @@ __all__ = [
 CHECKPOINT = "checkpoint"
 _OLD = ".checkpoint.old"
 _TMP_PREFIX = ".checkpoint.tmp-"
+
+
+@contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """Within this block SIGTERM raises KeyboardInterrupt, so a CLI whose Ctrl-C path saves its work
+    (the ES engine, the selector fit) saves on ``kill`` too. Why: a job started with ``cmd &`` from a
+    non-interactive shell ignores SIGINT, so SIGTERM is the only polite signal it gets. Main thread
+    only (elsewhere a no-op); the old handler is restored on exit."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handle(signum, frame):
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    old = signal.signal(signal.SIGTERM, handle)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextmanager
+def signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM that arrive in the block are raised again as it ends (so they are delayed,
+    not lost), so a record that must be written whole is. The handlers are swapped rather than the
+    thread's signal mask, because torch's threads would take a masked signal. Main thread only
+    (elsewhere a no-op)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if pending:
+            signal.raise_signal(pending[0])
 
 
 def write_text(path: Path, text: str) -> None:

@@ -21,8 +21,8 @@ Per seed ``s``:
 
 With several seeds: ``summary.json``/``summary.md`` (mean and 95 % bootstrap CI over seeds) and
 ``selector_curve_seeds.png`` (validation score per fitting step, the seed band and the law's score)
-in ``--out``. Ctrl-C while flying the data loses only the unfinished seed's data; while fitting, the
-best network so far is saved first.
+in ``--out``. Ctrl-C (or SIGTERM) while flying the data loses only the unfinished seed's data; while
+fitting, the best network so far is saved first.
 """
 
 from __future__ import annotations
@@ -218,7 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    from agents.harness.rundir import write_command
+    from agents.harness.rundir import sigterm_as_ctrl_c, write_command
 
     outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
     law = None
@@ -226,9 +226,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if (o / SELECTOR_MODEL_FILE).exists() and not args.resume:
             ap.error(f"{o / SELECTOR_MODEL_FILE} exists; pass --resume to refit it from its dataset, or another --out")
         try:
-            summ = train_selector(args.env, o, seed=s, n_missions=args.episodes, n_paper_starts=args.paper_starts,
-                                  hidden=args.hidden, steps=args.steps, check_every=args.check_every, lr=args.lr,
-                                  resume=args.resume, evaluate=not args.no_evaluate, log=lambda m: print(m, flush=True))
+            with sigterm_as_ctrl_c():  # kill saves as Ctrl-C does
+                summ = train_selector(args.env, o, seed=s, n_missions=args.episodes, n_paper_starts=args.paper_starts,
+                                      hidden=args.hidden, steps=args.steps, check_every=args.check_every, lr=args.lr,
+                                      resume=args.resume, evaluate=not args.no_evaluate,
+                                      log=lambda m: print(m, flush=True))
         except ValueError as e:
             ap.error(str(e))
         except KeyboardInterrupt:

@@ -196,3 +196,71 @@ def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatc
         es.finetune(src, out, generations=1, resume=True, residual_finish=1.5, **kw)
     with pytest.raises(ValueError, match="residual_finish must be a finite length ratio"):
         es.finetune(src, tmp_path / "bad", generations=0, residual_finish=0.9, **kw)
+
+
+def test_sigterm_raises_keyboard_interrupt_only_inside_the_block():
+    import os
+    import signal
+
+    from agents.harness.rundir import sigterm_as_ctrl_c
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+        with sigterm_as_ctrl_c():
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_kill_saves_the_es_run_and_its_state(tmp_path):
+    """SIGTERM to the CLI (as ``kill`` does to a background run, which ignores SIGINT) saves the kept
+    weights and the state of the last finished generation; --resume then continues from it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "es"
+    argv = [sys.executable, "-m", "agents.harness.es", "--model", str(MODEL), "--out", str(out), "--generations", "100",
+            "--popsize", "4", "--missions", "0", "--paper-starts", "1", "--validation-missions", "1", "--no-evaluate"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("[es] gen 0:"):
+                break
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    text = "".join(lines) + rest
+    assert proc.returncode == 130, text
+    assert "interrupted: saved" in text
+    st = np.load(out / "es_state.npz")
+    done = int(st["generation"])
+    assert 1 <= done < 100, text
+    with open(out / "es_log.csv") as f:
+        assert [int(r["generation"]) for r in csv.DictReader(f)] == list(range(-1, done))
+    load_learned_policy(out)
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+    s = es.finetune(MODEL, out, generations=done + 1, popsize=4, n_missions=0, n_paper_starts=1, resume=True,
+                    validation_missions=1, evaluate=False, log=lambda m: None)
+    assert s["generations"] == done + 1 and int(np.load(out / "es_state.npz")["generation"]) == done + 1
+
+
+def test_signals_held_delivers_a_signal_after_the_block_not_inside_it():
+    import os
+    import signal
+
+    from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
+
+    seen = []
+    with pytest.raises(KeyboardInterrupt):
+        with sigterm_as_ctrl_c():
+            with signals_held():
+                os.kill(os.getpid(), signal.SIGTERM)
+                seen.append("inside")  # the signal waits
+            seen.append("after")  # not reached: delivered as the block ends
+    assert seen == ["inside"]
