@@ -1,6 +1,6 @@
 algo: ppo
 env_id: TetherRetrieve-v0
-seed: 0
+seed: 2
 n_timesteps: 800000
 n_envs: 16
 policy: MlpPolicy
@@ -56,16 +56,32 @@ tensorboard_log: null
 obs_dim: 11
 vec_env: tether_env.sb3.TetherSB3VecEnv
 es_finetuned:
-  from: runs/ppo_retrieve_v6_seed0
-  seed: 0
+  from: runs/es_retrieve_v5/seed2
+  seed: 5
   generations: 16
   popsize: 10
-  sigma0: 0.02
+  sigma0: 0.01
   n_missions: 340
-  n_paper_starts: 8
-  train_seed: 4000
-  best_generation: 13
-  validation_score: 134.2320293398533
+  n_paper_starts: 40
+  train_seed: 504000
+  best_generation: 15
+  validation_score: 129.6080684596577
   validation_success: 1.0
   validation_missions: 400
   parameters: 65
+  residual_finish: null
+  previous:
+    from: runs/ppo_retrieve_v6/seed2
+    seed: 2
+    generations: 48
+    popsize: 10
+    sigma0: 0.02
+    n_missions: 360
+    n_paper_starts: 8
+    train_seed: 204000
+    best_generation: 46
+    validation_score: 130.04034229828852
+    validation_success: 1.0
+    validation_missions: 400
+    parameters: 65
+    residual_finish: null

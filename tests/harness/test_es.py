@@ -165,7 +165,9 @@ def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
     rec = cfg[es.RECORD_KEY]
     RunConfig.from_dict(cfg)
     pol = load_learned_policy(SHIPPED_RETRIEVE)
-    assert pol.name == "ppo_es" and rec["seed"] == 0 and rec["n_missions"] == 340 and rec["validation_missions"] == 400
+    assert pol.name == "ppo_es" and rec["validation_missions"] == 400
+    # ES v6 seed 5 (from v5 seed 2, itself from the PPO seed 2), 40 paper starts a generation.
+    assert (rec["seed"], rec["n_missions"], rec["n_paper_starts"]) == (5, 340, 40) and rec["previous"]["seed"] == 2
     score = evaluation.validation_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
                                                                   residual=ResidualMixer.from_config(fam, cfg)),
                                         "TetherRetrieve-v0", rec.get("validation_missions", 64))
