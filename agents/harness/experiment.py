@@ -22,7 +22,7 @@ import numpy as np
 
 from agents.harness.config import RunConfig, UsageError, resume_changes, torch_policy_kwargs
 from agents.harness.report import build_comparison, write_comparison
-from agents.harness.rundir import save_run, write_command, write_text
+from agents.harness.rundir import in_main_thread, save_run, write_command, write_text
 from agents.learned import (
     LearnedPolicy, ObsNormalizer, ResidualMixer, RunFiles, algo_class, env_scenario, load_model,
     refuse_legacy_pickle,
@@ -192,7 +192,7 @@ class Experiment:
         cbs.insert(0, stop)
         t0 = time.time()
         interrupted, error = False, None
-        old_handlers = stop.install() if _main_thread() else None
+        old_handlers = stop.install() if in_main_thread() else None
         try:
             model.learn(cfg.timesteps, callback=cbs, reset_num_timesteps=self.resume_from is None,
                         tb_log_name=f"{cfg.algo}_{cfg.env_id}_seed{cfg.seed}")
@@ -239,8 +239,6 @@ class Experiment:
 
     def learned_policy(self, env_kwargs: Mapping[str, Any] | None = None) -> LearnedPolicy:
         """The trained model as a policy for an env with ``env_kwargs`` (default: the comparison's)."""
-        from stable_baselines3.common.vec_env import VecNormalize
-
         kw = self.cfg.eval_env_kwargs if env_kwargs is None else env_kwargs
         return self._policy(self.mixer(kw))
 
@@ -337,14 +335,8 @@ def _same_first_episode(a: Any, b: Any) -> bool:
     return a.env_kwargs == b.env_kwargs and a.scenarios[0] == b.scenarios[0]
 
 
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
-
-
 def _block_signals():
-    if not _main_thread():
+    if not in_main_thread():
         return None
     return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
 

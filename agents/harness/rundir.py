@@ -51,15 +51,20 @@ _OLD = ".checkpoint.old"
 _TMP_PREFIX = ".checkpoint.tmp-"
 
 
+def in_main_thread() -> bool:
+    """Signal handlers can only be set from the main thread."""
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
 @contextmanager
 def sigterm_as_ctrl_c() -> Iterator[None]:
     """Within this block SIGTERM raises KeyboardInterrupt, so a CLI whose Ctrl-C path saves its work
     (the ES engine, the selector fit) saves on ``kill`` too. Why: a job started with ``cmd &`` from a
     non-interactive shell ignores SIGINT, so SIGTERM is the only polite signal it gets. Main thread
     only (elsewhere a no-op); the old handler is restored on exit."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
+    if not in_main_thread():
         yield
         return
 
@@ -79,9 +84,7 @@ def signals_held() -> Iterator[None]:
     not lost), so a record that must be written whole is. The handlers are swapped rather than the
     thread's signal mask, because torch's threads would take a masked signal. Main thread only
     (elsewhere a no-op)."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
+    if not in_main_thread():
         yield
         return
     pending: list[int] = []

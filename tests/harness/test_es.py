@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import shutil
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +20,7 @@ pytest.importorskip("cmaes")
 
 from agents.harness import es, evaluation
 from agents.harness.config import RunConfig
+from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
 from agents.learned import load_learned_policy, read_config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -201,11 +206,6 @@ def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatc
 
 
 def test_sigterm_raises_keyboard_interrupt_only_inside_the_block():
-    import os
-    import signal
-
-    from agents.harness.rundir import sigterm_as_ctrl_c
-
     before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
         with sigterm_as_ctrl_c():
@@ -216,11 +216,6 @@ def test_sigterm_raises_keyboard_interrupt_only_inside_the_block():
 def test_kill_saves_the_es_run_and_its_state(tmp_path):
     """SIGTERM to the CLI (as ``kill`` does to a background run, which ignores SIGINT) saves the kept
     weights and the state of the last finished generation; --resume then continues from it."""
-    import os
-    import signal
-    import subprocess
-    import sys
-
     out = tmp_path / "es"
     argv = [sys.executable, "-m", "agents.harness.es", "--model", str(MODEL), "--out", str(out), "--generations", "100",
             "--popsize", "4", "--missions", "0", "--paper-starts", "1", "--validation-missions", "1", "--no-evaluate"]
@@ -253,11 +248,6 @@ def test_kill_saves_the_es_run_and_its_state(tmp_path):
 
 
 def test_signals_held_delivers_a_signal_after_the_block_not_inside_it():
-    import os
-    import signal
-
-    from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
-
     seen = []
     with pytest.raises(KeyboardInterrupt):
         with sigterm_as_ctrl_c():
