@@ -2,7 +2,7 @@
 
     python -m agents.render_cli --env TetherDeploy-v0 --out episode.gif --track track.png
     python -m agents.render_cli --env TetherRetrieve-v0 --policy length_rate --out retrieve.gif
-    python -m agents.render_cli --env TetherRetrieve-v0 --model models/ppo_TetherRetrieve-v0 --out learned.gif
+    python -m agents.render_cli --env TetherRetrieve-v0 --model agents/pretrained/ppo_TetherRetrieve-v0 --out learned.gif
 
 ``python -m tether_env.render`` runs this same command line. The choice of policy is made here,
 in the policies package, so that the library (:func:`tether_env.render.record_episode`, which
@@ -80,7 +80,7 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     who.add_argument("--policy", choices=sorted(POLICIES), default=None,
                      help="law-based policy to run (default: mission_function)")
     who.add_argument("--model", default=None, metavar="PATH",
-                     help="a learned policy: a train.py run directory (e.g. models/ppo_TetherRetrieve-v0) "
+                     help="a learned policy: a train.py run directory (e.g. agents/pretrained/ppo_TetherRetrieve-v0) "
                           "or an SB3 .zip with its statistics beside it")
     return ap
 

@@ -5,7 +5,7 @@ is about living with that noise: it runs :func:`agents.harness.evaluation.valida
 missions, 8 randomized paper starts and the exact start, on seeds 2000..) twice, once with the
 policy's mean action and once with sampled actions (torch seeded with ``--seed``).
 
-Usage: ``python benchmarks/stochastic_validation.py models/ppo_TetherDeploy-v0 [runs/<run>/seed0/checkpoint ...]``
+Usage: ``python benchmarks/stochastic_validation.py agents/pretrained/ppo_TetherDeploy-v0 [runs/<run>/seed0/checkpoint ...]``
 (a checkpoint directory needs the run's ``config.yaml`` beside it or one level up).
 """
 

@@ -100,8 +100,8 @@ def test_render_cli_picks_policies_and_learned_models(tmp_path):
     with pytest.raises(ValueError, match="unknown policy 'nope'.*length_rate"):
         policy_factory("nope")
     with pytest.raises(ValueError, match="not both"):
-        policy_factory("length_rate", model="models/ppo_TetherDeploy-v0")
-    model = str(ROOT / "models" / "ppo_TetherDeploy-v0")
+        policy_factory("length_rate", model="agents/pretrained/ppo_TetherDeploy-v0")
+    model = str(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0")
     assert model_env_id(model) == "TetherDeploy-v0"
     factory = policy_factory(model=model, env_id="TetherDeploy-v0")
     seen = []
@@ -213,7 +213,7 @@ def test_law_headroom_runs_each_row_on_its_own_gains_from_a_shared_start():
 
 def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
     mod = _load(ROOT / "benchmarks" / "heldout_missions.py")
-    sel = str(ROOT / "models" / "selector_TetherDeploy-v0")
+    sel = str(ROOT / "agents" / "pretrained" / "selector_TetherDeploy-v0")
     assert mod.main(["--env", "TetherDeploy-v0", "--missions", "3", "--seed", "9500", sel]) == 0
     out = capsys.readouterr().out
     assert "3 missions of TetherDeploy-v0, reset seeds 9500..9502" in out and "against the law" in out
@@ -244,7 +244,7 @@ def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
 
 def test_paper_case_line_flies_the_exact_start_along_the_line(capsys):
     mod = _load(ROOT / "benchmarks" / "paper_case_line.py")
-    ret = str(ROOT / "models" / "ppo_es_TetherRetrieve-v0")
+    ret = str(ROOT / "agents" / "pretrained" / "ppo_es_TetherRetrieve-v0")
     assert mod.main(["--from", ret, "--to", ret, "--points", "2", "--perturb", "0.001", "--draws", "1"]) == 0
     out = capsys.readouterr().out
     line = out.split("along the line from --from to --to [min]:")[1].split("\n")[0].split()
@@ -252,7 +252,7 @@ def test_paper_case_line_flies_the_exact_start_along_the_line(capsys):
     # paper case is a success well inside the 300-min limit.
     assert len(line) == 2 and line[0] == line[1] and 150.0 < float(line[0]) < 190.0
     assert "1 changes of sd 0.001 around --to" in out
-    for argv, msg in ((["--from", ret, "--to", str(ROOT / "models" / "ppo_TetherDeploy-v0")], "TetherRetrieve-v0 policy"),
+    for argv, msg in ((["--from", ret, "--to", str(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0")], "TetherRetrieve-v0 policy"),
                       (["--from", ret, "--to", ret, "--points", "1"], "--points must be >= 2"),
                       (["--from", ret, "--to", ret, "--perturb", "-1"], "positive sds"),
                       (["--from", str(ROOT / "no-such-run"), "--to", ret], "not found")):

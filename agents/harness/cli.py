@@ -2,8 +2,8 @@
 
     python train.py                                   # quick default: PPO on TetherRetrieve-v0
     python train.py --algo sac --env TetherRetrieve-v0 --timesteps 300000 --seed 0 1 2
-    python train.py --evaluate models/ppo_TetherRetrieve-v0   # re-make a shipped model's comparison
-    python train.py --evaluate models/ppo_TetherDeploy-v0 --eval-env-kwargs l0_km=2 lm_km=15
+    python train.py --evaluate agents/pretrained/ppo_TetherRetrieve-v0   # re-make a shipped model's comparison
+    python train.py --evaluate agents/pretrained/ppo_TetherDeploy-v0 --eval-env-kwargs l0_km=2 lm_km=15
     python train.py --resume runs/<run> --timesteps 100000
 
 Nothing heavy (PyYAML, torch, Stable-Baselines3) is imported before the flags are parsed, so

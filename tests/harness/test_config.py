@@ -27,7 +27,7 @@ def test_yaml_round_trip_and_shipped_configs():
     dep = from_zoo("ppo", "TetherDeploy-v0", load_zoo_config("ppo", "TetherDeploy-v0"))
     assert dep.action_map.residual_units == "law" and RunConfig.from_yaml(dep.to_yaml()) == dep
     for d in ("ppo_TetherDeploy-v0", "ppo_TetherRetrieve-v0", "selector_TetherDeploy-v0", "ppo_es_TetherRetrieve-v0"):
-        saved = RunConfig.from_yaml(ROOT / "models" / d / "config.yaml")
+        saved = RunConfig.from_yaml(ROOT / "agents" / "pretrained" / d / "config.yaml")
         assert RunConfig.from_yaml(saved.to_yaml()) == saved
     with pytest.raises(Exception):
         cfg.seed = 3  # frozen
@@ -98,12 +98,12 @@ def test_escape_attempt_in_a_run_config_runs_nothing(tmp_path, capsys):
     marker = tmp_path / "pwned"
     payload = ("[c for c in ().__class__.__base__.__subclasses__() if c.__name__ == 'catch_warnings'][0]()"
                f"._module.__builtins__['__import__']('os').system('touch {marker}')")
-    cfg = RunConfig.from_yaml(ROOT / "models" / "ppo_TetherDeploy-v0" / "config.yaml").to_dict()
+    cfg = RunConfig.from_yaml(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0" / "config.yaml").to_dict()
     cfg["hyperparams"]["policy_kwargs"] = payload
     import yaml
 
     (run / "config.yaml").write_text(yaml.safe_dump(cfg))
-    (run / "model.zip").write_bytes((ROOT / "models" / "ppo_TetherDeploy-v0" / "model.zip").read_bytes())
+    (run / "model.zip").write_bytes((ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0" / "model.zip").read_bytes())
     with pytest.raises(SystemExit):
         cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots"])
     assert "not allowed" in capsys.readouterr().err

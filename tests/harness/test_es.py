@@ -24,7 +24,7 @@ from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
 from agents.learned import load_learned_policy, read_config
 
 ROOT = Path(__file__).resolve().parents[2]
-MODEL = ROOT / "models" / "ppo_TetherDeploy-v0"
+MODEL = ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0"
 
 
 def test_training_seeds_are_disjoint_from_every_other_seed_block():
@@ -160,7 +160,7 @@ def test_cli_reports_a_missing_model_or_a_bad_flag_as_a_usage_error(tmp_path, ca
 
 
 
-SHIPPED_RETRIEVE = ROOT / "models" / "ppo_es_TetherRetrieve-v0"
+SHIPPED_RETRIEVE = ROOT / "agents" / "pretrained" / "ppo_es_TetherRetrieve-v0"
 
 
 def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
@@ -185,7 +185,7 @@ def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatc
     monkeypatch.setattr(evaluation, "validation_score",
                         lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
     src = tmp_path / "src"
-    shutil.copytree(ROOT / "models" / "ppo_es_TetherDeploy-v0", src)
+    shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_es_TetherDeploy-v0", src)
     out = tmp_path / "gated"
     kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, log=lambda m: None)
     s = es.finetune(src, out, generations=0, residual_finish=1.25, **kw)

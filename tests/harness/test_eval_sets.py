@@ -162,7 +162,7 @@ def test_comparison_layout():
 def test_evaluate_shipped_retrieval_on_all_sets(tmp_path):
     """train.py --evaluate with the three sets: the learned residual policy flies a batch of missions."""
     out = tmp_path / "ev"
-    assert cli.main(["--evaluate", str(ROOT / "models" / "ppo_TetherRetrieve-v0"), "--eval-env-kwargs", "max_time_min=6",
+    assert cli.main(["--evaluate", str(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0"), "--eval-env-kwargs", "max_time_min=6",
                      "--eval-episodes", "2", "--eval-missions", "3", "--out", str(out), "--no-plots"]) == 0
     comp = json.loads((out / "comparison.json").read_text())
     assert list(comp["sets"]) == ["paper", "randomized", "missions"]
@@ -222,7 +222,7 @@ def test_evaluate_follows_torch_threads_not_the_callers(tmp_path, monkeypatch, f
     before = torch.get_num_threads()
     torch.set_num_threads(2 if want == 1 else 1)
     try:
-        assert cli.main(["--evaluate", str(ROOT / "models" / "ppo_TetherRetrieve-v0"), "--out", str(tmp_path / "ev"),
+        assert cli.main(["--evaluate", str(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0"), "--out", str(tmp_path / "ev"),
                          "--no-plots", *flag]) == 0
     finally:
         torch.set_num_threads(before)

@@ -114,7 +114,7 @@ def test_progress_total_is_what_learn_runs():
 
 def test_evaluate_another_mission(tmp_path):
     out = tmp_path / "ev"
-    assert cli.main(["--evaluate", str(ROOT / "models" / "ppo_TetherDeploy-v0"), "--eval-env-kwargs", "l0_km=2", "lm_km=15",
+    assert cli.main(["--evaluate", str(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0"), "--eval-env-kwargs", "l0_km=2", "lm_km=15",
                      "--eval-episodes", "2", "--eval-sets", "paper,randomized", "--out", str(out), "--no-plots"]) == 0
     comp = json.loads((out / "comparison.json").read_text())
     assert comp["env_kwargs"] == {"l0_km": 2, "lm_km": 15}

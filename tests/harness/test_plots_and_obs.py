@@ -95,5 +95,5 @@ def test_shipped_models_know_their_observation_length():
     from tether_env.envs.core import OBS_DIM
 
     # The shipped models were trained on the 11-entry observation (ln l0, ln lm included).
-    assert load_learned_policy(ROOT / "models" / "ppo_TetherDeploy-v0").obs_dim == OBS_DIM
-    assert load_learned_policy(ROOT / "models" / "ppo_TetherRetrieve-v0").obs_dim == OBS_DIM
+    assert load_learned_policy(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0").obs_dim == OBS_DIM
+    assert load_learned_policy(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0").obs_dim == OBS_DIM

@@ -20,7 +20,7 @@ from agents.learned import ObsNormalizer, ResidualMixer, find_run_files, load_le
 from tether_env.envs.core import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / "models" / "ppo_TetherDeploy-v0"
+SHIPPED = ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0"
 
 
 def _rezip(src: Path, dst: Path, edit) -> None:

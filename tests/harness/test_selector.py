@@ -104,7 +104,7 @@ def test_summary_only_needs_finished_seeds(tmp_path, capsys):
         assert msg in capsys.readouterr().err
 
 
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "selector_TetherDeploy-v0"
+SHIPPED = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "selector_TetherDeploy-v0"
 
 
 def test_the_shipped_selector_reproduces_its_validation_score_and_flies_any_mission(tmp_path):
