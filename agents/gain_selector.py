@@ -27,7 +27,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -185,106 +185,5 @@ class GainSelectorPolicy(RateTrackingPolicy):
 # ---------------------------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------------------------
-def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions: Sequence[tuple[float, float]],
-                  seeds: Sequence[int], randomize: Sequence[dict], log: Callable[[str], None] | None = None
-                  ) -> np.ndarray:
-    """``(N, K)`` cost (min) of each gain set on each episode: the mission time, or
-    ``max_time_min + FAIL_EXTRA_MIN`` for a failure.
-
-    ``missions[i]`` starts from reset seed ``seeds[i]`` with the start half-widths
-    ``randomize[i]`` (episodes with equal widths run in one batch); every gain set flies the same
-    episodes."""
-    from agents import tune_classical as tc
-    from tether_env.envs.core import make_params
-
-    n = len(missions)
-    if len(seeds) != n or len(randomize) != n or n == 0:
-        raise ValueError(f"need one seed and one start width per mission (>= 1), got {n}, {len(seeds)}, {len(randomize)}")
-    fail_min = make_params(scenario).max_time_min + tc.FAIL_EXTRA_MIN
-    groups: dict[str, list[int]] = {}
-    for i, w in enumerate(randomize):
-        groups.setdefault(json.dumps(w, sort_keys=True), []).append(i)
-    cost = np.empty((n, len(entries)))
-    for k, g in enumerate(entries):
-        for key, rows in groups.items():
-            res = tc.run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in rows], 1,
-                                0, json.loads(key), seeds=[seeds[i] for i in rows])
-            cost[rows, k] = [t if ok else fail_min for ok, t, *_ in res]
-        if log is not None:
-            log(f"[selector] gain set {k + 1}/{len(entries)}: mean cost {cost[:, k].mean():.1f} min")
-    return cost
 
 
-def check_fit_args(hidden: Sequence[int], epochs: int, lr: float, batch_size: int, check_every: int) -> None:
-    """ValueError naming the first bad setting of :func:`fit_selector`."""
-    for name, v in (("epochs", epochs), ("batch_size", batch_size), ("check_every", check_every)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-    if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden):
-        raise ValueError(f"hidden must be a non-empty list of layer widths >= 1, got {hidden!r}")
-    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not (math.isfinite(lr) and lr > 0):
-        raise ValueError(f"lr must be a positive number, got {lr!r}")
-
-
-def fit_selector(scenario: str, entries: Sequence[RateTrackingGains], l0_km: np.ndarray, lm_km: np.ndarray,
-                 cost_min: np.ndarray, seed: int = 0, hidden: Sequence[int] = (64, 64), epochs: int = 6000,
-                 lr: float = 1e-3, batch_size: int = 256, check_every: int = 500,
-                 check: Callable[[GainSelector, int], float] | None = None, cost_scale_min: float = 100.0,
-                 log: Callable[[str], None] | None = None) -> tuple[GainSelector, list[dict[str, float]]]:
-    """Fit a :class:`GainSelector` to measured costs (Adam on the mean squared error, in units of
-    ``cost_scale_min``), seeded by ``seed`` (torch's generator; one thread gives the same weights
-    every run).
-
-    ``epochs`` are minibatch steps of ``batch_size`` episodes drawn with replacement. Every
-    ``check_every`` steps (and at the end) ``check(selector, step)`` scores the current network
-    (lower is better, e.g. the validation set's score); the best-checked network is returned, the
-    last one when ``check`` is None. Returns ``(selector, log rows)``.
-    """
-    import torch
-
-    cost = np.asarray(cost_min, dtype=np.float64)
-    l0, lm = np.asarray(l0_km, dtype=np.float64).reshape(-1), np.asarray(lm_km, dtype=np.float64).reshape(-1)
-    if cost.ndim != 2 or cost.shape != (l0.size, len(entries)) or lm.shape != l0.shape:
-        raise ValueError(f"cost_min must be (N, {len(entries)}) for N missions, got {cost.shape} for {l0.size}")
-    if not np.all(np.isfinite(cost)):
-        raise ValueError("cost_min must be finite (a failure costs max_time_min + FAIL_EXTRA_MIN)")
-    check_fit_args(hidden, epochs, lr, batch_size, check_every)
-    gen = torch.Generator().manual_seed(int(seed))
-    sizes = [2, *hidden, len(entries)]
-    layers = []
-    for a, b in zip(sizes, sizes[1:]):
-        lin = torch.nn.Linear(a, b, dtype=torch.float64)
-        bound = 1.0 / math.sqrt(a)  # torch's default init, from our own generator
-        with torch.no_grad():
-            lin.weight.uniform_(-bound, bound, generator=gen)
-            lin.bias.uniform_(-bound, bound, generator=gen)
-        layers += [lin, torch.nn.Tanh()]
-    net = torch.nn.Sequential(*layers[:-1])
-    x = torch.as_tensor(mission_features(scenario, l0, lm))
-    y = torch.as_tensor(cost / cost_scale_min)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-
-    def snapshot(step: int) -> GainSelector:
-        lins = [m for m in net if isinstance(m, torch.nn.Linear)]
-        return GainSelector(scenario, list(entries), [m.weight.detach().numpy().T.copy() for m in lins],
-                            [m.bias.detach().numpy().copy() for m in lins], cost_scale_min, {"step": step})
-
-    best, best_score, rows = None, math.inf, []
-    for step in range(1, epochs + 1):
-        idx = torch.randint(0, len(x), (batch_size,), generator=gen)
-        loss = ((net(x[idx]) - y[idx]) ** 2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if step % check_every == 0 or step == epochs:
-            with torch.no_grad():
-                full = float(((net(x) - y) ** 2).mean())
-            sel = snapshot(step)
-            score = check(sel, step) if check is not None else math.nan
-            rows.append({"step": step, "train_rmse_min": math.sqrt(full) * cost_scale_min, "check_score": score})
-            if log is not None:
-                log(f"[selector] step {step}: train rmse {math.sqrt(full) * cost_scale_min:.1f} min"
-                    + ("" if check is None else f", check score {score:.2f}"))
-            if check is None or score < best_score:
-                best, best_score = sel, score
-    return best, rows

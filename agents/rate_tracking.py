@@ -67,7 +67,7 @@ from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.dynamics import radial_accel_free
 
 __all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains",
-           "load_tuned_schedule", "load_tuned_regions", "check_schedule", "check_region", "in_region", "GAINS_FILE"]
+           "load_tuned_schedule", "load_tuned_regions", "tuned_law_record", "law_from_record", "check_schedule", "check_region", "in_region", "GAINS_FILE"]
 
 GAINS_FILE = Path(__file__).with_name("rate_tracking_gains.json")
 
@@ -189,24 +189,57 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
 
 
 def load_tuned_gains(scenario: str) -> RateTrackingGains:
-    """The shipped tuned gains of ``"deploy"`` or ``"retrieve"`` (the class defaults if none ship)."""
+    """The shipped tuned base gains of ``"deploy"`` or ``"retrieve"`` (the schedule's first entry)."""
     return load_tuned_schedule(scenario)[0][1]
+
+
+def tuned_law_record(scenario: str) -> dict[str, Any]:
+    """The shipped tuned law of ``"deploy"`` or ``"retrieve"`` as plain data: the entry of
+    :data:`GAINS_FILE` (``"gains"``, and optionally ``"schedule"`` and ``"regions"``), which
+    :func:`law_from_record` reads. A learned policy on the law stores it, so that a retune of the
+    shipped gains cannot change it. A missing file or entry is an error, never a fallback."""
+    if scenario not in ("deploy", "retrieve"):
+        raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
+    try:
+        data = json.loads(GAINS_FILE.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"the tuned gains file {GAINS_FILE} is missing: it ships with the agents package "
+                                "(reinstall tether-env), or write it with python -m agents.tune_classical --write") from None
+    except (OSError, ValueError) as e:
+        raise ValueError(f"cannot read the tuned gains file {GAINS_FILE}: {e}") from None
+    if not isinstance(data, dict) or not isinstance(data.get(scenario), dict) or "gains" not in data[scenario]:
+        raise ValueError(f"{GAINS_FILE} has no tuned {scenario!r} gains (an entry {{'{scenario}': {{'gains': ...}}}})")
+    return data[scenario]
+
+
+def law_from_record(record: Any) -> tuple[list[tuple[float, RateTrackingGains]],
+                                          list[tuple[tuple[float, float], tuple[float, float], RateTrackingGains]]]:
+    """``(schedule, regions)`` of a law record (:func:`tuned_law_record`'s form): the base gains at
+    ``l0_min_km = 0``, then the ``"schedule"`` entries (``{"l0_min_km": ..., "gains": {...}}``), and
+    the ``"regions"`` (``{"l0_km": [lo, hi], "lm_km": [lo, hi], "gains": {...}}``). ValueError
+    naming the first bad entry."""
+    def gains(g: Any, where: str) -> RateTrackingGains:
+        try:
+            return RateTrackingGains(**g)
+        except TypeError as e:
+            raise ValueError(f"a law record's {where} gains must be a mapping of {[f.name for f in fields(RateTrackingGains)]}, "
+                             f"got {g!r} ({e})") from None
+
+    if not isinstance(record, dict) or "gains" not in record:
+        raise ValueError(f"a law record is a mapping with 'gains' (and optionally 'schedule', 'regions'), got {record!r}")
+    try:
+        schedule = [(0.0, gains(record["gains"], "base"))]
+        schedule += [(float(e["l0_min_km"]), gains(e["gains"], "schedule")) for e in record.get("schedule", [])]
+        regions = [(*check_region(e["l0_km"], e["lm_km"]), gains(e["gains"], "region")) for e in record.get("regions", [])]
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"a law record's schedule or regions entry is malformed: {type(e).__name__}: {e}") from None
+    return check_schedule(schedule), regions
 
 
 def load_tuned_schedule(scenario: str) -> list[tuple[float, RateTrackingGains]]:
     """The shipped gain schedule: ``[(l0_min_km, gains), ...]`` in increasing ``l0_min_km``, the first
-    at 0. A mission uses the last entry whose ``l0_min_km`` its start length reaches; the file's
-    ``"schedule"`` list (``{"l0_min_km": ..., "gains": {...}}``) adds entries to the base gains."""
-    if scenario not in ("deploy", "retrieve"):
-        raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
-    out = [(0.0, RateTrackingGains())]
-    if GAINS_FILE.exists():
-        data = json.loads(GAINS_FILE.read_text())
-        if scenario in data:
-            entry = data[scenario]
-            out = [(0.0, RateTrackingGains(**entry["gains"]))]
-            out += [(float(e["l0_min_km"]), RateTrackingGains(**e["gains"])) for e in entry.get("schedule", [])]
-    return check_schedule(out)
+    at 0. A mission uses the last entry whose ``l0_min_km`` its start length reaches."""
+    return law_from_record(tuned_law_record(scenario))[0]
 
 
 def check_region(l0_km: Any, lm_km: Any) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -230,15 +263,10 @@ def in_region(region: tuple, l0_km: Any, lm_km: Any) -> Any:
 
 
 def load_tuned_regions(scenario: str) -> list[tuple[tuple[float, float], tuple[float, float], RateTrackingGains]]:
-    """The shipped gain regions: ``[((l0_lo, l0_hi), (lm_lo, lm_hi), gains), ...]`` from the file's
-    ``"regions"`` list. A mission with ``l0_lo <= l0 <= l0_hi`` and ``lm_lo <= lm <= lm_hi`` flies
-    the region's gains instead of its schedule entry (the last such region, if several)."""
-    if scenario not in ("deploy", "retrieve"):
-        raise ValueError(f"scenario must be 'deploy' or 'retrieve', got {scenario!r}")
-    if not GAINS_FILE.exists():
-        return []
-    entry = json.loads(GAINS_FILE.read_text()).get(scenario, {})
-    return [(*check_region(e["l0_km"], e["lm_km"]), RateTrackingGains(**e["gains"])) for e in entry.get("regions", [])]
+    """The shipped gain regions: ``[((l0_lo, l0_hi), (lm_lo, lm_hi), gains), ...]``. A mission with
+    ``l0_lo <= l0 <= l0_hi`` and ``lm_lo <= lm <= lm_hi`` flies the region's gains instead of its
+    schedule entry (the last such region, if several)."""
+    return law_from_record(tuned_law_record(scenario))[1]
 
 
 def check_schedule(schedule) -> list[tuple[float, RateTrackingGains]]:
@@ -284,6 +312,12 @@ class RateTrackingPolicy(TensionLawPolicy):
             raise ValueError(f"gains must be a RateTrackingGains or a schedule list, got {gains!r}")
         self.schedule = check_schedule(gains)
         self.gains = self.schedule[0][1]
+
+    @classmethod
+    def from_record(cls, env: Any, record: Any) -> "RateTrackingPolicy":
+        """The law with the gains of a law record (:func:`law_from_record`), not the shipped file's."""
+        schedule, regions = law_from_record(record)
+        return cls(env, schedule, regions)
 
     def entries(self) -> list[RateTrackingGains]:
         """Every gain set the policy flies: the schedule's, then the regions'."""

@@ -31,16 +31,16 @@ def policy_factory(name: str | None = None, model: str | None = None, env_id: st
     """A callable ``env -> policy`` for :func:`tether_env.render.record_episode`.
 
     ``model`` (a run directory or an SB3 ``.zip``, loaded with
-    :func:`agents.learned.load_learned_policy` together with the statistics saved beside it)
+    :func:`agents.loading.load_policy` together with the statistics saved beside it)
     takes precedence over ``name`` (a key of :data:`POLICIES`; default ``mission_function``).
     """
     if model is not None:
         if name is not None:
             raise ValueError(f"give either a policy name ({name!r}) or a model ({model!r}), not both")
-        from agents.learned import load_learned_policy  # needs the train extra (SB3, torch)
+        from agents.loading import load_policy
 
         def load(_env):
-            return load_learned_policy(model, env_id=env_id, env_kwargs=env_kwargs)
+            return load_policy(model, env_id=env_id, env_kwargs=env_kwargs)
 
         return load
     name = "mission_function" if name is None else name
@@ -53,7 +53,7 @@ def model_env_id(model: str) -> str:
     """The env id a saved run was trained on (its ``config.yaml``), for ``--model`` without ``--env``."""
     import yaml
 
-    from agents.learned import find_run_files
+    from agents.loading import find_run_files
 
     files = find_run_files(model)
     cfg = yaml.safe_load(files.config.read_text()) if files.config else None

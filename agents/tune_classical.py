@@ -21,156 +21,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 import warnings
 from dataclasses import asdict
-from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region, in_region
-from tether_env.envs.core import MISSION_RANGES_KM, TaskParams, make_params
-from tether_env.envs.tether_vector import TetherBatch
-
-FAIL_EXTRA_MIN = 100.0
-#: Seeds of the tuning of the classical gains (learned policies train on small seeds, evaluation uses 12345.., 54321..).
-TRAIN_SEED = 1000
-
-
-def paper_case(scenario: str) -> tuple[float, float]:
-    """The paper's (l0_km, lm_km) of ``"deploy"`` or ``"retrieve"``."""
-    return (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
-
-
-def draw_missions(scenario: str, n: int, seed: int, l0_min_km: float = 0.0,
-                  region: tuple | None = None) -> list[tuple[float, float]]:
-    """``n`` (l0_km, lm_km) pairs, log-uniform in the ranges; the paper's case first. With
-    ``l0_min_km`` > 0 (a gain-schedule entry) l0 is drawn from ``[max(l0_min_km, lo), hi]``; with
-    ``region = ((l0_lo, l0_hi), (lm_lo, lm_hi))`` (a gain region) both are drawn from the region's
-    box. The paper's case is left out unless it lies in what is drawn from."""
-    rng = np.random.default_rng(seed)
-    r = MISSION_RANGES_KM[scenario]
-    paper = paper_case(scenario)
-    (l0_lo, l0_hi), (lm_lo, lm_hi) = region if region is not None else ((max(l0_min_km, r["l0_km"][0]), r["l0_km"][1]),
-                                                                          r["lm_km"])
-    out = [paper] if n > 0 and in_region(((l0_lo, l0_hi), (lm_lo, lm_hi)), *paper) else []
-    while len(out) < n:
-        l0 = math.exp(rng.uniform(math.log(l0_lo), math.log(l0_hi)))
-        lm = math.exp(rng.uniform(math.log(lm_lo), math.log(lm_hi)))
-        out.append((l0, lm))
-    return out
-
-
-def parse_region(text: str, scenario: str) -> tuple[tuple[float, float], tuple[float, float]]:
-    """``"L0LO:L0HI,LMLO:LMHI"`` (km) -> a gain region inside the scenario's mission ranges."""
-    from agents.rate_tracking import check_region
-
-    try:
-        a, b = text.split(",")
-        box = check_region([float(v) for v in a.split(":")], [float(v) for v in b.split(":")])
-    except ValueError as e:
-        raise ValueError(f"--region must be L0LO:L0HI,LMLO:LMHI in km with low < high, got {text!r} ({e})") from None
-    r = MISSION_RANGES_KM[scenario]
-    for (lo, hi), key in zip(box, ("l0_km", "lm_km")):
-        if lo < r[key][0] or hi > r[key][1]:
-            raise ValueError(f"--region {key} [{lo:g}, {hi:g}] must lie in the {scenario} range {list(r[key])}")
-    return box
-
-
-def family_params(scenario: str, randomize: dict | None = None, max_time_min: float | None = None) -> TaskParams:
-    """The env's family of missions over the issue's ranges (the rule sets box, limits and tension);
-    ``max_time_min`` cuts the episodes earlier than the scenario's limit."""
-    r = MISSION_RANGES_KM[scenario]
-    return make_params(scenario, l0_range_km=r["l0_km"], lm_range_km=r["lm_km"], randomize=randomize,
-                       max_time_min=max_time_min)
-
-
-def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
-            seed: int, randomize: dict | None = None, deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
-    """:func:`run_policy` of the rate-tracking law with ``gains``."""
-    return run_policy(lambda fam: RateTrackingPolicy(fam, gains), scenario, missions, n_starts, seed, randomize,
-                      deadline_min=deadline_min)
-
-
-def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
-               seed: int, randomize: dict | None = None,
-               seeds: Sequence[int] | None = None,
-               deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
-    """Run ``n_starts`` seeded episodes of each mission under a policy, all in one env batch.
-
-    ``make_policy(family_params)`` returns a policy whose ``predict(obs (N, OBS_DIM))`` gives
-    ``(N, 1)`` actions (any policy of this project, deterministic). Returns ``(success, t_end_min,
-    termination code, closest box distance)`` per episode, mission-major. Episodes run on the
-    env's own batched step (missions set as ``options["mission"]`` would). ``seeds``: the reset
-    seed of each episode instead of ``seed + i`` (so that episodes can share a start). A policy with
-    a ``set_rows(idx)`` method is told, before each ``predict``, which episodes its rows are.
-    ``deadline_min``: cut the episodes at this time (min), and give as the closest distance the
-    least, over the episode, of the largest :func:`box_distance` over a hold window (0 only for a
-    success), instead of the least of the step's own.
-    """
-    check_deadline(scenario, deadline_min)
-    fam = family_params(scenario, randomize, deadline_min)
-    ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
-    n = len(ms)
-    b = TetherBatch(fam, n)
-    if seeds is None:
-        seeds = [seed + i for i in range(n)]
-    elif len(seeds) != n:
-        raise ValueError(f"seeds must give one reset seed per episode ({n}), got {len(seeds)}")
-    b.seed_envs(list(range(n)), [int(x) for x in seeds])
-    b.reset_envs(np.arange(n), missions=ms)
-    pol = make_policy(fam)
-    alive = np.ones(n, dtype=bool)
-    t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
-    closest = np.full(n, np.inf)
-    if deadline_min is not None:
-        hold = np.full((fam.hold_steps, n), np.inf)  # the last hold window's distances
-    with np.errstate(all="ignore"):
-        while alive.any():
-            idx = np.flatnonzero(alive)
-            if hasattr(pol, "set_rows"):
-                pol.set_rows(idx)
-            a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
-            _, term, trunc = b.step(a, idx)
-            d = box_distance(b.state[:, idx], b._params(idx))
-            if deadline_min is None:
-                closest[idx] = np.minimum(closest[idx], d)
-            else:
-                hold[b.steps[idx] % fam.hold_steps, idx] = d
-                closest[idx] = np.minimum(closest[idx], hold[:, idx].max(axis=0))
-            end = idx[term | trunc]
-            t_end[end] = b.steps[end] * fam.control_interval_min
-            ok[end] = b.success[end]
-            reason[end] = b.reason[end]
-            alive[end] = False
-    return [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
-
-
-def check_deadline(scenario: str, deadline_min: float | None) -> None:
-    """ValueError unless ``deadline_min`` is None or a finite time (min) longer than the hold."""
-    hold_min = make_params(scenario).hold_min
-    if deadline_min is not None and not (math.isfinite(deadline_min) and deadline_min > hold_min):
-        raise ValueError(f"deadline_min must be a finite time (min) longer than the {hold_min:g}-min hold, got {deadline_min}")
-
-
-def box_distance(state: np.ndarray, p) -> np.ndarray:
-    """How far a ``(6, N)`` batch is from the success box: the largest ratio of an error to its
-    tolerance, less 1 (0 inside the box). A shaping term for the tuner only."""
-    lam, dlam, th, _, ph, _ = state
-    th_w = np.remainder(th + np.pi, 2.0 * np.pi) - np.pi
-    r = np.maximum.reduce([np.abs(lam - p.lam_m) / p.tol_lam, np.abs(dlam) / p.tol_dlam,
-                           np.abs(th_w) / p.tol_angle_rad, np.abs(ph) / p.tol_angle_rad])
-    return np.where(np.isfinite(r), np.maximum(r - 1.0, 0.0), np.inf)
-
-
-def score(results: Sequence[tuple[bool, float, int, float]], max_time_min: float) -> float:
-    """Success-weighted mission time, min: t_end on success; otherwise max_time_min + FAIL_EXTRA_MIN
-    plus a shaping term that grows with how far from the box the episode stayed (so the
-    optimizer sees progress before the first success)."""
-    return float(np.mean([t if ok else max_time_min + FAIL_EXTRA_MIN * (0.5 + 0.5 * min(1.0, math.log1p(d) / 3.0))
-                          for ok, t, _, d in results]))
+from tether_env.envs.core import MISSION_RANGES_KM, make_params
+from agents.evaluation.missions import paper_case, parse_region, training_set
+from agents.evaluation.rollout import check_deadline
+from agents.evaluation.scores import score
+from agents.evaluation.seeds import TUNING_SEED
+from agents.evaluation.sets import run_training_set
 
 
 #: Search box of each gain: (low, high, log scale). Gains not searched keep their class default.
@@ -206,44 +69,6 @@ DEFAULT_X0 = {
 }
 
 
-def training_set(scenario: str, n_missions: int, seed: int, l0_min_km: float = 0.0,
-                 region: tuple | None = None) -> tuple[list[tuple[float, float]], dict]:
-    """The tuning missions and the reset half-widths: those of the comparison's mission set
-    (:func:`agents.harness.evaluation.mission_randomize`), on the training seeds."""
-    from agents.harness.evaluation import MISSION_RANGES, mission_randomize
-
-    missions = draw_missions(scenario, n_missions, seed, l0_min_km, region)
-    env_id = "TetherDeploy-v0" if scenario == "deploy" else "TetherRetrieve-v0"
-    rand = mission_randomize(env_id, MISSION_RANGES[scenario])
-    return missions, rand
-
-
-#: Start half-widths of the paper-case tuning episodes: those of the randomized evaluation set
-#: (agents.harness.evaluation.EVAL_RANDOMIZE), drawn on the training seeds. Retrieving, ``l_km``
-#: is 9.9, not 10: the family's corner mission (20 km) refuses a 10-km width.
-PAPER_RANDOMIZE = {
-    "deploy": {"l_km": 0.1, "ldot_km_per_min": 0.3, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
-               "phi_deg": 5.0, "phidot_deg_per_min": 5.0},
-    "retrieve": {"l_km": 9.9, "ldot_km_per_min": 0.05, "theta_deg": 5.0, "thetadot_deg_per_min": 0.5,
-                 "phi_deg": 5.0, "phidot_deg_per_min": 0.5},
-}
-
-
-def run_training_set(make_policy, scenario: str, missions, rand, n_starts: int, seed: int, paper_starts: int = 0,
-                     exact: int = 0, deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
-    """:func:`run_policy` over a tuning or validation set: the missions x ``n_starts`` (reset seeds
-    ``seed..``, half-widths ``rand``), ``paper_starts`` randomized paper-case starts
-    (:data:`PAPER_RANDOMIZE`, seeds ``seed + 500..``) and the exact paper start counted ``exact`` times."""
-    dl = deadline_min
-    res = run_policy(make_policy, scenario, missions, n_starts, seed, rand, deadline_min=dl) if missions else []
-    paper = [paper_case(scenario)]
-    if paper_starts:
-        res += run_policy(make_policy, scenario, paper, paper_starts, seed + 500, PAPER_RANDOMIZE[scenario], deadline_min=dl)
-    if exact:
-        res += exact * run_policy(make_policy, scenario, paper, 1, seed, {k: 0.0 for k in rand}, deadline_min=dl)
-    return res
-
-
 def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_starts: int, seed: int,
                     paper_starts: int = 0, exact: int = 0, deadline_min: float | None = None) -> tuple[float, float]:
     """(score, success rate) of the law with ``gains`` on :func:`run_training_set`'s episodes; with
@@ -264,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paper-starts", type=int, default=0, help="randomized paper-case starts added to the set")
     ap.add_argument("--exact", type=int, default=0, help="weight (copies) of the exact paper start in the set")
     ap.add_argument("--sigma0", type=float, default=0.3, help="CMA-ES starting step (default 0.3)")
-    ap.add_argument("--seed", type=int, default=TRAIN_SEED, help="training seed (disjoint from evaluation seeds)")
+    ap.add_argument("--seed", type=int, default=TUNING_SEED, help="training seed (disjoint from evaluation seeds)")
     ap.add_argument("--l0-min-km", type=float, default=0.0,
                     help="tune a gain-schedule entry: missions with l0 >= this (km; 0: the base gains)")
     ap.add_argument("--region", default=None, metavar="L0LO:L0HI,LMLO:LMHI",
@@ -366,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
                  "training_success_rate": study.best_trial.user_attrs["success_rate"],
                  "trials": n_done, "missions": args.missions, "starts": args.starts, "seed": args.seed,
                  "paper_starts": args.paper_starts, "exact": args.exact,
-                 "objective": "success-weighted mission time (min) + shaping, agents.tune_classical.score"
+                 "objective": "success-weighted mission time (min) + shaping, agents.evaluation.scores.score"
                  + (f", episodes cut at {args.deadline_min:g} min (--deadline-min)" if args.deadline_min is not None else "")}
         if args.deadline_min is not None:
             entry["deadline_min"] = args.deadline_min

@@ -31,9 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tether_env.orbit import (  # noqa: E402
     VALIDATION_CASES,
     two_body_j2_rhs,
-    J2,
     MU_KM3_S2,
-    R_EARTH_KM,
     J2Propagator,
     datetime_to_jd,
     elements_to_cartesian,

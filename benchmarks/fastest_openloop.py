@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from agents.tune_classical import box_distance
+from agents.evaluation.scores import box_distance
 from tether_env.envs.core import TERMINATION_REASONS, make_params
 from tether_env.envs.tether_vector import TetherBatch
 

@@ -3,7 +3,7 @@
 The comparison's mission set has 40 missions; this flies ``--missions`` more, drawn like the
 classical tuner's training missions (``agents.tune_classical.training_set``: the issue's ranges
 and the comparison's start widths) on reset seeds ``--seed..``, which must stay clear of the
-classical tuning, validation and evaluation blocks (``agents.harness.es.reserved_seeds``; checked).
+classical tuning, validation and evaluation blocks (``agents.evaluation.seeds.reserved_seeds``; checked).
 ES training episodes use ``4000 + 100000 s + 1000 g``.. (seed s, generation g), and the selector's
 ``10000000``..; the default 9500 shares reset seeds only with ES seed 0's generation-5 paper starts,
 which are other episodes (the paper's mission, other start widths). Per policy it prints the success rate, the success-weighted mission time (a
@@ -24,19 +24,20 @@ import math
 
 import numpy as np
 
-from agents import tune_classical as tc
-from agents.harness.es import check_clear
-from agents.harness.evaluation import env_scenario
-from agents.learned import load_learned_policy
+from agents.evaluation.seeds import check_clear
+from tether_env import env_scenario
+from agents.loading import load_policy
 from agents.rate_tracking import RateTrackingPolicy
 from tether_env.envs.core import make_params
+from agents.evaluation.missions import parse_region, training_set
+from agents.evaluation.rollout import run_policy
 
 
 def mission_times(make_policy, scenario: str, n: int, seed: int, region: tuple | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(success, success-weighted time in min) per mission of ``training_set(scenario, n, seed, region=region)``."""
-    missions, rand = tc.training_set(scenario, n, seed, region=region)
-    res = tc.run_policy(make_policy, scenario, missions, 1, seed, rand)
+    missions, rand = training_set(scenario, n, seed, region=region)
+    res = run_policy(make_policy, scenario, missions, 1, seed, rand)
     ok = np.array([r[0] for r in res])
     return ok, np.where(ok, [r[1] for r in res], make_params(scenario).max_time_min)
 
@@ -63,11 +64,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     sc = env_scenario(args.env)
     try:
-        region = None if args.region is None else tc.parse_region(args.region, sc)
+        region = None if args.region is None else parse_region(args.region, sc)
     except ValueError as e:
         ap.error(str(e))
     try:  # every policy loads before any episode flies
-        policies = {path: load_learned_policy(path, env_id=args.env) for path in args.models}
+        policies = {path: load_policy(path, env_id=args.env) for path in args.models}
     except (ValueError, FileNotFoundError) as e:
         ap.error(str(e))
     law_ok, law_t = mission_times(lambda fam: RateTrackingPolicy(fam), sc, args.missions, args.seed, region)

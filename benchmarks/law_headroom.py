@@ -3,7 +3,7 @@
 For each of ``--missions`` missions drawn from the issue's ranges (reset seeds ``--seed + i``, the
 comparison's start widths), CMA-ES searches the law's gain box (``agents.tune_classical``'s
 search space, in the unit cube, log-scaled where the tuner is) from the gains the shipped law flies
-on that mission (its schedule entry, or its gain region), scoring that one start only (``agents.tune_classical.score``). It prints,
+on that mission (its schedule entry, or its gain region), scoring that one start only (``agents.evaluation.scores.score``). It prints,
 per mission, the shipped law's time and the best one found, and then their means.
 
 What it shows: the env is deterministic and fully observed, so a law tuned for one start is a
@@ -32,6 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents import tune_classical as tc  # noqa: E402
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, rate_tracking_tension_hat  # noqa: E402
 from tether_env.envs.core import make_params  # noqa: E402
+from agents.evaluation.missions import family_params, training_set
+from agents.evaluation.rollout import run_policy
+from agents.evaluation.scores import score
 
 
 def encode(g: dict, space: dict) -> np.ndarray:
@@ -51,7 +54,7 @@ def decode(x: np.ndarray, space: dict, base: dict) -> RateTrackingGains:
 
 def shipped_gains(scenario: str, mission: tuple[float, float]) -> RateTrackingGains:
     """The gains the shipped law flies on ``mission = (l0_km, lm_km)`` (schedule entry or region)."""
-    return RateTrackingPolicy(tc.family_params(scenario)).gains_for(*mission)
+    return RateTrackingPolicy(family_params(scenario)).gains_for(*mission)
 
 
 class RowGainsLaw(RateTrackingPolicy):
@@ -83,19 +86,19 @@ def tune_all(scenario: str, missions: list, seeds: list[int], rand: dict, trials
     space = tc.SEARCH_SPACES[scenario]
     t_max = make_params(scenario).max_time_min
     bases = [asdict(shipped_gains(scenario, m)) for m in missions]
-    shipped = tc.run_policy(lambda fam: RateTrackingPolicy(fam), scenario, missions, 1, 0, rand, seeds=seeds)
-    best = [(tc.score([r], t_max), r, shipped_gains(scenario, m)) for r, m in zip(shipped, missions)]
+    shipped = run_policy(lambda fam: RateTrackingPolicy(fam), scenario, missions, 1, 0, rand, seeds=seeds)
+    best = [(score([r], t_max), r, shipped_gains(scenario, m)) for r, m in zip(shipped, missions)]
     bounds = np.array([[0.0, 1.0]] * len(space))
     opts = [CMA(mean=encode(b, space), sigma=sigma0, bounds=bounds, seed=sampler_seed + i) for i, b in enumerate(bases)]
     pop = opts[0].population_size
     for _ in range(max(1, math.ceil(trials / pop))):
         xs = [[o.ask() for _ in range(pop)] for o in opts]
         gains = [decode(x, space, bases[i]) for i in range(len(missions)) for x in xs[i]]
-        res = tc.run_policy(lambda fam: RowGainsLaw(fam, gains), scenario, [m for m in missions for _ in range(pop)],
+        res = run_policy(lambda fam: RowGainsLaw(fam, gains), scenario, [m for m in missions for _ in range(pop)],
                             1, 0, rand, seeds=[s for s in seeds for _ in range(pop)])
         for i, o in enumerate(opts):
             rs = res[i * pop:(i + 1) * pop]
-            fs = [tc.score([r], t_max) for r in rs]
+            fs = [score([r], t_max) for r in rs]
             o.tell(list(zip(xs[i], fs)))
             k = int(np.argmin(fs))
             if fs[k] < best[i][0]:
@@ -106,7 +109,7 @@ def tune_all(scenario: str, missions: list, seeds: list[int], rand: dict, trials
 def other_starts(scenario: str, missions: list, gains: list, seed0: int, k: int, rand: dict) -> list[list]:
     """Each mission's ``gains`` (one per mission) flown from ``k`` other starts (seeds ``seed0 + k i + j``)."""
     ms = [m for m in missions for _ in range(k)]
-    res = tc.run_policy(lambda fam: RowGainsLaw(fam, [g for g in gains for _ in range(k)]), scenario, ms, 1, 0, rand,
+    res = run_policy(lambda fam: RowGainsLaw(fam, [g for g in gains for _ in range(k)]), scenario, ms, 1, 0, rand,
                         seeds=[seed0 + k * i + j for i in range(len(missions)) for j in range(k)])
     return [res[i * k:(i + 1) * k] for i in range(len(missions))]
 
@@ -126,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--check-starts must be >= 0, got {args.check_starts}")
     if args.missions < 1 or args.trials < 1 or not args.sigma0 > 0:
         ap.error(f"--missions and --trials must be >= 1 and --sigma0 > 0, got {args.missions}, {args.trials}, {args.sigma0}")
-    missions, rand = tc.training_set(args.scenario, args.missions, args.seed)
+    missions, rand = training_set(args.scenario, args.missions, args.seed)
     t_max = make_params(args.scenario).max_time_min
     print(f"# {args.scenario}: {args.missions} missions, reset seeds {args.seed}.., {args.trials} CMA-ES trials each")
     k = args.check_starts

@@ -7,7 +7,7 @@ values of ``a`` in [0, 1], then to ``x_to`` plus ``--draws`` normal changes of e
 ``--perturb``. Everything else (the network below the layer, the observation statistics, the
 action map) is the ``--to`` policy's, so both runs must come from the same network (an ES run and
 the run it started from, or two ES runs of one seed). Each value is the validation score's
-(``agents.harness.evaluation.policy_score`` with the exact start alone): the mission time of a
+(``agents.evaluation.sets.policy_score`` with the exact start alone): the mission time of a
 success, or ``max_time_min`` + 50..100 min for a failure.
 
 Usage: ``python benchmarks/paper_case_line.py --from runs/es_retrieve_v4/seed0 --to
@@ -21,8 +21,8 @@ import argparse
 import numpy as np
 
 from agents.harness.es import OutputLayer
-from agents.harness.evaluation import policy_score
-from agents.learned import find_run_files, load_learned_policy, read_config
+from agents.evaluation.sets import policy_score
+from agents.loading import find_run_files, load_policy, read_config
 
 
 def paper_time(policy, env_id: str) -> float:
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         env_ids = [read_config(find_run_files(p).config)["env_id"] for p in (args.src, args.dst)]
         if env_ids[0] != env_ids[1]:
             raise ValueError(f"--from is a {env_ids[0]} policy and --to a {env_ids[1]} one")
-        start, policy = load_learned_policy(args.src), load_learned_policy(args.dst)
+        start, policy = load_policy(args.src), load_policy(args.dst)
         if not (hasattr(start, "model") and hasattr(policy, "model")):
             raise ValueError("both runs must be SB3 policies (a gain selector has no output layer)")
         layer_from, layer = OutputLayer(start.model), OutputLayer(policy.model)

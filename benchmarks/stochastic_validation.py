@@ -1,7 +1,7 @@
 """Score a saved policy on the training validation set, deterministic and stochastic.
 
 PPO explores with Gaussian noise on its action. This script shows how much of what a run learned
-is about living with that noise: it runs :func:`agents.harness.evaluation.validation_score` (64
+is about living with that noise: it runs :func:`agents.evaluation.sets.validation_score` (64
 missions, 8 randomized paper starts and the exact start, on seeds 2000..) twice, once with the
 policy's mean action and once with sampled actions (torch seeded with ``--seed``).
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from agents.harness import evaluation
-from agents.learned import find_run_files, load_learned_policy, read_config
+from agents.loading import find_run_files, load_policy, read_config
+from agents.evaluation.sets import validation_score
 
 
 class Sampled:
@@ -32,13 +32,13 @@ def scores(path: str, env_id: str | None = None, seed: int = 0) -> tuple[tuple[f
     """((score min, success) deterministic, (score min, success) sampled) of the policy at ``path``."""
     import torch
 
-    pol = load_learned_policy(path)
+    pol = load_policy(path)
     env_id = env_id or read_config(find_run_files(path).config).get("env_id")
     if env_id is None:
         raise ValueError(f"{path}: no env_id in its config.yaml; pass env_id")
-    det = evaluation.validation_score(lambda fam: pol, env_id)
+    det = validation_score(lambda fam: pol, env_id)
     torch.manual_seed(seed)
-    return det, evaluation.validation_score(lambda fam: Sampled(pol), env_id)
+    return det, validation_score(lambda fam: Sampled(pol), env_id)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents import tune_classical as tc
-from agents.gain_selector import (GainSelector, GainSelectorPolicy, check_fit_args, episode_costs, fit_selector,
-                                  mission_features)
+from agents.gain_selector import GainSelector, GainSelectorPolicy, mission_features
+from agents.harness.selector import check_fit_args, episode_costs, fit_selector
 from agents.rate_tracking import RateTrackingPolicy
 from tether_env.envs.core import make_params
+from agents.evaluation.missions import PAPER_RANDOMIZE, training_set
+from agents.evaluation.rollout import run_law, run_policy
+from agents.evaluation.scores import FAIL_EXTRA_MIN
 
 
 def _entries():
@@ -74,12 +76,12 @@ def test_save_and_load_round_trip_exactly_and_bad_files_are_refused(tmp_path):
 def test_the_policy_flies_each_row_on_the_chosen_gains_exactly():
     entries = _entries()
     sel = _by_l0(entries)
-    missions, rand = tc.training_set("deploy", 6, 7000)
-    got = tc.run_policy(lambda fam: GainSelectorPolicy(fam, sel), "deploy", missions, 1, 7000, rand)
+    missions, rand = training_set("deploy", 6, 7000)
+    got = run_policy(lambda fam: GainSelectorPolicy(fam, sel), "deploy", missions, 1, 7000, rand)
     pick = sel.choose(np.array([m[0] for m in missions]), np.array([m[1] for m in missions]))
     assert set(pick.tolist()) == {0, 1}
     for k in (0, 1):
-        alone = tc.run_law(entries[k], "deploy", missions, 1, 7000, rand)
+        alone = run_law(entries[k], "deploy", missions, 1, 7000, rand)
         for i in np.flatnonzero(pick == k):
             assert got[i] == alone[i]
     with pytest.raises(ValueError, match="fitted for 'deploy'"):
@@ -101,12 +103,12 @@ def test_the_policy_reuses_its_choice_only_for_the_same_missions():
 def test_episode_costs_are_the_mission_times_or_the_failure_cost():
     entries = _entries()
     missions = [(1.0, 100.0), (4.8, 25.0), (1.0, 100.0)]
-    widths = [tc.PAPER_RANDOMIZE["deploy"]] * 2 + [{k: 0.0 for k in tc.PAPER_RANDOMIZE["deploy"]}]
+    widths = [PAPER_RANDOMIZE["deploy"]] * 2 + [{k: 0.0 for k in PAPER_RANDOMIZE["deploy"]}]
     cost = episode_costs(entries, "deploy", missions, [11, 12, 13], widths)
-    fail = make_params("deploy").max_time_min + tc.FAIL_EXTRA_MIN
+    fail = make_params("deploy").max_time_min + FAIL_EXTRA_MIN
     for k, g in enumerate(entries):
         for i in range(3):
-            (ok, t, *_), = tc.run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [missions[i]], 1, 0, widths[i],
+            (ok, t, *_), = run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [missions[i]], 1, 0, widths[i],
                                          seeds=[11 + i])
             assert cost[i, k] == (t if ok else fail)
     # The exact paper start: the paper-mission gains are faster than the base gains.

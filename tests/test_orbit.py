@@ -19,7 +19,6 @@ from tether_env import orbit
 from tether_env.orbit import (
     VALIDATION_CASES,
     two_body_j2_rhs,
-    J2,
     MU_KM3_S2,
     R_EARTH_KM,
     WGS84_F,

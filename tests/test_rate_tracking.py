@@ -10,6 +10,9 @@ import tether_env  # noqa: F401
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, load_tuned_gains, rate_tracking_tension_hat
 from tether_env import dynamics
 from tether_env.envs.core import make_params, mission_defaults, params_for_mission, state_and_mission_from_obs
+from agents.evaluation.missions import PAPER_RANDOMIZE, draw_missions, training_set
+from agents.evaluation.rollout import run_law, run_policy
+from agents.evaluation.scores import FAIL_EXTRA_MIN, score
 
 
 def _states(rng, n):
@@ -137,20 +140,20 @@ def test_tuner_cli_runs_and_refuses_bad_input(capsys):
     assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "0", "--exact", "1"]) == 0
     score = float(capsys.readouterr().out.split('"score": ')[1].split(",")[0])
     g = tune_classical.DEFAULT_X0["deploy"]
-    want, _ = tune_classical.objective_value(g, "deploy", [], tune_classical.training_set("deploy", 1, 1000)[1], 1, 1000, 0, 1)
-    exact = tune_classical.run_law(g, "deploy", [(1.0, 100.0)], 1, 1000, {k: 0.0 for k in tune_classical.PAPER_RANDOMIZE["deploy"]})
-    assert score == want == tune_classical.score(exact, 200.0)
+    want, _ = tune_classical.objective_value(g, "deploy", [], training_set("deploy", 1, 1000)[1], 1, 1000, 0, 1)
+    exact = run_law(g, "deploy", [(1.0, 100.0)], 1, 1000, {k: 0.0 for k in PAPER_RANDOMIZE["deploy"]})
+    assert score == want == score(exact, 200.0)
 
 
 def test_tuning_objective_counts_the_paper_starts_and_the_exact_start():
     from agents import tune_classical
 
     g = tune_classical.DEFAULT_X0["retrieve"]
-    ms, rand = tune_classical.training_set("retrieve", 1, 1000)
-    exact = tune_classical.run_law(g, "retrieve", [(100.0, 1.0)], 1, 1000, {k: 0.0 for k in rand})
-    base = tune_classical.run_law(g, "retrieve", ms, 1, 1000, rand)
+    ms, rand = training_set("retrieve", 1, 1000)
+    exact = run_law(g, "retrieve", [(100.0, 1.0)], 1, 1000, {k: 0.0 for k in rand})
+    base = run_law(g, "retrieve", ms, 1, 1000, rand)
     val, succ = tune_classical.objective_value(g, "retrieve", ms, rand, 1, 1000, paper_starts=0, exact=2)
-    assert val == pytest.approx(tune_classical.score(base + 2 * exact, 300.0), rel=1e-12)
+    assert val == pytest.approx(score(base + 2 * exact, 300.0), rel=1e-12)
     assert succ == pytest.approx(np.mean([r[0] for r in base + 2 * exact]))
     for sc in ("deploy", "retrieve"):  # the starting gains lie inside their search boxes
         x0 = tune_classical.DEFAULT_X0[sc].__dict__
@@ -165,20 +168,20 @@ def test_deadline_cuts_episodes_and_shapes_by_the_closest_hold_window():
     from agents.rate_tracking import load_tuned_gains
 
     g = load_tuned_gains("deploy")
-    exact = {k: 0.0 for k in tc.PAPER_RANDOMIZE["deploy"]}
-    [full] = tc.run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact)
+    exact = {k: 0.0 for k in PAPER_RANDOMIZE["deploy"]}
+    [full] = run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact)
     assert full[0] and 60.0 < full[1] < 65.0
-    [late] = tc.run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=80.0)
+    [late] = run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=80.0)
     assert late[:3] == full[:3] and late[3] == 0.0
-    [cut] = tc.run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=50.0)
-    [cut_step] = tc.run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [(1.0, 100.0)], 1, 0, exact)
+    [cut] = run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=50.0)
+    [cut_step] = run_policy(lambda fam: RateTrackingPolicy(fam, g), "deploy", [(1.0, 100.0)], 1, 0, exact)
     assert not cut[0] and cut[1] == pytest.approx(50.0) and cut[3] > 0.0 and cut[3] >= cut_step[3]
     val, succ = tc.objective_value(g, "deploy", [], exact, 1, 0, exact=1, deadline_min=50.0)
-    assert succ == 0.0 and val == tc.score([cut], 50.0) and 50.0 + 0.5 * tc.FAIL_EXTRA_MIN <= val
+    assert succ == 0.0 and val == score([cut], 50.0) and 50.0 + 0.5 * FAIL_EXTRA_MIN <= val
     assert tc.objective_value(g, "deploy", [], exact, 1, 0, exact=1, deadline_min=80.0)[0] == pytest.approx(full[1])
     for bad in (5.0, -1.0, float("inf")):
         with pytest.raises(ValueError, match="deadline_min"):
-            tc.run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=bad)
+            run_law(g, "deploy", [(1.0, 100.0)], 1, 0, exact, deadline_min=bad)
 
 
 def test_gain_schedule_picks_each_rows_entry_by_start_length():
@@ -216,7 +219,7 @@ def test_tuner_writes_a_schedule_entry(tmp_path, monkeypatch, capsys):
         tune_classical.main(["--scenario", "deploy", "--l0-min-km", "2", "--exact", "1", "--trials", "1"])
     with pytest.raises(SystemExit):
         tune_classical.main(["--scenario", "deploy", "--l0-min-km", "7", "--trials", "1"])
-    assert all(m[0] >= 2.0 for m in tune_classical.draw_missions("deploy", 6, 1000, 2.0))
+    assert all(m[0] >= 2.0 for m in draw_missions("deploy", 6, 1000, 2.0))
     assert tune_classical.main(["--scenario", "deploy", "--l0-min-km", "2", "--trials", "1", "--missions", "1",
                                 "--starts", "1", "--write"]) == 0
     data = _json.loads(f.read_text())["deploy"]
@@ -241,7 +244,7 @@ def test_tuner_write_keeps_a_hand_written_note(tmp_path, monkeypatch, capsys):
     assert entry["previous_note"] == "by hand" and "note" not in entry
     assert tune_classical.main(args + ["--note", "new study"]) == 0
     assert _json.loads(f.read_text())["deploy"]["note"] == "new study"
-    assert tune_classical.draw_missions("deploy", 0, 1000) == []
+    assert draw_missions("deploy", 0, 1000) == []
 
 
 def test_hold_curve_floors_the_payout_only_short_of_the_hold_length():
@@ -345,7 +348,7 @@ def test_tuner_writes_a_gain_region(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(tune_classical, "GAINS_FILE", f)
     monkeypatch.setattr(rate_tracking, "GAINS_FILE", f)
     box = ((0.5, 2.0), (20.0, 35.0))
-    ms = tune_classical.draw_missions("deploy", 8, 1000, region=box)
+    ms = draw_missions("deploy", 8, 1000, region=box)
     assert all(0.5 <= a <= 2.0 and 20.0 <= b <= 35.0 for a, b in ms)
     for bad in (["--region", "0.5:2,20:35", "--exact", "1"],  # the paper's case (lm = 100) is outside
                 ["--region", "0.4:2,20:35"], ["--region", "2:0.5,20:35"], ["--region", "0.5:2"],

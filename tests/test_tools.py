@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from agents.evaluation.missions import training_set
+from agents.evaluation.rollout import run_law, run_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -190,10 +192,10 @@ def test_law_headroom_runs_each_row_on_its_own_gains_from_a_shared_start():
     for k in space:
         assert back[k] == pytest.approx(asdict(g)[k], rel=1e-9, abs=1e-12)
     assert mod.shipped_gains("deploy", (3.0, 100.0)) != g  # the l0 >= 2 km entry
-    missions, rand = tc.training_set("deploy", 2, 3000)
+    missions, rand = training_set("deploy", 2, 3000)
     # Shared seeds give shared starts: the same gains on the same seed give the same episode.
-    same = tc.run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", [missions[0]] * 2, 1, 0, rand, seeds=[3000, 3000])
-    assert same[0] == same[1] == tc.run_law(mod.shipped_gains("deploy", missions[0]), "deploy", [missions[0]], 1, 3000, rand)[0]
+    same = run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", [missions[0]] * 2, 1, 0, rand, seeds=[3000, 3000])
+    assert same[0] == same[1] == run_law(mod.shipped_gains("deploy", missions[0]), "deploy", [missions[0]], 1, 3000, rand)[0]
     # Per-row gains, each row the episode its own gains fly alone, also after the first row ends
     # (the rows are renumbered then: set_rows keeps each row on its gains).
     from agents.rate_tracking import load_tuned_gains
@@ -201,12 +203,12 @@ def test_law_headroom_runs_each_row_on_its_own_gains_from_a_shared_start():
     base = load_tuned_gains("deploy")  # the base entry (the paper's mission flies a region's gains)
     slow = replace(base, u_max=0.2)
     exact = {k: 0.0 for k in rand}
-    rows = tc.run_policy(lambda fam: mod.RowGainsLaw(fam, [base, slow]), "deploy", [(1.0, 100.0)] * 2, 1, 0, exact,
+    rows = run_policy(lambda fam: mod.RowGainsLaw(fam, [base, slow]), "deploy", [(1.0, 100.0)] * 2, 1, 0, exact,
                          seeds=[7, 7])
-    alone = [tc.run_law(x, "deploy", [(1.0, 100.0)], 1, 7, exact)[0] for x in (base, slow)]
+    alone = [run_law(x, "deploy", [(1.0, 100.0)], 1, 7, exact)[0] for x in (base, slow)]
     assert rows == alone and alone[0][1] < alone[1][1]
     with pytest.raises(ValueError, match="one reset seed per episode"):
-        tc.run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", missions, 1, 0, rand, seeds=[1])
+        run_policy(lambda fam: RateTrackingPolicy(fam), "deploy", missions, 1, 0, rand, seeds=[1])
     with pytest.raises(SystemExit):
         mod.main(["--missions", "0"])
 
@@ -221,9 +223,8 @@ def test_heldout_missions_pairs_each_policy_with_the_law(capsys):
     # A region draws every mission inside its box.
     assert mod.main(["--env", "TetherDeploy-v0", "--missions", "2", "--seed", "9500", "--region", "1:2,30:40"]) == 0
     assert "l0 in [1.0, 2.0] km, lm in [30.0, 40.0] km" in capsys.readouterr().out
-    from agents import tune_classical as tc
 
-    missions, _ = tc.training_set("deploy", 5, 9500, region=((1.0, 2.0), (30.0, 40.0)))
+    missions, _ = training_set("deploy", 5, 9500, region=((1.0, 2.0), (30.0, 40.0)))
     assert all(1.0 <= a <= 2.0 and 30.0 <= b <= 40.0 for a, b in missions)
     with pytest.raises(SystemExit):
         mod.main(["--env", "TetherDeploy-v0", "--missions", "2", "--region", "0.1:2,30:40"])

@@ -23,3 +23,10 @@ for _id, _scenario in _ENVS.items():
             vector_entry_point="tether_env.envs.tether_vector:TetherVectorEnv",
             kwargs={"scenario": _scenario},
         )
+
+
+def env_scenario(env_id: str) -> str:
+    """``"deploy"`` or ``"retrieve"``: the scenario of a registered tether env id (its ``scenario`` kwarg)."""
+    from gymnasium import spec
+
+    return spec(env_id).kwargs.get("scenario", "deploy")

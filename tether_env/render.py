@@ -154,21 +154,3 @@ def record_episode(env_id: str = "TetherDeploy-v0", path: str | os.PathLike = "e
         plot_ground_tracks(tracks, track_path, title=f"{env_id}: ground tracks over one episode ({infos[-1]['t_min']:.0f} min)",
                            offset_from="host")
     return save_gif(frames, path, fps=fps)
-
-
-def main(argv=None) -> int:
-    """``python -m tether_env.render``: a shim for ``python -m agents.render_cli`` (same flags).
-
-    The policies live in the ``agents`` package, which the library does not import; it is
-    imported here, only when the command line runs.
-    """
-    try:
-        from agents.render_cli import main as cli_main
-    except ImportError as exc:  # pragma: no cover - agents ships with the project
-        raise SystemExit(f"python -m tether_env.render needs the agents package of the tether-env checkout "
-                         f"(run it from the clone or install it with pip install -e .): {exc}") from exc
-    return cli_main(argv, prog="python -m tether_env.render")
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

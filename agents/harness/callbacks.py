@@ -130,7 +130,7 @@ class BestOnValidation(BaseCallback):
     first update), keep the weights and observation statistics of the best score, and put them
     back when training ends: the saved model is the best-validated one, as rl-zoo's EvalCallback
     keeps its best model. The validation seeds are training seeds (see
-    :func:`agents.harness.evaluation.validation_score`), never the comparison's.
+    :func:`agents.evaluation.sets.validation_score`), never the comparison's.
 
     Args:
         score: ``() -> (score, success_rate)`` of the current policy (lower is better).
@@ -150,7 +150,7 @@ class BestOnValidation(BaseCallback):
     def _validate(self) -> None:
         import copy
 
-        from agents.learned import ObsNormalizer
+        from agents.obs_stats import ObsNormalizer
 
         step = int(self.model.num_timesteps)
         val, succ = self.score_fn()

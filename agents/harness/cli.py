@@ -17,6 +17,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from agents.harness.config import int_ge
 
 __all__ = ["build_parser", "main", "resolve"]
 
@@ -24,20 +25,6 @@ ROOT = Path(__file__).resolve().parents[2]
 ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
 ALGO_NAMES = ("ppo", "sac", "td3", "a2c", "ddpg")
 INSTALL_HINT = 'pip install -e ".[train]"  (from a clone of tether-env)'
-
-
-def _int_ge(lo: int):
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {v}")
-        return v
-
-    conv.__name__ = f"integer >= {lo}"
-    return conv
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,31 +61,31 @@ def build_parser() -> argparse.ArgumentParser:
         "the mission set draws from its l0_range_km/lm_range_km if given, else from the standard ranges "
         "(deploy l0 0.5-5 km, lm 20-150 km; retrieve the reverse). Give the flag with no values for the env's defaults.",
     )
-    ap.add_argument("--timesteps", type=_int_ge(0), default=None, help="training timesteps per seed; with --resume: additional ones (default: config n_timesteps)")
-    ap.add_argument("--n-envs", type=_int_ge(1), default=None, help="parallel training envs (default: config n_envs)")
-    ap.add_argument("--seed", type=_int_ge(0), nargs="+", default=[0], help="training seed(s) >= 0; one run per seed, in --out/seed<S> when several (default 0)")
+    ap.add_argument("--timesteps", type=int_ge(0), default=None, help="training timesteps per seed; with --resume: additional ones (default: config n_timesteps)")
+    ap.add_argument("--n-envs", type=int_ge(1), default=None, help="parallel training envs (default: config n_envs)")
+    ap.add_argument("--seed", type=int_ge(0), nargs="+", default=[0], help="training seed(s) >= 0; one run per seed, in --out/seed<S> when several (default 0)")
     ap.add_argument("--config", type=Path, default=None, help="hyperparameter YAML keyed by env id (default: the shipped tether_env/hyperparams/<algo>.yml)")
     ap.add_argument("--hyperparams", nargs="+", metavar="KEY=VALUE", default=None, help="override single hyperparameters, e.g. learning_rate=1e-4 'policy_kwargs=dict(net_arch=[64,64])'")
-    ap.add_argument("--eval-episodes", type=_int_ge(1), default=None, help="episodes of the randomized set: the exact case + N-1 randomized (default: config eval_episodes or 10)")
+    ap.add_argument("--eval-episodes", type=int_ge(1), default=None, help="episodes of the randomized set: the exact case + N-1 randomized (default: config eval_episodes or 10)")
     ap.add_argument("--eval-sets", default=None, metavar="SET[,SET...]",
                     help="evaluation sets of the comparison, comma-separated: paper (the exact case), randomized "
                     "(--eval-episodes starts, seeds 12345..), missions (--eval-missions missions drawn from the "
                     "mission ranges, seeds 54321..); default: config eval_sets or all three")
-    ap.add_argument("--eval-missions", type=_int_ge(1), default=None, help="missions in the mission set (default: config eval_missions or 40)")
-    ap.add_argument("--eval-mission-seed", type=_int_ge(0), default=None, help="base reset seed of the mission set (default 54321)")
-    ap.add_argument("--eval-seed", type=_int_ge(0), default=None, help="base reset seed of the randomized set (default 12345)")
+    ap.add_argument("--eval-missions", type=int_ge(1), default=None, help="missions in the mission set (default: config eval_missions or 40)")
+    ap.add_argument("--eval-mission-seed", type=int_ge(0), default=None, help="base reset seed of the mission set (default 54321)")
+    ap.add_argument("--eval-seed", type=int_ge(0), default=None, help="base reset seed of the randomized set (default 12345)")
     ap.add_argument("--out", type=Path, default=None, help="output dir (default runs/<algo>_<env>_seed<S>_<YYYYmmdd-HHMMSS>); with several seeds, one subdir per seed")
     ap.add_argument("--force", action="store_true", help="allow writing into an existing non-empty --out")
     ap.add_argument("--tensorboard", type=Path, default=None, help="tensorboard log dir (needs the tensorboard package)")
     ap.add_argument("--resume", type=Path, default=None, help="continue training from a run dir, checkpoint dir or model .zip (replay buffer, observation statistics and step count carry over)")
     ap.add_argument("--evaluate", type=Path, default=None, help="evaluate a saved model (run dir or .zip) without training and write the comparison")
-    ap.add_argument("--checkpoint-freq", type=_int_ge(1), default=None, help="timesteps between atomic checkpoints (default: config checkpoint_freq or 50000)")
-    ap.add_argument("--val-freq", type=_int_ge(0), default=None, help="timesteps between validations on training-seed missions (seeds 2000..); the best-validated weights are saved (default: config val_freq or 0 = off)")
+    ap.add_argument("--checkpoint-freq", type=int_ge(1), default=None, help="timesteps between atomic checkpoints (default: config checkpoint_freq or 50000)")
+    ap.add_argument("--val-freq", type=int_ge(0), default=None, help="timesteps between validations on training-seed missions (seeds 2000..); the best-validated weights are saved (default: config val_freq or 0 = off)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (on by default, via tqdm)")
     ap.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
-    ap.add_argument("--torch-threads", type=_int_ge(1), default=1, help="torch.set_num_threads, in training and in --evaluate (default 1: results do not depend on the machine's cores)")
+    ap.add_argument("--torch-threads", type=int_ge(1), default=1, help="torch.set_num_threads, in training and in --evaluate (default 1: results do not depend on the machine's cores)")
     ap.add_argument("--device", default="cpu", help="torch device (default cpu)")
-    ap.add_argument("--verbose", type=_int_ge(0), default=0, help="SB3 verbosity (0, 1, 2)")
+    ap.add_argument("--verbose", type=int_ge(0), default=0, help="SB3 verbosity (0, 1, 2)")
     from agents.harness.tuning import add_arguments
 
     add_arguments(ap)  # --optimize, --n-trials, --storage, --workers, ...
@@ -128,7 +115,7 @@ def _check_out_dir(path: Path, force: bool) -> None:
 def _check_env_kwargs(env_id: str, kw: dict[str, Any], what: str) -> None:
     """Construct the env once (and reset it) so unknown or bad kwargs fail before training."""
     from agents.harness.config import UsageError
-    from agents.harness.evaluation import make_eval_env
+    from agents.evaluation.rollout import make_eval_env
 
     try:
         env = make_eval_env(env_id, kw)
@@ -142,7 +129,7 @@ def resolve(args: argparse.Namespace) -> Plan:
     """Resolve and validate everything (UsageError); nothing is trained or written here."""
     from agents.harness import config as C
     from agents.harness.rundir import default_out
-    from agents.learned import detect_algo, find_run_files
+    from agents.loading import detect_algo, find_run_files
 
     UsageError = C.UsageError
     if args.evaluate and args.resume:
@@ -240,12 +227,12 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
 
     from agents.harness.experiment import Experiment
     from agents.harness.rundir import write_command, write_text
-    from agents.learned import load_learned_policy
+    from agents.loading import load_policy
 
     from agents.harness.config import UsageError
 
     try:
-        policy = load_learned_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
+        policy = load_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
                                      device=cfg.device)
     except ValueError as e:  # a corrupt or foreign file: the user's input
         raise UsageError(f"--evaluate: {e}") from None
@@ -256,7 +243,7 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
     d = cfg.to_dict()
-    from agents.learned import ES_RECORD_KEY, SELECTOR_RECORD_KEY, read_config
+    from agents.loading import ES_RECORD_KEY, SELECTOR_RECORD_KEY, read_config
 
     saved = read_config(plan.files.config) if plan.files.config else {}
     for key in (ES_RECORD_KEY, SELECTOR_RECORD_KEY):  # keep the training record (and so the policy's name)

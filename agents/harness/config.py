@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
+import argparse
 
 __all__ = [
     "ACTIVATIONS",
@@ -282,7 +283,7 @@ _RULES: dict[str, dict[str, Any]] = {
 
 def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
     """Validated SB3 kwargs: known keys only, numbers in range; UsageError naming the value."""
-    from agents.learned import algo_class
+    from agents.loading import algo_class
 
     import inspect
 
@@ -334,7 +335,7 @@ def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ActionMapConfig:
-    """The learned policy's action map (:class:`agents.learned.ResidualMixer`); all 0/False: plain.
+    """The learned policy's action map (:class:`agents.action_map.ResidualMixer`); all 0/False: plain.
 
     ``residual_scale`` takes precedence over ``equilibrium_scale`` when both are set.
     """
@@ -345,9 +346,12 @@ class ActionMapConfig:
     obs_features: bool = False
     residual_units: str = "equilibrium"
     residual_finish: float | None = None
+    #: The base law's gains (a law record, :func:`agents.rate_tracking.law_from_record`); only with
+    #: ``residual_base: rate_tracking``, where a run records the gains it trains on.
+    residual_base_gains: dict | None = None
 
     def __post_init__(self) -> None:
-        from agents.learned import ResidualMixer
+        from agents.action_map import ResidualMixer
 
         for k in ("residual_scale", "equilibrium_scale"):
             v = getattr(self, k)
@@ -373,6 +377,16 @@ class ActionMapConfig:
         if finish is not None and not self.residual_scale:
             raise UsageError("residual_finish turns a residual off in the finish; it needs residual_scale > 0")
         object.__setattr__(self, "residual_finish", finish)
+        if self.residual_base_gains is not None:
+            from agents.rate_tracking import law_from_record
+
+            if base != "rate_tracking" or not self.residual_scale:
+                raise UsageError(f"residual_base_gains are the rate_tracking law's gains; they need residual_scale > 0 "
+                                 f"and residual_base: rate_tracking, got residual_base {base!r}")
+            try:
+                law_from_record(self.residual_base_gains)
+            except ValueError as e:
+                raise UsageError(f"residual_base_gains: {e}") from None
 
     @property
     def active(self) -> bool:
@@ -389,6 +403,8 @@ class ActionMapConfig:
                 out["residual_units"] = self.residual_units
             if self.residual_finish is not None:
                 out["residual_finish"] = self.residual_finish
+            if self.residual_base_gains is not None:
+                out["residual_base_gains"] = self.residual_base_gains
         if self.equilibrium_scale:
             out["equilibrium_scale"] = self.equilibrium_scale
         if self.obs_features:
@@ -440,12 +456,12 @@ class RunConfig:
         action_map: the policy's action map.
         action_noise_std: std of the Gaussian action noise (off-policy; 0: none).
         checkpoint_freq: timesteps between checkpoints.
-        val_freq: timesteps between validations (:func:`agents.harness.evaluation.validation_score`,
+        val_freq: timesteps between validations (:func:`agents.evaluation.sets.validation_score`,
             training seeds 2000..); the saved model is the best-validated one, the start included
             (0: no validation, the final weights).
         eval_episodes: episodes of the randomized set (the nominal exact case + N-1 randomized).
         eval_seed: base reset seed of the randomized set (12345: disjoint from training's and tuning's).
-        eval_sets: the evaluation sets of the comparison (``agents.harness.evaluation.EVAL_SET_NAMES``).
+        eval_sets: the evaluation sets of the comparison (``agents.evaluation.sets.EVAL_SET_NAMES``).
         eval_missions: missions in the mission set.
         eval_mission_seed: base reset seed of the mission set (54321).
         device, torch_threads, verbose, progress, plots, tensorboard_log: how to run (not what).
@@ -500,7 +516,7 @@ class RunConfig:
         s("eval_seed", _pos_int("eval_seed", self.eval_seed, 0))
         s("eval_missions", _pos_int("eval_missions", self.eval_missions))
         s("eval_mission_seed", _pos_int("eval_mission_seed", self.eval_mission_seed, 0))
-        from agents.harness.evaluation import parse_eval_sets
+        from agents.evaluation.sets import parse_eval_sets
 
         try:
             s("eval_sets", parse_eval_sets(self.eval_sets))
@@ -522,6 +538,14 @@ class RunConfig:
                 raise UsageError(f"unknown normalize (VecNormalize) key(s) {bad}")
         if isinstance(self.action_map, Mapping):
             s("action_map", ActionMapConfig(**self.action_map))
+        am = self.action_map
+        if am.residual_scale and am.residual_base == "rate_tracking" and am.residual_base_gains is None:
+            # A residual on the tuned law records the gains it trains on: a later retune of the
+            # shipped gains file must not change it.
+            from agents.rate_tracking import tuned_law_record
+            from tether_env import env_scenario
+
+            s("action_map", dataclasses.replace(am, residual_base_gains=tuned_law_record(env_scenario(self.env_id))))
         v = self.action_noise_std or 0.0
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
             raise UsageError(f"action_noise_std must be a finite number >= 0, got {v!r}")
@@ -563,7 +587,7 @@ class RunConfig:
         for k in _INFO_KEYS:
             d.pop(k, None)
         am = {k: d.pop(k) for k in ("residual_scale", "residual_base", "residual_units", "equilibrium_scale", "obs_features",
-                                         "residual_finish")
+                                         "residual_finish", "residual_base_gains")
               if k in d}
         kw: dict[str, Any] = {}
         if "n_timesteps" in d:
@@ -698,3 +722,17 @@ def resume_changes(saved: RunConfig, new: RunConfig) -> dict[str, Any]:
             + f". A resumed {new.algo} model can take new values of {', '.join(ok)}; start a new run for the rest."
         )
     return changed
+
+
+def int_ge(lo: int):
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {v}")
+        return v
+
+    conv.__name__ = f"integer >= {lo}"
+    return conv

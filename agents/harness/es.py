@@ -9,19 +9,19 @@ measures.
 What it searches: the weights and bias of the policy's last layer (PPO's ``action_net``, SAC's
 ``actor.mu``): 65 numbers for a 64-unit network; the hidden layers, the observation statistics and
 the action map stay as saved. ``--residual-finish G`` sets the action map's finish gate (the base law
-flies alone once the tether is within a length ratio G of lm; :class:`agents.learned.ResidualMixer`)
+flies alone once the tether is within a length ratio G of lm; :class:`agents.action_map.ResidualMixer`)
 for the run and its output; ``--generations 0`` then only validates and writes the start with it.
 
 Each generation draws fresh training episodes (so the search cannot fit one fixed set): ``n_missions``
 missions from the issue's ranges and ``n_paper_starts`` randomized paper-case starts, on reset seeds
-:func:`train_seed` ``(seed, generation)`` = ``ES_SEED + 100000 seed + 1000 generation`` and onwards,
+:func:`agents.evaluation.seeds.es_train_seed` ``(seed, generation)`` = ``ES_SEED + 100000 seed + 1000 generation`` and onwards,
 disjoint from PPO training (small integers), the classical tuning (1000..1539), the validation set
 (2000..2499, 2500..2507) and the comparison (12345.., 54321..). Every candidate of a generation flies
 the same episodes; :func:`check_disjoint` refuses a run whose seeds would reach a reserved block
 (e.g. seed 0 past generation 8 with 500 missions). The score is
-:func:`agents.harness.evaluation.policy_score` (success-weighted mission time, min). After each
+:func:`agents.evaluation.sets.policy_score` (success-weighted mission time, min). After each
 generation the distribution's mean is scored on the validation set
-(:func:`agents.harness.evaluation.validation_score`; ``--validation-missions`` sets its size, 64 by
+(:func:`agents.evaluation.sets.validation_score`; ``--validation-missions`` sets its size, 64 by
 default, up to 500 on seeds 2000..2499); the best-validated weights are kept, the starting weights
 included, so the result is never worse on validation than its start. The kept weights are the best
 of many noisy validations, so a small validation set flatters them; a larger one makes the pick
@@ -55,65 +55,23 @@ from typing import Any, Sequence
 import numpy as np
 
 from agents.harness.rundir import signals_held, sigterm_as_ctrl_c, write_command
-from agents.learned import (ES_RECORD_KEY, LearnedPolicy, ResidualMixer, find_run_files, load_learned_policy,
-                            policy_label, read_config)
+from agents.learned import LearnedPolicy
+from agents.loading import ES_RECORD_KEY, find_run_files, load_policy, policy_label, read_config
+from agents.action_map import ResidualMixer
 from tether_env.atomic import atomic_write, savez_atomic, write_csv_atomic, write_text_atomic
+from agents.evaluation.seeds import check_clear, es_train_seed, es_used_seeds
 
 __all__ = ["ES_SEED", "OutputLayer", "check_clear", "check_disjoint", "finetune", "main", "reserved_seeds", "train_seed",
            "used_seeds"]
 
-#: First reset seed of the ES training episodes (see the module docstring).
-ES_SEED = 4000
 #: Config-record key of a fine-tuned run (skipped when a config is read back; names the policy ``<algo>_es``).
 RECORD_KEY = ES_RECORD_KEY
-
-
-def train_seed(seed: int, generation: int) -> int:
-    """First reset seed of generation ``generation``'s training episodes for ES seed ``seed``."""
-    if seed < 0 or generation < 0:
-        raise ValueError(f"seed and generation must be >= 0, got {seed}, {generation}")
-    return ES_SEED + 100000 * seed + 1000 * generation
-
-
-def used_seeds(seed: int, generation: int, n_missions: int, n_paper_starts: int) -> tuple[range, range]:
-    """The reset seeds a generation's episodes use: its missions, then its paper starts."""
-    s = train_seed(seed, generation)
-    return range(s, s + n_missions), range(s + 500, s + 500 + n_paper_starts)
-
-
-def reserved_seeds(cfg: dict[str, Any]) -> dict[str, range]:
-    """Seed blocks the ES episodes must not touch: the comparison's (with the run's own set sizes),
-    the validation set's and the classical tuner's."""
-    from agents import tune_classical as tc
-    from agents.harness.evaluation import EVAL_SEEDS, VALIDATION_MAX_MISSIONS, VALIDATION_PAPER_STARTS, VALIDATION_SEED
-
-    n_rand = int(cfg.get("eval_episodes", 10))
-    n_miss = int(cfg.get("eval_missions", 40))
-    r_seed = int(cfg.get("eval_seed", EVAL_SEEDS["randomized"]))
-    m_seed = int(cfg.get("eval_mission_seed", EVAL_SEEDS["missions"]))
-    return {"randomized evaluation set": range(r_seed, r_seed + n_rand),
-            "mission evaluation set": range(m_seed, m_seed + n_miss),
-            "validation missions": range(VALIDATION_SEED, VALIDATION_SEED + VALIDATION_MAX_MISSIONS),
-            "validation paper starts": range(VALIDATION_SEED + 500, VALIDATION_SEED + 500 + VALIDATION_PAPER_STARTS),
-            "classical tuning": range(tc.TRAIN_SEED, tc.TRAIN_SEED + 540)}
-
-
-def check_clear(used_blocks: Sequence[range], cfg: dict[str, Any], who: str, advice: str = "",
-                kind: str = "training seeds") -> None:
-    """ValueError naming ``who`` and the reserved block (:func:`reserved_seeds`) that a block of
-    ``used_blocks`` (``kind``, in the message) reaches."""
-    reserved = reserved_seeds(cfg)
-    for used in used_blocks:
-        for what, r in reserved.items():
-            if len(used) and len(r) and used.start < r.stop and r.start < used.stop:
-                raise ValueError(f"{who}: {kind} {used.start}..{used.stop - 1} overlap the {what} "
-                                 f"({r.start}..{r.stop - 1}){advice}")
 
 
 def check_disjoint(seed: int, generations: int, n_missions: int, n_paper_starts: int, cfg: dict[str, Any]) -> None:
     """ValueError naming the first generation whose training episodes would reuse a reserved seed."""
     for g in range(generations):
-        check_clear(used_seeds(seed, g, n_missions, n_paper_starts), cfg, f"ES seed {seed}, generation {g}",
+        check_clear(es_used_seeds(seed, g, n_missions, n_paper_starts), cfg, f"ES seed {seed}, generation {g}",
                     "; use fewer missions, generations or another seed")
 
 
@@ -156,7 +114,7 @@ class _Candidate:
         if "env_id" not in self.cfg:
             raise ValueError(f"{model_dir}: no config.yaml with an env_id beside the model")
         self.env_id = self.cfg["env_id"]
-        self.policy = load_learned_policy(model_dir)
+        self.policy = load_policy(model_dir)
         self.layer = OutputLayer(self.policy.model)
 
     def __call__(self, fam: Any) -> LearnedPolicy:
@@ -166,12 +124,12 @@ class _Candidate:
 
     def score(self, x: np.ndarray, seed: int, n_missions: int, n_paper: int) -> tuple[float, float]:
         self.layer.set(x)
-        from agents.harness.evaluation import policy_score
+        from agents.evaluation.sets import policy_score
 
         return policy_score(self, self.env_id, seed, n_missions, n_paper)
 
     def validate(self, x: np.ndarray, n_missions: int) -> tuple[float, float]:
-        from agents.harness.evaluation import validation_score
+        from agents.evaluation.sets import validation_score
 
         self.layer.set(x)
         return validation_score(self, self.env_id, n_missions)
@@ -199,7 +157,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
 
     Args:
         model_dir: a run dir, checkpoint dir or ``.zip`` with ``config.yaml`` beside it.
-        seed: the ES seed: CMA's sampler and the training episodes (:func:`train_seed`).
+        seed: the ES seed: CMA's sampler and the training episodes (:func:`agents.evaluation.seeds.es_train_seed`).
         generations: CMA generations in all (``resume`` continues up to this number).
         popsize: candidates per generation.
         sigma0: initial step size, in the units of the layer's weights.
@@ -207,9 +165,9 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         resume: continue from ``out/es_state.npz``.
         evaluate: run the comparison (``train.py --evaluate``'s) on the kept weights at the end.
         validation_missions: missions of the validation set that picks the kept weights
-            (:func:`agents.harness.evaluation.validation_score`; default its 64). More missions make
+            (:func:`agents.evaluation.sets.validation_score`; default its 64). More missions make
             the pick less of a lottery over the rare episodes that change by a whole libration crossing.
-        residual_finish: set the policy's ``residual_finish`` (:class:`agents.learned.ResidualMixer`:
+        residual_finish: set the policy's ``residual_finish`` (:class:`agents.action_map.ResidualMixer`:
             the base law flies alone within that length ratio of lm) for the whole run and the saved
             run dir; None keeps the saved config's. With ``generations=0`` this only validates and
             writes the start with the finish set.
@@ -229,7 +187,8 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                          f"train_seed), got {n_missions}, {n_paper_starts}, {generations}")
     if not (math.isfinite(sigma0) and sigma0 > 0):
         raise ValueError(f"sigma0 must be a positive number, got {sigma0!r}")
-    from agents.harness.evaluation import VALIDATION_MISSIONS, check_validation_missions
+    from agents.evaluation.seeds import VALIDATION_MISSIONS
+    from agents.evaluation.sets import check_validation_missions
 
     n_val = VALIDATION_MISSIONS if validation_missions is None else validation_missions
     check_validation_missions(n_val)
@@ -278,7 +237,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
 
     def record(gen_done: int) -> dict[str, Any]:
         return {"from": str(model_dir), "seed": seed, "generations": gen_done, "popsize": popsize, "sigma0": sigma0,
-                "n_missions": n_missions, "n_paper_starts": n_paper_starts, "train_seed": train_seed(seed, 0),
+                "n_missions": n_missions, "n_paper_starts": n_paper_starts, "train_seed": es_train_seed(seed, 0),
                 "best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
                 "validation_missions": n_val, "parameters": int(best_x.size), "residual_finish": finish,
                 **({"previous": cand.cfg[RECORD_KEY]} if cand.cfg.get(RECORD_KEY) else {})}
@@ -297,7 +256,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
     try:
         save(done, *committed)
         for gen in range(start_gen, generations):
-            s = train_seed(seed, gen)
+            s = es_train_seed(seed, gen)
             sols = []
             for _ in range(opt.population_size):
                 x = opt.ask()
@@ -329,15 +288,15 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         from agents.harness.experiment import Experiment
 
         cfg = RunConfig.from_dict(read_config(out / "config.yaml"))
-        pol = load_learned_policy(out, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs)
+        pol = load_policy(out, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs)
         Experiment(cfg, out).evaluate(pol)
     return summary
 
 
 def base_law_validation(model_dir: str | Path) -> tuple[str, float] | None:
     """(name, validation score) of the base law of a residual policy, or None for a plain policy."""
-    from agents.harness.evaluation import validation_score
-    from agents.learned import base_law
+    from agents.evaluation.sets import validation_score
+    from agents.action_map import base_law
 
     cfg = read_config(find_run_files(model_dir).config)
     name = cfg.get("residual_base") if cfg.get("residual_scale") else None

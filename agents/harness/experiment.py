@@ -23,10 +23,11 @@ import numpy as np
 from agents.harness.config import RunConfig, UsageError, resume_changes, torch_policy_kwargs
 from agents.harness.report import build_comparison, write_comparison
 from agents.harness.rundir import in_main_thread, save_run, write_command, write_text
-from agents.learned import (
-    LearnedPolicy, ObsNormalizer, ResidualMixer, RunFiles, algo_class, env_scenario, load_model,
-    refuse_legacy_pickle,
-)
+from agents.learned import LearnedPolicy
+from agents.obs_stats import ObsNormalizer
+from agents.action_map import ResidualMixer
+from agents.loading import RunFiles, algo_class, load_model, refuse_legacy_pickle
+from tether_env import env_scenario
 from tether_env.envs.core import make_params
 
 __all__ = ["Experiment", "make_training_vec_env"]
@@ -180,7 +181,7 @@ class Experiment:
         val_cb = None
         if cfg.val_freq:
             from agents.harness.callbacks import BestOnValidation
-            from agents.harness.evaluation import validation_score
+            from agents.evaluation.sets import validation_score
 
             val_cb = BestOnValidation(lambda: validation_score(self._validation_policy, cfg.env_id), self.venv,
                                       cfg.val_freq, _log)
@@ -269,16 +270,18 @@ class Experiment:
         ``length_rate`` and ``rate_tracking`` (``agents.rate_tracking.RateTrackingPolicy``, when that
         module exists; else listed in ``policies_skipped``). The sets (default ``cfg.eval_sets``):
         ``paper``, ``randomized`` (``n_episodes``, ``seed``), ``missions`` (``n_missions``,
-        ``mission_seed``), see :mod:`agents.harness.evaluation`. When both ``paper`` and
+        ``mission_seed``), see :mod:`agents.evaluation.sets`. When both ``paper`` and
         ``randomized`` run, the paper set's episode is the randomized set's episode 0 (the same env,
         seed and zero widths), not run twice. All episodes of a set run in lockstep, one batched
-        ``predict`` per step (:func:`agents.harness.evaluation.run_scenarios`).
+        ``predict`` per step (:func:`agents.evaluation.sets.run_scenarios`).
 
         ``write``: write comparison.json/.md (and the figures of the paper case if ``plots``,
         default ``cfg.plots``).
         """
-        from agents.harness.evaluation import SEED_POLICY, eval_sets, make_eval_env, run_set
-        from agents.learned import base_law
+        from agents.evaluation.seeds import SEED_POLICY
+        from agents.evaluation.sets import eval_sets, run_set
+        from agents.evaluation.rollout import make_eval_env
+        from agents.action_map import base_law
 
         cfg = self.cfg
         kw = dict(cfg.eval_env_kwargs if env_kwargs is None else env_kwargs)
@@ -309,7 +312,7 @@ class Experiment:
             hist = set_name in ("paper", "randomized")
             results[set_name] = {k: run_set(pol, cfg.env_id, es, record_history=hist) for k, pol in laws.items()}
         if "paper" in built and "paper" not in results:
-            from agents.harness.evaluation import EvalResult
+            from agents.evaluation.rollout import EvalResult
 
             results["paper"] = {k: EvalResult([r.episodes[0]], r.history) for k, r in results["randomized"].items()}
         results = {k: results[k] for k in built}  # the sets in their documented order

@@ -71,7 +71,7 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
 
     Args:
         env_id, env_kwargs: the eval env.
-        sets: set name -> its description (:meth:`agents.harness.evaluation.EvalSet.info`).
+        sets: set name -> its description (:meth:`agents.evaluation.sets.EvalSet.info`).
         episodes: set name -> policy name -> per-episode metrics.
         seed_policy: which seeds training, tuning and evaluation use.
         skipped: policy name -> why it is not in the comparison.

@@ -10,7 +10,7 @@ before the old one is removed. Whatever the moment of a kill, either ``checkpoin
 ``.checkpoint.old/`` is a complete, consistent checkpoint (:func:`checkpoint_dir` finds it), and
 leftover temp dirs are removed by the next save.
 
-Reading a run (``find_run_files``, ``load_learned_policy``) lives with the policy in
+Reading a run (``find_run_files``, ``load_policy``) lives with the policy in
 :mod:`agents.learned`.
 
 ``python -m agents.harness.rundir --convert-pickle runs/x/vecnormalize.pkl`` converts the pickled
@@ -31,7 +31,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterator
 
-from agents.learned import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer, RunFiles, find_run_files
+from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
+from agents.loading import RunFiles, find_run_files
 from tether_env.atomic import atomic_write, write_text_atomic
 
 __all__ = [

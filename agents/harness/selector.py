@@ -8,14 +8,14 @@ Per seed ``s``:
    (``RateTrackingPolicy.entries``). ``--episodes`` missions from the issue's ranges (the comparison's
    start widths) and ``--paper-starts`` randomized starts of the paper's mission
    (:data:`agents.tune_classical.PAPER_RANDOMIZE`) are flown under every candidate, on reset seeds
-   :func:`data_seeds` ``(s)``: ``SELECTOR_SEED + 100000 s ..`` for the missions and ``.. + 50000 ..``
+   :func:`agents.evaluation.seeds.selector_data_seeds` ``(s)``: ``SELECTOR_SEED + 100000 s ..`` for the missions and ``.. + 50000 ..``
    for the paper starts, disjoint from PPO training (small integers), the classical tuning
    (1000..1539), validation (2000..2499, 2500..2507), ES fine-tuning (4000 + 100000 seed + ...)
    and the comparison (12345.., 54321..); :func:`agents.harness.es.check_disjoint`'s blocks are
    checked. The costs go to ``dataset.npz`` (``--resume`` reuses them).
-2. **Fit.** :func:`agents.gain_selector.fit_selector` (torch seeded by ``s``); every
+2. **Fit.** :func:`fit_selector` (torch seeded by ``s``); every
    ``--check-every`` steps the network is scored on the validation set
-   (:func:`agents.harness.evaluation.validation_score`), and the best-validated one is kept.
+   (:func:`agents.evaluation.sets.validation_score`), and the best-validated one is kept.
 3. **Compare.** ``selector.json`` and ``config.yaml`` make a run dir that ``train.py --evaluate``
    reloads; the comparison (``comparison.json``/``.md``) is written as for any learned policy.
 
@@ -39,28 +39,18 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from agents.gain_selector import (GainSelector, GainSelectorPolicy, check_fit_args, episode_costs,
-                                  fit_selector)
-from agents.learned import SELECTOR_MODEL_FILE, SELECTOR_RECORD_KEY
+from agents.gain_selector import GainSelector, GainSelectorPolicy
+from agents.loading import SELECTOR_MODEL_FILE, SELECTOR_RECORD_KEY
 from tether_env.atomic import savez_atomic, write_csv_atomic, write_text_atomic
+from agents.evaluation.missions import PAPER_RANDOMIZE, paper_case, training_set
+from agents.evaluation.scores import FAIL_EXTRA_MIN
+from agents.evaluation.rollout import run_policy
+from agents.evaluation.seeds import selector_data_seeds
+from agents.gain_selector import mission_features
+from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
+from typing import Callable
 
 __all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector", "write_seed_summary"]
-
-#: First reset seed of the selector's training episodes (see the module docstring).
-SELECTOR_SEED = 10_000_000
-#: Per seed, the missions' seeds and the paper starts' seeds are two blocks of this many.
-BLOCK = 50_000
-
-
-def data_seeds(seed: int, n_missions: int, n_paper_starts: int) -> tuple[range, range]:
-    """The reset seeds of seed ``seed``'s training episodes: its missions, then its paper starts."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    for name, n in (("episodes", n_missions), ("paper_starts", n_paper_starts)):
-        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= BLOCK:
-            raise ValueError(f"{name} must be an integer in [0, {BLOCK}], got {n!r}")
-    s = SELECTOR_SEED + 2 * BLOCK * seed
-    return range(s, s + n_missions), range(s + BLOCK, s + BLOCK + n_paper_starts)
 
 
 def distinct_entries(entries: Sequence[Any]) -> list[Any]:
@@ -73,16 +63,15 @@ def distinct_entries(entries: Sequence[Any]) -> list[Any]:
 
 
 def _check_disjoint(seed: int, n_missions: int, n_paper: int, cfg: dict[str, Any]) -> None:
-    from agents.harness.es import check_clear
+    from agents.evaluation.seeds import check_clear
 
-    check_clear(data_seeds(seed, n_missions, n_paper), cfg, f"selector seed {seed}")
+    check_clear(selector_data_seeds(seed, n_missions, n_paper), cfg, f"selector seed {seed}")
 
 
 def _dataset(env_id: str, seed: int, n_missions: int, n_paper: int, entries: list, path: Path, resume: bool,
              log) -> dict[str, np.ndarray]:
     """Every candidate's cost on the seed's training episodes (``dataset.npz``, reused with ``resume``)."""
-    from agents import tune_classical as tc
-    from agents.harness.evaluation import env_scenario
+    from tether_env import env_scenario
 
     if resume and path.is_file():
         d = dict(np.load(path))
@@ -92,10 +81,10 @@ def _dataset(env_id: str, seed: int, n_missions: int, n_paper: int, entries: lis
         log(f"[selector] seed {seed}: reusing {path}")
         return d
     sc = env_scenario(env_id)
-    m_seeds, p_seeds = data_seeds(seed, n_missions, n_paper)
-    missions, rand = tc.training_set(sc, n_missions, m_seeds.start) if n_missions else ([], {})
-    missions = list(missions) + [tc.paper_case(sc)] * n_paper
-    widths = [rand] * n_missions + [tc.PAPER_RANDOMIZE[sc]] * n_paper
+    m_seeds, p_seeds = selector_data_seeds(seed, n_missions, n_paper)
+    missions, rand = training_set(sc, n_missions, m_seeds.start) if n_missions else ([], {})
+    missions = list(missions) + [paper_case(sc)] * n_paper
+    widths = [rand] * n_missions + [PAPER_RANDOMIZE[sc]] * n_paper
     seeds = list(m_seeds) + list(p_seeds)
     t0 = time.perf_counter()
     cost = episode_costs(entries, sc, missions, seeds, widths, log=log)
@@ -116,7 +105,8 @@ def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int 
     import yaml
 
     from agents.harness.config import RunConfig
-    from agents.harness.evaluation import env_scenario, validation_score
+    from tether_env import env_scenario
+    from agents.evaluation.sets import validation_score
     from agents.rate_tracking import RateTrackingPolicy
     from tether_env.envs.core import make_params
 
@@ -149,7 +139,7 @@ def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int 
     finally:  # Ctrl-C while fitting: keep the best network so far
         if "selector" in best:
             record = {"seed": seed, "episodes": n_missions, "paper_starts": n_paper_starts,
-                      "data_seeds": [r.start for r in data_seeds(seed, n_missions, n_paper_starts)],
+                      "data_seeds": [r.start for r in selector_data_seeds(seed, n_missions, n_paper_starts)],
                       "hidden": list(hidden), "steps": steps, "check_every": check_every, "lr": lr,
                       "batch_size": batch_size, "best_step": best["step"], "validation_score": best["score"],
                       "validation_success": best["success"], "law_validation_score": law_val,
@@ -264,3 +254,107 @@ def write_seed_summary(out: str | Path, seeds: Sequence[int]) -> dict[str, Any]:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions: Sequence[tuple[float, float]],
+                  seeds: Sequence[int], randomize: Sequence[dict], log: Callable[[str], None] | None = None
+                  ) -> np.ndarray:
+    """``(N, K)`` cost (min) of each gain set on each episode: the mission time, or
+    ``max_time_min + FAIL_EXTRA_MIN`` for a failure.
+
+    ``missions[i]`` starts from reset seed ``seeds[i]`` with the start half-widths
+    ``randomize[i]`` (episodes with equal widths run in one batch); every gain set flies the same
+    episodes."""
+    from tether_env.envs.core import make_params
+
+    n = len(missions)
+    if len(seeds) != n or len(randomize) != n or n == 0:
+        raise ValueError(f"need one seed and one start width per mission (>= 1), got {n}, {len(seeds)}, {len(randomize)}")
+    fail_min = make_params(scenario).max_time_min + FAIL_EXTRA_MIN
+    groups: dict[str, list[int]] = {}
+    for i, w in enumerate(randomize):
+        groups.setdefault(json.dumps(w, sort_keys=True), []).append(i)
+    cost = np.empty((n, len(entries)))
+    for k, g in enumerate(entries):
+        for key, rows in groups.items():
+            res = run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in rows], 1,
+                                0, json.loads(key), seeds=[seeds[i] for i in rows])
+            cost[rows, k] = [t if ok else fail_min for ok, t, *_ in res]
+        if log is not None:
+            log(f"[selector] gain set {k + 1}/{len(entries)}: mean cost {cost[:, k].mean():.1f} min")
+    return cost
+
+
+def check_fit_args(hidden: Sequence[int], epochs: int, lr: float, batch_size: int, check_every: int) -> None:
+    """ValueError naming the first bad setting of :func:`fit_selector`."""
+    for name, v in (("epochs", epochs), ("batch_size", batch_size), ("check_every", check_every)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden):
+        raise ValueError(f"hidden must be a non-empty list of layer widths >= 1, got {hidden!r}")
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not (math.isfinite(lr) and lr > 0):
+        raise ValueError(f"lr must be a positive number, got {lr!r}")
+
+
+def fit_selector(scenario: str, entries: Sequence[RateTrackingGains], l0_km: np.ndarray, lm_km: np.ndarray,
+                 cost_min: np.ndarray, seed: int = 0, hidden: Sequence[int] = (64, 64), epochs: int = 6000,
+                 lr: float = 1e-3, batch_size: int = 256, check_every: int = 500,
+                 check: Callable[[GainSelector, int], float] | None = None, cost_scale_min: float = 100.0,
+                 log: Callable[[str], None] | None = None) -> tuple[GainSelector, list[dict[str, float]]]:
+    """Fit a :class:`GainSelector` to measured costs (Adam on the mean squared error, in units of
+    ``cost_scale_min``), seeded by ``seed`` (torch's generator; one thread gives the same weights
+    every run).
+
+    ``epochs`` are minibatch steps of ``batch_size`` episodes drawn with replacement. Every
+    ``check_every`` steps (and at the end) ``check(selector, step)`` scores the current network
+    (lower is better, e.g. the validation set's score); the best-checked network is returned, the
+    last one when ``check`` is None. Returns ``(selector, log rows)``.
+    """
+    import torch
+
+    cost = np.asarray(cost_min, dtype=np.float64)
+    l0, lm = np.asarray(l0_km, dtype=np.float64).reshape(-1), np.asarray(lm_km, dtype=np.float64).reshape(-1)
+    if cost.ndim != 2 or cost.shape != (l0.size, len(entries)) or lm.shape != l0.shape:
+        raise ValueError(f"cost_min must be (N, {len(entries)}) for N missions, got {cost.shape} for {l0.size}")
+    if not np.all(np.isfinite(cost)):
+        raise ValueError("cost_min must be finite (a failure costs max_time_min + FAIL_EXTRA_MIN)")
+    check_fit_args(hidden, epochs, lr, batch_size, check_every)
+    gen = torch.Generator().manual_seed(int(seed))
+    sizes = [2, *hidden, len(entries)]
+    layers = []
+    for a, b in zip(sizes, sizes[1:]):
+        lin = torch.nn.Linear(a, b, dtype=torch.float64)
+        bound = 1.0 / math.sqrt(a)  # torch's default init, from our own generator
+        with torch.no_grad():
+            lin.weight.uniform_(-bound, bound, generator=gen)
+            lin.bias.uniform_(-bound, bound, generator=gen)
+        layers += [lin, torch.nn.Tanh()]
+    net = torch.nn.Sequential(*layers[:-1])
+    x = torch.as_tensor(mission_features(scenario, l0, lm))
+    y = torch.as_tensor(cost / cost_scale_min)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+
+    def snapshot(step: int) -> GainSelector:
+        lins = [m for m in net if isinstance(m, torch.nn.Linear)]
+        return GainSelector(scenario, list(entries), [m.weight.detach().numpy().T.copy() for m in lins],
+                            [m.bias.detach().numpy().copy() for m in lins], cost_scale_min, {"step": step})
+
+    best, best_score, rows = None, math.inf, []
+    for step in range(1, epochs + 1):
+        idx = torch.randint(0, len(x), (batch_size,), generator=gen)
+        loss = ((net(x[idx]) - y[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % check_every == 0 or step == epochs:
+            with torch.no_grad():
+                full = float(((net(x) - y) ** 2).mean())
+            sel = snapshot(step)
+            score = check(sel, step) if check is not None else math.nan
+            rows.append({"step": step, "train_rmse_min": math.sqrt(full) * cost_scale_min, "check_score": score})
+            if log is not None:
+                log(f"[selector] step {step}: train rmse {math.sqrt(full) * cost_scale_min:.1f} min"
+                    + ("" if check is None else f", check score {score:.2f}"))
+            if check is None or score < best_score:
+                best, best_score = sel, score
+    return best, rows

@@ -36,6 +36,9 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
+from agents.evaluation.scores import FAILURE_PENALTY_MIN, tuning_score
+from agents.evaluation.seeds import HPO_SEED_OFFSET
+from agents.harness.config import int_ge
 
 log = logging.getLogger(__name__)
 
@@ -758,18 +761,6 @@ def write_outputs(study: Any, out_dir: str | Path, to_config: Callable[[dict[str
 # ---------------------------------------------------------------------------------------------
 # The training objective of train.py --optimize
 # ---------------------------------------------------------------------------------------------
-#: Added to max_time_min for an episode that does not succeed (failure or time limit) [min].
-FAILURE_PENALTY_MIN = 100.0
-#: Offset of the tuning scenario seeds from the comparison's --eval-seed.
-TUNE_SEED_OFFSET = 100_000
-
-
-def tuning_score(episodes: list[dict], max_time_min: float, penalty_min: float = FAILURE_PENALTY_MIN) -> float:
-    """Success-weighted mission time [min], to minimize: the mean over episodes of the mission
-    time if the episode succeeds, else ``max_time_min + penalty_min``."""
-    if not episodes:
-        raise ValueError("tuning_score needs at least one episode")
-    return float(np.mean([e["mission_time_min"] if e["success"] else max_time_min + penalty_min for e in episodes]))
 
 
 def tuning_scenarios(env_id: str, n_episodes: int, seed: int, eval_seed: int, eval_episodes: int,
@@ -781,7 +772,7 @@ def tuning_scenarios(env_id: str, n_episodes: int, seed: int, eval_seed: int, ev
     Raises:
         ValueError: the seeds overlap the comparison's, or ``n_episodes < 1``.
     """
-    from agents.harness.evaluation import scenario_set
+    from agents.evaluation.sets import scenario_set
 
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
         raise ValueError(f"tuning episodes must be an integer >= 1, got {n_episodes!r}")
@@ -816,7 +807,7 @@ class TrainingObjective:
         self.out = Path(out)
         self.n_evaluations = int(n_evaluations)
         self.action_map = bool(action_map)
-        self.scenarios = tuning_scenarios(base.env_id, tune_episodes, base.eval_seed + TUNE_SEED_OFFSET,
+        self.scenarios = tuning_scenarios(base.env_id, tune_episodes, base.eval_seed + HPO_SEED_OFFSET,
                                           base.eval_seed, base.eval_episodes, base.eval_env_kwargs)
 
     def base_flat(self) -> dict[str, Any]:
@@ -845,7 +836,7 @@ class TrainingObjective:
 
     def score(self, exp: Any) -> tuple[float, list[dict]]:
         """The trained policy's tuning score and episodes."""
-        from agents.harness.evaluation import make_eval_env, run_scenarios
+        from agents.evaluation.rollout import make_eval_env, run_scenarios
 
         kw = self.base.eval_env_kwargs
         env = make_eval_env(self.base.env_id, kw)
@@ -909,7 +900,6 @@ class TrainingObjective:
 # ---------------------------------------------------------------------------------------------
 def add_arguments(ap: Any) -> None:
     """The --optimize and multi-seed flags of train.py."""
-    from agents.harness.cli import _int_ge as int_ge  # the CLI's own integer flags
 
     g = ap.add_argument_group(
         "hyperparameter search and multi-seed runs (Optuna; needs the tune extra)",

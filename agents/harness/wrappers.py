@@ -8,13 +8,13 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from agents.learned import ResidualMixer
+from agents.action_map import ResidualMixer
 
 __all__ = ["ResidualVecEnv"]
 
 
 class ResidualVecEnv(VecEnvWrapper):
-    """Applies a policy's action map (:class:`agents.learned.ResidualMixer`) inside training.
+    """Applies a policy's action map (:class:`agents.action_map.ResidualMixer`) inside training.
 
     The agent sees the env observation plus the mixer's features (if any) and acts in [-1, 1];
     the wrapped env receives ``mixer.combine(obs, action)``. ``terminal_observation`` infos are

@@ -19,8 +19,9 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
 from agents.harness import cli as train
-from agents.harness.evaluation import run_scenarios, scenario_set
-from agents.learned import load_learned_policy
+from agents.evaluation.rollout import run_scenarios
+from agents.evaluation.sets import scenario_set
+from agents.loading import load_policy
 from agents.mission_function import MissionFunctionPolicy
 from tether_env.envs.core import make_params
 
@@ -74,7 +75,7 @@ def test_ppo_deploy_command_as_documented(tmp_path):
     # The baseline completes the paper's deployment.
     assert comp["policies"]["mission_function"]["episodes"][0]["success"]
     # Reload and re-evaluate: the saved model reproduces the table exactly.
-    pol = load_learned_policy(out)
+    pol = load_policy(out)
     obs0, _ = gym.make("TetherDeploy-v0").reset(seed=0)
     a1, _ = pol.predict(obs0)
     a2, _ = pol.predict(np.stack([obs0] * 3))
@@ -198,7 +199,7 @@ def test_sigint_saves_model_and_comparison(tmp_path):
 
 
 def test_action_maps_and_features():
-    from agents.learned import ResidualMixer
+    from agents.action_map import ResidualMixer
 
     p = make_params("retrieve")
     rng = np.random.default_rng(0)

@@ -18,10 +18,13 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 pytest.importorskip("cmaes")
 
-from agents.harness import es, evaluation
+from agents.harness import es
+from agents.evaluation import sets as evaluation
 from agents.harness.config import RunConfig
 from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
-from agents.learned import load_learned_policy, read_config
+from agents.loading import load_policy, read_config
+from agents.evaluation.seeds import ES_SEED, check_clear, es_train_seed, reserved_seeds
+from agents.evaluation.sets import policy_score, validation_score
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL = ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0"
@@ -31,8 +34,8 @@ def test_training_seeds_are_disjoint_from_every_other_seed_block():
     cfg = read_config(MODEL / "config.yaml")
     for seed in range(3):  # the default sizes, every allowed generation
         es.check_disjoint(seed, 100, 40, 8, cfg)
-    firsts = [es.train_seed(s, g) for s in range(10) for g in range(100)]
-    assert len(set(firsts)) == len(firsts) and min(firsts) >= es.ES_SEED
+    firsts = [es_train_seed(s, g) for s in range(10) for g in range(100)]
+    assert len(set(firsts)) == len(firsts) and min(firsts) >= ES_SEED
     assert np.diff(sorted(firsts)).min() >= 1000  # a generation's 500 + 500 seeds never reach the next one's
     # 500 missions from seed 0 reach the randomized evaluation set (12345..) at generation 8.
     with pytest.raises(ValueError, match="generation 8.*randomized evaluation set"):
@@ -40,11 +43,11 @@ def test_training_seeds_are_disjoint_from_every_other_seed_block():
     with pytest.raises(ValueError, match="mission evaluation set"):
         es.check_disjoint(0, 100, 400, 0, {**cfg, "eval_mission_seed": 4100})
     with pytest.raises(ValueError, match="seed"):
-        es.train_seed(-1, 0)
+        es_train_seed(-1, 0)
 
 
 def test_output_layer_round_trip_changes_the_action_and_refuses_bad_vectors():
-    pol = load_learned_policy(MODEL)
+    pol = load_policy(MODEL)
     layer = es.OutputLayer(pol.model)
     x = layer.get()
     assert x.shape == (65,) and x.dtype == np.float64
@@ -67,7 +70,7 @@ def test_output_layer_round_trip_changes_the_action_and_refuses_bad_vectors():
 def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path, monkeypatch):
     # A small validation set keeps the test fast; the objective and the bookkeeping are the real ones.
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id, n_missions=64: policy_score(make_policy, env_id, 2000, 0, 1))
     src = tmp_path / "src"
     shutil.copytree(MODEL, src)
     out = tmp_path / "es"
@@ -94,13 +97,14 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
     cfg = read_config(out / "config.yaml")
     assert cfg[es.RECORD_KEY]["best_generation"] == s2["best_generation"]
     RunConfig.from_dict(cfg)
-    pol = load_learned_policy(out)
-    assert pol.name == "ppo_es" and load_learned_policy(src).name == "ppo"  # tables tell them apart
+    pol = load_policy(out)
+    assert pol.name == "ppo_es" and load_policy(src).name == "ppo"  # tables tell them apart
     kept = np.load(out / "es_state.npz")["best_x"]
     np.testing.assert_allclose(es.OutputLayer(pol.model).get(), kept, rtol=0, atol=1e-7)
-    from agents.learned import LearnedPolicy, ResidualMixer
+    from agents.learned import LearnedPolicy
+    from agents.action_map import ResidualMixer
 
-    again = evaluation.policy_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
+    again = policy_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
                                                        residual=ResidualMixer.from_config(fam, cfg)),
                              cfg["env_id"], 2000, 0, 1)
     assert again[0] == pytest.approx(s2["validation_score"])
@@ -108,7 +112,7 @@ def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path,
 
 def test_ctrl_c_saves_the_best_weights_and_state(tmp_path, monkeypatch):
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id, n_missions=64: policy_score(make_policy, env_id, 2000, 0, 1))
     calls = {"n": 0}
     real = es._Candidate.score
 
@@ -125,7 +129,7 @@ def test_ctrl_c_saves_the_best_weights_and_state(tmp_path, monkeypatch):
                     log=lambda m: None)
     assert (out / "model.zip").is_file() and (out / "es_state.npz").is_file()
     assert int(np.load(out / "es_state.npz")["generation"]) == 0
-    load_learned_policy(out)
+    load_policy(out)
 
 
 def test_bad_arguments_are_refused_with_the_value(tmp_path):
@@ -144,10 +148,10 @@ def test_bad_arguments_are_refused_with_the_value(tmp_path):
 
 def test_the_whole_validation_block_is_reserved():
     # A validation set of up to 500 missions uses reset seeds 2000..2499: no other block may touch them.
-    reserved = es.reserved_seeds({})
+    reserved = reserved_seeds({})
     assert reserved["validation missions"] == range(2000, 2500)
     with pytest.raises(ValueError, match="validation missions"):
-        es.check_clear([range(2400, 2410)], {}, "test")
+        check_clear([range(2400, 2410)], {}, "test")
 
 
 def test_cli_reports_a_missing_model_or_a_bad_flag_as_a_usage_error(tmp_path, capsys):
@@ -164,16 +168,17 @@ SHIPPED_RETRIEVE = ROOT / "agents" / "pretrained" / "ppo_es_TetherRetrieve-v0"
 
 
 def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
-    from agents.learned import LearnedPolicy, ResidualMixer
+    from agents.learned import LearnedPolicy
+    from agents.action_map import ResidualMixer
 
     cfg = read_config(SHIPPED_RETRIEVE / "config.yaml")
     rec = cfg[es.RECORD_KEY]
     RunConfig.from_dict(cfg)
-    pol = load_learned_policy(SHIPPED_RETRIEVE)
+    pol = load_policy(SHIPPED_RETRIEVE)
     assert pol.name == "ppo_es" and rec["validation_missions"] == 400
     # ES v6 seed 5 (from v5 seed 2, itself from the PPO seed 2), 40 paper starts a generation.
     assert (rec["seed"], rec["n_missions"], rec["n_paper_starts"]) == (5, 340, 40) and rec["previous"]["seed"] == 2
-    score = evaluation.validation_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
+    score = validation_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
                                                                   residual=ResidualMixer.from_config(fam, cfg)),
                                         "TetherRetrieve-v0", rec.get("validation_missions", 64))
     assert score == (rec["validation_score"], rec["validation_success"])
@@ -183,7 +188,7 @@ def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatc
     """--residual-finish with 0 generations validates and writes the start with the gate; the run dir
     flies it, the record keeps the source's ES record, and a resume with another gate is refused."""
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id, n_missions=64: evaluation.policy_score(make_policy, env_id, 2000, 0, 1))
+                        lambda make_policy, env_id, n_missions=64: policy_score(make_policy, env_id, 2000, 0, 1))
     src = tmp_path / "src"
     shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_es_TetherDeploy-v0", src)
     out = tmp_path / "gated"
@@ -194,10 +199,10 @@ def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatc
     rec = cfg[es.RECORD_KEY]
     assert rec["residual_finish"] == 1.25 and rec["generations"] == 0 and rec["best_generation"] == -1
     assert rec["previous"] == read_config(src / "config.yaml")[es.RECORD_KEY]
-    pol = load_learned_policy(out)
-    assert pol.residual.finish == 1.25 and load_learned_policy(src).residual.finish is None
-    np.testing.assert_array_equal(es.OutputLayer(pol.model).get(), es.OutputLayer(load_learned_policy(src).model).get())
-    again = evaluation.policy_score(lambda fam: es._Candidate(out)(fam), cfg["env_id"], 2000, 0, 1)
+    pol = load_policy(out)
+    assert pol.residual.finish == 1.25 and load_policy(src).residual.finish is None
+    np.testing.assert_array_equal(es.OutputLayer(pol.model).get(), es.OutputLayer(load_policy(src).model).get())
+    again = policy_score(lambda fam: es._Candidate(out)(fam), cfg["env_id"], 2000, 0, 1)
     assert again[0] == pytest.approx(s["validation_score"])
     with pytest.raises(ValueError, match="ran with residual_finish = 1.25, not 1.5"):
         es.finetune(src, out, generations=1, resume=True, residual_finish=1.5, **kw)
@@ -240,7 +245,7 @@ def test_kill_saves_the_es_run_and_its_state(tmp_path):
     assert 1 <= done < 100, text
     with open(out / "es_log.csv") as f:
         assert [int(r["generation"]) for r in csv.DictReader(f)] == list(range(-1, done))
-    load_learned_policy(out)
+    load_policy(out)
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
     s = es.finetune(MODEL, out, generations=done + 1, popsize=4, n_missions=0, n_paper_starts=1, resume=True,
                     validation_missions=1, evaluate=False, log=lambda m: None)

@@ -16,9 +16,10 @@ pytest.importorskip("stable_baselines3")
 import tether_env  # noqa: F401
 from agents.harness import cli
 from agents.harness.config import RunConfig, UsageError
-from agents.harness.evaluation import (
-    EVAL_SEEDS, MISSION_RANGES, SEED_POLICY, eval_sets, mission_set, parse_eval_sets, run_scenarios, run_set,
-)
+from agents.evaluation.seeds import EVAL_SEEDS, SEED_POLICY
+from agents.evaluation.missions import MISSION_RANGES
+from agents.evaluation.sets import eval_sets, mission_set, parse_eval_sets
+from agents.evaluation.rollout import run_scenarios
 from agents.harness.report import build_comparison, comparison_markdown
 from agents.length_rate import LengthRatePolicy
 from agents.mission_function import MissionFunctionPolicy

@@ -17,7 +17,7 @@ pytest.importorskip("stable_baselines3")
 
 from agents.harness import cli
 from agents.harness.callbacks import expected_final_timesteps
-from agents.harness.config import from_zoo, load_zoo_config
+from agents.harness.config import from_zoo
 from agents.harness.experiment import Experiment
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -83,7 +83,7 @@ def test_resume_applies_overrides_and_refuses_the_rest(tmp_path, capsys):
     saved = yaml.safe_load((out2 / "config.yaml").read_text())
     assert saved["hyperparams"]["learning_rate"] == 1e-5 and saved["hyperparams"]["n_steps"] == 64
     assert "learning_rate" in capsys.readouterr().out  # "resuming ... with {'learning_rate': 1e-05}"
-    from agents.learned import load_model
+    from agents.loading import load_model
 
     m = load_model(out2 / "model.zip", "ppo")
     assert m.learning_rate == 1e-5 and m.lr_schedule(1.0) == pytest.approx(1e-5) and m.n_steps == 64

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import tether_env  # noqa: F401
-from agents.learned import LearnedPolicy, ResidualMixer, base_law
+from agents.learned import LearnedPolicy
+from agents.action_map import ResidualMixer, base_law
 from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.envs.core import make_params
 
@@ -148,7 +149,7 @@ def test_law_units_let_the_residual_cut_full_braking():
     # from below 2 km: the schedule's entry from 2 km coasts at first, and a long mission's hold
     # curve lets the burst run.)
     import gymnasium as gym
-    from agents.learned import ResidualMixer
+    from agents.action_map import ResidualMixer
 
     env = gym.make_vec("TetherDeploy-v0", num_envs=3, l0_range_km=(0.5, 1.9), lm_range_km=(20.0, 40.0))
     obs, _ = env.reset(seed=0)

@@ -10,9 +10,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.harness.evaluation import EvalResult, HISTORY_KEYS
+from agents.evaluation.rollout import EvalResult, HISTORY_KEYS
 from agents.harness.plots import ground_tracks, policy_styles, time_histories
-from agents.learned import LearnedPolicy, ResidualMixer, load_learned_policy
+from agents.learned import LearnedPolicy
+from agents.action_map import ResidualMixer
+from agents.loading import load_policy
 from tether_env.envs.core import OBS_DIM, make_params
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -95,5 +97,5 @@ def test_shipped_models_know_their_observation_length():
     from tether_env.envs.core import OBS_DIM
 
     # The shipped models were trained on the 11-entry observation (ln l0, ln lm included).
-    assert load_learned_policy(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0").obs_dim == OBS_DIM
-    assert load_learned_policy(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0").obs_dim == OBS_DIM
+    assert load_policy(ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0").obs_dim == OBS_DIM
+    assert load_policy(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0").obs_dim == OBS_DIM

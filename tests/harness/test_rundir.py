@@ -16,7 +16,9 @@ pytest.importorskip("stable_baselines3")
 
 from agents.harness import cli
 from agents.harness.rundir import checkpoint_dir, convert_pickle, save_checkpoint
-from agents.learned import ObsNormalizer, ResidualMixer, find_run_files, load_learned_policy
+from agents.obs_stats import ObsNormalizer
+from agents.action_map import ResidualMixer
+from agents.loading import find_run_files, load_policy
 from tether_env.envs.core import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -126,9 +128,9 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
     stats.apply_to(vn)
     vn.save(str(run / "vecnormalize.pkl"))
     with pytest.raises(ValueError, match="--convert-pickle"):
-        load_learned_policy(run)
+        load_policy(run)
     convert_pickle(run / "vecnormalize.pkl")
-    pol = load_learned_policy(run)
+    pol = load_policy(run)
     np.testing.assert_array_equal(pol.obs_norm.obs_mean, stats.obs_mean)
 
 

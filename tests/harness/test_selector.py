@@ -13,32 +13,35 @@ pytest.importorskip("stable_baselines3")
 
 from agents import gain_selector
 from agents.harness import cli as train
-from agents.harness import evaluation, selector
+from agents.harness import selector
+from agents.evaluation import sets as evaluation
 from agents.harness.config import RunConfig, SELECTOR_ALGO, UsageError
-from agents.learned import SELECTOR_ALGO as LEARNED_SELECTOR_ALGO
-from agents.learned import load_learned_policy, read_config
+from agents.loading import SELECTOR_ALGO as LEARNED_SELECTOR_ALGO
+from agents.loading import load_policy, read_config
+from agents.evaluation.sets import policy_score, validation_score
+from agents.evaluation.seeds import SELECTOR_BLOCK, SELECTOR_SEED, selector_data_seeds
 
 
 def _small_validation(monkeypatch):
     # A small validation set keeps the test fast; the bookkeeping is the real one.
     monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id: evaluation.policy_score(make_policy, env_id, 2000, 1, 0, exact=1))
+                        lambda make_policy, env_id: policy_score(make_policy, env_id, 2000, 1, 0, exact=1))
 
 
 def test_training_seeds_are_disjoint_from_every_other_seed_block():
     cfg = RunConfig(algo="selector", env_id="TetherDeploy-v0", timesteps=0).to_dict()
     blocks = []
     for seed in range(10):
-        selector._check_disjoint(seed, selector.BLOCK, selector.BLOCK, cfg)
-        blocks += list(selector.data_seeds(seed, selector.BLOCK, selector.BLOCK))
+        selector._check_disjoint(seed, SELECTOR_BLOCK, SELECTOR_BLOCK, cfg)
+        blocks += list(selector_data_seeds(seed, SELECTOR_BLOCK, SELECTOR_BLOCK))
     starts = sorted(r.start for r in blocks)
-    assert np.diff(starts).min() == selector.BLOCK and starts[0] == selector.SELECTOR_SEED
+    assert np.diff(starts).min() == SELECTOR_BLOCK and starts[0] == SELECTOR_SEED
     with pytest.raises(ValueError, match="mission evaluation set"):
-        selector._check_disjoint(0, 100, 0, {**cfg, "eval_mission_seed": selector.SELECTOR_SEED + 50})
-    for bad in (dict(seed=-1, n_missions=1, n_paper_starts=0), dict(seed=0, n_missions=selector.BLOCK + 1, n_paper_starts=0),
+        selector._check_disjoint(0, 100, 0, {**cfg, "eval_mission_seed": SELECTOR_SEED + 50})
+    for bad in (dict(seed=-1, n_missions=1, n_paper_starts=0), dict(seed=0, n_missions=SELECTOR_BLOCK + 1, n_paper_starts=0),
                 dict(seed=0, n_missions=1, n_paper_starts=1.5)):
         with pytest.raises(ValueError):
-            selector.data_seeds(**bad)
+            selector_data_seeds(**bad)
     assert SELECTOR_ALGO == LEARNED_SELECTOR_ALGO
 
 
@@ -52,14 +55,14 @@ def test_train_keeps_the_best_validated_network_resumes_from_its_data_and_reload
         assert (out / f).is_file()
     data = np.load(out / "dataset.npz")
     assert data["cost_min"].shape == (5, s1["gain_sets"]) and s1["gain_sets"] >= 2
-    assert list(data["seed"]) == [*range(selector.SELECTOR_SEED, selector.SELECTOR_SEED + 4),
-                                  selector.SELECTOR_SEED + selector.BLOCK]
+    assert list(data["seed"]) == [*range(SELECTOR_SEED, SELECTOR_SEED + 4),
+                                  SELECTOR_SEED + SELECTOR_BLOCK]
     cfg = read_config(out / "config.yaml")
     RunConfig.from_dict(cfg)  # an ordinary run config (the record is skipped)
     assert cfg["algo"] == "selector" and cfg["selector_fit"]["best_step"] == s1["best_step"]
-    pol = load_learned_policy(out)
+    pol = load_policy(out)
     assert isinstance(pol, gain_selector.GainSelectorPolicy) and pol.name == "selector"
-    again = evaluation.validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector), "TetherDeploy-v0")
+    again = validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector), "TetherDeploy-v0")
     assert again[0] == s1["validation_score"]
     # --resume reuses the data (no episode is flown again) and refits the same network.
     monkeypatch.setattr(selector, "episode_costs", lambda *a, **k: pytest.fail("the data was flown again"))
@@ -109,8 +112,8 @@ SHIPPED = Path(__file__).resolve().parents[2] / "agents" / "pretrained" / "selec
 
 def test_the_shipped_selector_reproduces_its_validation_score_and_flies_any_mission(tmp_path):
     rec = read_config(SHIPPED / "config.yaml")["selector_fit"]
-    pol = load_learned_policy(SHIPPED)
-    score, success = evaluation.validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector),
+    pol = load_policy(SHIPPED)
+    score, success = validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector),
                                                  "TetherDeploy-v0")
     assert (score, success) == (rec["validation_score"], rec["validation_success"])
     out = tmp_path / "ev"

@@ -12,7 +12,6 @@ import os
 import signal
 import time
 import uuid
-from pathlib import Path
 
 import pytest
 
@@ -22,6 +21,7 @@ from optuna.trial import TrialState  # noqa: E402
 
 from agents.harness import tuning  # noqa: E402
 from agents.harness.tuning import StorageUnreachable, TuneConfig, run_study, run_worker  # noqa: E402
+from agents.evaluation.scores import FAILURE_PENALTY_MIN
 
 PG_URL = os.environ.get("TETHER_TEST_PG_URL")
 PG_SKIP = "TETHER_TEST_PG_URL is not set (.ci/run starts a throwaway PostgreSQL and sets it)"
@@ -339,8 +339,9 @@ TINY = ["--env", "TetherDeploy-v0", "--env-kwargs", "max_time_min=12", "--n-envs
 
 
 def test_tuning_scenarios_are_disjoint_from_the_comparison():
-    from agents.harness.evaluation import scenario_set
-    from agents.harness.tuning import tuning_scenarios, tuning_score
+    from agents.evaluation.sets import scenario_set
+    from agents.harness.tuning import tuning_scenarios
+    from agents.evaluation.scores import tuning_score
 
     tune = tuning_scenarios("TetherDeploy-v0", 4, 112345, 12345, 10)
     comp = scenario_set("TetherDeploy-v0", 10, seed=12345)
@@ -366,7 +367,7 @@ def test_optimize_end_to_end_then_retrain_with_best(tmp_path, capsys):
     done = finished(study)
     assert len(done) == 2 and all(t.state == TrialState.COMPLETE for t in done)
     # Every tuning episode of 12 min fails (the deployment takes ~125 min): max_time + penalty.
-    assert all(t.value == pytest.approx(12.0 + tuning.FAILURE_PENALTY_MIN) for t in done)
+    assert all(t.value == pytest.approx(12.0 + FAILURE_PENALTY_MIN) for t in done)
     assert all(sorted(t.intermediate_values) == [0, 1] for t in done)
     rows = (out / "trials.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[1].startswith("0,COMPLETE,")

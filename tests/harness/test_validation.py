@@ -11,10 +11,12 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
 from agents.harness import cli as train
-from agents.harness import evaluation
+from agents.evaluation import sets as evaluation
 from agents.harness.config import RunConfig, UsageError
-from agents.learned import load_learned_policy
+from agents.loading import load_policy
 from agents.rate_tracking import RateTrackingPolicy
+from agents.evaluation.seeds import EVAL_SEEDS, TUNING_SEED, VALIDATION_MISSIONS, VALIDATION_SEED
+from agents.evaluation.sets import make_params, validation_score
 
 
 def _paper_obs() -> np.ndarray:
@@ -34,15 +36,14 @@ def test_val_freq_is_a_config_key_and_a_flag():
 
 
 def test_validation_set_is_disjoint_from_the_comparison_and_scores_the_law():
-    assert evaluation.VALIDATION_SEED not in evaluation.EVAL_SEEDS.values()
-    from agents import tune_classical as tc
+    assert VALIDATION_SEED not in EVAL_SEEDS.values()
 
-    assert tc.TRAIN_SEED + 1000 <= evaluation.VALIDATION_SEED  # the tuner's seeds run 1000..1503
-    assert evaluation.VALIDATION_MISSIONS <= 500  # mission seeds 2000.. stay below the paper starts' 2500..
-    val, succ = evaluation.validation_score(lambda fam: RateTrackingPolicy(fam), "TetherRetrieve-v0")
+    assert TUNING_SEED + 1000 <= VALIDATION_SEED  # the tuner's seeds run 1000..1503
+    assert VALIDATION_MISSIONS <= 500  # mission seeds 2000.. stay below the paper starts' 2500..
+    val, succ = validation_score(lambda fam: RateTrackingPolicy(fam), "TetherRetrieve-v0")
     assert 0.0 < val < 400.0 and 0.0 <= succ <= 1.0
     # Deterministic: the same policy scores the same.
-    assert evaluation.validation_score(lambda fam: RateTrackingPolicy(fam), "TetherRetrieve-v0") == (val, succ)
+    assert validation_score(lambda fam: RateTrackingPolicy(fam), "TetherRetrieve-v0") == (val, succ)
 
 
 def test_the_best_validated_weights_are_saved(tmp_path, monkeypatch):
@@ -50,7 +51,7 @@ def test_the_best_validated_weights_are_saved(tmp_path, monkeypatch):
     seen = []
 
     def fake_score(make_policy, env_id):
-        pol = make_policy(evaluation.make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0)))
+        pol = make_policy(make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0)))
         obs = _paper_obs()
         seen.append(pol.predict(obs)[0].copy())
         return [10.0, 5.0, 7.0, 9.0][min(len(seen) - 1, 3)], 1.0
@@ -67,7 +68,7 @@ def test_the_best_validated_weights_are_saved(tmp_path, monkeypatch):
     assert summary["best_step"] == steps[1] and summary["best_score_min"] == 5.0
     assert not np.array_equal(seen[1], seen[-1])  # training moved the policy after the best step
     # The saved model (weights and observation statistics) acts as it did at the best step.
-    pol = load_learned_policy(out)
+    pol = load_policy(out)
     obs = _paper_obs()
     np.testing.assert_array_equal(pol.predict(obs)[0], seen[1])
 

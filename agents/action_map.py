@@ -1,0 +1,170 @@
+"""The action map of a learned policy: a residual on a classical law, or actions in units of the local
+equilibrium tension. It is part of the policy, not of the env."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+
+class ResidualMixer:
+    """Maps a learned action in [-1, 1] to the env's tension action, for policies trained that way.
+
+    ``mode="residual"`` (config key ``residual_scale``): residual control on a base law (config key
+    ``residual_base``, one of :data:`BASES`: the mission-function law (default),
+    :class:`agents.length_rate.LengthRatePolicy` or ``agents.rate_tracking.RateTrackingPolicy``),
+    ``T_hat = T_base(obs) + scale * U * a``, with the unit ``U`` (config key ``residual_units``)
+    ``3 Lambda`` (``"equilibrium"``, default) or, with ``"law"``, ``max(T_base, 3 Lambda)`` where
+    T_base is first clipped to the env's tension range: a residual as large as the law's applied
+    tension, so that it can also cut the law's full braking (e.g. at the start of a deployment).
+    ``mode="equilibrium"`` (config key ``equilibrium_scale``): tension in units of the local
+    radial-equilibrium tension, ``T_hat = 3 Lambda (1 + scale * a)``, so the policy's
+    resolution shrinks with the tether (at 1 km that tension is 2 N of a 1040 N range).
+    ``mode="plain"``: the learned action is the env action (used with ``features`` only).
+
+    ``finish`` (config key ``residual_finish``, a length ratio g >= 1, residual mode only): the
+    residual is off, and the base law flies alone, once the tether is within a factor g of the target
+    length or past it (retrieving ``l < g lm``, deploying ``l > lm / g``). The law's own finish is
+    robust where a residual trained mostly on the approach can overshoot the box and hunt outside it.
+
+    ``3 Lambda`` is the nondimensional tension that holds the tether at rest on the local vertical
+    at its current length. The result is mapped to the env's action and clipped, like the
+    baseline's. Every method takes the env's full observation (``OBS_DIM`` entries) and reads each
+    row's own mission from it (``tether_env.envs.core.mission_params_from_obs`` on ``params``, the
+    env's family of missions): Lambda, the feature scales, the base law and the tension range are
+    the row's, so one mixer serves a batch of envs flying different missions.
+    """
+
+    #: Base laws a residual policy can be trained on (config key ``residual_base``), as
+    #: ``(module, class)``; each is built as ``cls(params)`` and must have ``tension_hat(obs)``.
+    #: ``agents.rate_tracking`` is imported only when asked for (it may be absent).
+    BASE_LAWS = {
+        "mission_function": ("agents.mission_function", "MissionFunctionPolicy"),
+        "length_rate": ("agents.length_rate", "LengthRatePolicy"),
+        "rate_tracking": ("agents.rate_tracking", "RateTrackingPolicy"),
+    }
+    BASES = tuple(BASE_LAWS)
+    MODES = ("residual", "equilibrium", "plain")
+    UNITS = ("equilibrium", "law")
+    #: Extra observation features appended when ``features`` (config key ``obs_features``).
+    N_FEATURES = 2
+
+    def __init__(self, params: Any, scale: float, mode: str = "residual", features: bool = False,
+                 base: str = "mission_function", units: str = "equilibrium", finish: float | None = None,
+                 base_gains: dict | None = None):
+        if mode not in self.MODES:
+            raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
+        self.finish = self.check_finish(finish)
+        if self.finish is not None and mode != "residual":
+            raise ValueError(f"residual_finish needs a residual policy (residual_scale), not mode {mode!r}")
+        if units not in self.UNITS:
+            raise ValueError(f"residual_units must be one of {self.UNITS}, got {units!r}")
+        self.units = units
+        self.base = base_law(base, params, base_gains)
+        self.base_name = base
+        self.params = self.base.params
+        self.scale = float(scale)
+        self.mode = mode
+        self.features = bool(features)
+
+    @staticmethod
+    def check_finish(value: Any) -> float | None:
+        """``residual_finish`` as a float, or None (off); ValueError unless a finite length ratio >= 1."""
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 1:
+            raise ValueError(f"residual_finish must be a finite length ratio >= 1 (or absent: off), got {value!r}")
+        return float(value)
+
+    def _mission(self, obs: np.ndarray):
+        from tether_env.envs.core import mission_params_from_obs
+
+        return mission_params_from_obs(obs, self.params)
+
+    def feature_columns(self, raw_obs: np.ndarray) -> np.ndarray:
+        """``(..., N_FEATURES)`` float32: ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)``,
+        each row with its own mission."""
+        obs = np.asarray(raw_obs, dtype=np.float32)
+        mp = self._mission(obs)
+        lam = np.maximum(obs[..., 0].astype(np.float64) * mp.lam_ref, 1e-9)
+        f1 = np.log(lam / mp.lam_m) / np.log(np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
+        f2 = np.arcsinh(np.clip(obs[..., 2].astype(np.float64) / lam, -1e6, 1e6))
+        return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
+
+    def augment(self, raw_obs: np.ndarray, net_obs: np.ndarray | None = None) -> np.ndarray:
+        """The network's input: ``net_obs`` (default ``raw_obs``) plus :meth:`feature_columns` of
+        ``raw_obs`` when ``features``. ``net_obs`` is the observation cut to what a model was trained
+        on (:class:`LearnedPolicy`); the features always come from the full ``raw_obs``."""
+        obs = np.asarray(raw_obs, dtype=np.float32)
+        net = obs if net_obs is None else np.asarray(net_obs, dtype=np.float32)
+        if not self.features:
+            return net
+        return np.concatenate([net, self.feature_columns(obs)], axis=-1)
+
+    def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray) -> np.ndarray:
+        """The env action ``(..., 1)`` for the learned action at the full env observation ``raw_obs``."""
+        from tether_env.envs.core import tension_hat_to_action
+
+        obs = np.asarray(raw_obs, dtype=np.float64)
+        a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
+        if self.mode == "plain":
+            return a.astype(np.float32)[..., None]
+        mp = self._mission(raw_obs)
+        t_eq = 3.0 * obs[..., 0] * mp.lam_ref  # 3 Lambda of each row's mission
+        if self.finish is not None:
+            lam = obs[..., 0] * mp.lam_ref
+            finishing = np.where(mp.l0_km > mp.lm_km, lam < self.finish * mp.lam_m, lam > mp.lam_m / self.finish)
+            a = np.where(finishing, 0.0, a)
+        if self.mode == "residual":
+            t_base = self.base.tension_hat(obs)
+            if self.units == "equilibrium":
+                unit = t_eq
+            else:  # the law's tension as the env would apply it, so that the residual can cut it
+                t_base = np.clip(t_base, mp.tension_min_hat, mp.tension_max_hat)
+                unit = np.maximum(t_base, t_eq)
+            t_hat = t_base + self.scale * unit * a
+        else:
+            t_hat = t_eq * (1.0 + self.scale * a)
+        with np.errstate(over="ignore"):  # a huge law tension clips to full tension
+            return tension_hat_to_action(t_hat, mp).astype(np.float32)[..., None]
+
+    @classmethod
+    def from_config(cls, params: Any, cfg: dict) -> "ResidualMixer | None":
+        """The mixer a config's action-map keys ask for, or None for a plain policy."""
+        feats = bool(cfg.get("obs_features"))
+        if cfg.get("residual_scale"):
+            return cls(params, cfg["residual_scale"], "residual", feats, cfg.get("residual_base") or "mission_function",
+                       cfg.get("residual_units") or "equilibrium", cfg.get("residual_finish"), cfg.get("residual_base_gains"))
+        if cfg.get("equilibrium_scale"):
+            return cls(params, cfg["equilibrium_scale"], "equilibrium", feats)
+        if feats:
+            return cls(params, 0.0, "plain", feats)
+        return None
+
+
+def base_law(name: str, env: Any, gains: dict | None = None):
+    """The classical law ``name`` (one of :data:`ResidualMixer.BASES`) built on ``env`` (an env or
+    its TaskParams); ValueError naming the law if it is unknown or its module is missing.
+    ``gains``: the rate-tracking law's gains as a law record
+    (:func:`agents.rate_tracking.law_from_record`; config key ``residual_base_gains``), which a
+    residual trained on it stores; None: the shipped tuned gains."""
+    import importlib
+
+    if name not in ResidualMixer.BASE_LAWS:
+        raise ValueError(f"residual_base must be one of {ResidualMixer.BASES}, got {name!r}")
+    mod, cls = ResidualMixer.BASE_LAWS[name]
+    try:
+        module = importlib.import_module(mod)
+    except ModuleNotFoundError as e:
+        if e.name != mod:
+            raise
+        raise ValueError(f"residual_base {name!r} needs the module {mod}, which is not available in this "
+                         f"checkout; choose one of {ResidualMixer.BASES} that is") from None
+    if gains is None:
+        return getattr(module, cls)(env)
+    if name != "rate_tracking":
+        raise ValueError(f"residual_base_gains are the rate_tracking law's; residual_base is {name!r}")
+    return module.RateTrackingPolicy.from_record(env, gains)

@@ -1,0 +1,284 @@
+"""Loading saved policies: the algorithm registry, a run dir's files, any run dir
+(:func:`load_policy`) and the recommended policy of each env (:func:`load_pretrained`).
+
+The recommended policies ship inside the package (``agents/pretrained/``), so they load the same
+from a wheel as from a checkout. SB3's ``model.zip`` holds pickled objects (cloudpickle): load SB3
+runs only from trusted sources. A gain selector's run is plain JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agents.action_map import ResidualMixer
+from agents.gain_selector import GainSelector, GainSelectorPolicy
+from agents.learned import LearnedPolicy
+from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
+from tether_env import env_scenario
+from tether_env.envs.core import make_params
+
+
+
+#: Algorithms the harness knows, by name, as ``(module, class)``.
+ALGOS = {
+    "ppo": ("stable_baselines3", "PPO"),
+    "sac": ("stable_baselines3", "SAC"),
+    "td3": ("stable_baselines3", "TD3"),
+    "a2c": ("stable_baselines3", "A2C"),
+    "ddpg": ("stable_baselines3", "DDPG"),
+}
+
+
+def algo_class(name: str):
+    """The SB3 class of an algorithm name in :data:`ALGOS`."""
+    import importlib
+
+    if name not in ALGOS:
+        raise ValueError(f"unknown algorithm {name!r}; choose from {sorted(ALGOS)}")
+    mod, cls = ALGOS[name]
+    return getattr(importlib.import_module(mod), cls)
+
+
+def _model_data(model_zip: str | os.PathLike) -> dict:
+    """The JSON ``data`` entry of an SB3 zip; ValueError naming the file for anything else."""
+    try:
+        with zipfile.ZipFile(model_zip) as zf:
+            raw = zf.read("data")
+        data = json.loads(raw.decode())
+    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError, OSError, EOFError) as e:
+        raise ValueError(f"{model_zip} is not a Stable-Baselines3 model zip: {type(e).__name__}: {e}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{model_zip} is not a Stable-Baselines3 model zip: its 'data' entry is not a JSON object")
+    return data
+
+
+def detect_algo(model_zip: str | os.PathLike) -> str:
+    """The algorithm of a saved SB3 ``.zip`` (from its stored policy class module); ``"selector"``
+    for a gain selector's ``selector.json``."""
+    if Path(model_zip).name == SELECTOR_MODEL_FILE:
+        return SELECTOR_ALGO
+    data = _model_data(model_zip)
+    pc = data.get("policy_class")
+    module = str(pc.get("__module__", "")) if isinstance(pc, dict) else ""
+    for name in ("sac", "td3", "ddpg"):
+        if f".{name}." in module:
+            return "ddpg" if name == "td3" and data.get("policy_delay") == 1 and data.get("target_policy_noise") == 0.0 else name
+    if "clip_range" in data or "n_epochs" in data:
+        return "ppo"
+    if "normalize_advantage" in data or "rms_prop_eps" in str(data.get("policy_kwargs", "")):
+        return "a2c"
+    raise ValueError(f"cannot tell the algorithm of {model_zip} (policy module {module!r}); pass --algo")
+
+
+def load_model(model_zip: str | os.PathLike, algo: str, **kwargs: Any):
+    """``algo_class(algo).load(model_zip, **kwargs)``; a corrupt file raises ValueError naming it."""
+    cls = algo_class(algo)
+    _model_data(model_zip)  # a clear error for a zip that is not a model at all
+    try:
+        return cls.load(str(model_zip), **kwargs)
+    except Exception as e:  # noqa: BLE001 - SB3/torch raise many types for a damaged zip
+        raise ValueError(f"cannot load {algo} model {model_zip}: {type(e).__name__}: {e}") from None
+
+
+@dataclass
+class RunFiles:
+    """Where a saved run's pieces are; any but ``model`` may be None."""
+
+    model: Path
+    vecnormalize: Path | None = None
+    replay_buffer: Path | None = None
+    config: Path | None = None
+    #: A ``vecnormalize.pkl`` found where no ``.npz`` is (refused on load; convert it).
+    legacy_vecnormalize: Path | None = None
+
+
+def _visible(p: Path) -> bool:
+    # Atomic-write temp files and temp checkpoint dirs start with "." and are never a run's pieces.
+    return not p.name.startswith(".")
+
+
+def find_run_files(path: str | os.PathLike) -> RunFiles:
+    """Locate a model zip and its companions from a run directory, a checkpoint directory or a ``.zip``.
+
+    In a directory: ``model.zip``, else ``checkpoint/model.zip`` (or ``.checkpoint.old/``), else a learned
+    gain selector's ``selector.json``, else the single visible ``*.zip`` (hidden files, such as
+    atomic-write temp files, are ignored). Companions are looked
+    for next to the zip as ``vecnormalize.npz`` / ``replay_buffer.pkl`` / ``config.yaml`` or as
+    ``<stem>_vecnormalize.npz`` etc.; a checkpoint directory's ``../config.yaml`` is used too.
+    """
+    p = Path(path)
+    if p.is_dir():
+        # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
+        for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip",
+                     p / SELECTOR_MODEL_FILE):
+            if cand.is_file():
+                p = cand
+                break
+        else:
+            zips = sorted(z for z in p.glob("*.zip") if _visible(z) and z.is_file())
+            if len(zips) != 1:
+                found = ", ".join(z.name for z in zips) or "none"
+                raise FileNotFoundError(f"no model.zip (or single .zip) in {path}; .zip files found: {found}")
+            p = zips[0]
+    elif not p.is_file():
+        if p.with_suffix(".zip").is_file():
+            p = p.with_suffix(".zip")
+        else:
+            raise FileNotFoundError(f"model not found: {path}")
+    d, stem = p.parent, p.stem
+
+    def first(*names):
+        for n in names:
+            c = d / n
+            if c.is_file():
+                return c
+        return None
+
+    npz = first(f"{stem}_{NORMALIZER_FILE}", NORMALIZER_FILE)
+    return RunFiles(
+        model=p,
+        vecnormalize=npz,
+        replay_buffer=first(f"{stem}_replay_buffer.pkl", "replay_buffer.pkl"),
+        config=first(f"{stem}_config.yaml", "config.yaml", "../config.yaml"),
+        legacy_vecnormalize=None if npz else first(f"{stem}_{LEGACY_NORMALIZER_FILE}", LEGACY_NORMALIZER_FILE),
+    )
+
+
+def refuse_legacy_pickle(files: RunFiles) -> None:
+    """ValueError with the conversion command when a run has only the old pickled statistics."""
+    if files.vecnormalize is None and files.legacy_vecnormalize is not None:
+        raise ValueError(
+            f"{files.legacy_vecnormalize} is a pickle, which is not loaded (unpickling can run code). If you "
+            f"made it yourself, convert it once with: python -m agents.harness.rundir --convert-pickle "
+            f"{files.legacy_vecnormalize}"
+        )
+
+
+def read_config(path: Path | None) -> dict[str, Any]:
+    """A saved ``config.yaml`` as a dict ({} for None); ValueError naming the file if it is not a mapping."""
+    if path is None:
+        return {}
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (yaml.YAMLError, OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot read {path}: {e}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must be a mapping of config keys, got {type(data).__name__}")
+    return data
+
+
+def model_obs_dim(model: Any, residual: "ResidualMixer | None") -> int | None:
+    """The env observation entries a model was trained on (its input less the mixer's features)."""
+    shape = getattr(getattr(model, "observation_space", None), "shape", None)
+    if not shape:
+        return None
+    return int(shape[0]) - (ResidualMixer.N_FEATURES if residual is not None and residual.features else 0)
+
+
+def load_policy(
+    path: str | os.PathLike,
+    algo: str | None = None,
+    name: str | None = None,
+    env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    device: str = "cpu",
+) -> "LearnedPolicy | GainSelectorPolicy":
+    """Load a saved model (+ observation statistics and config found beside it) as a :class:`LearnedPolicy`.
+
+    A model with an action map (``residual_scale``, ``equilibrium_scale`` or ``obs_features`` in
+    its ``config.yaml``) needs the env it will run in (``env_id``, ``env_kwargs``; default: the
+    saved config's ``env_id`` and ``eval_env_kwargs``) for the law's gains and tension range.
+    A gain selector's run (``selector.json``) loads as an
+    :class:`agents.gain_selector.GainSelectorPolicy` (the same ``predict``).
+    Bad or corrupt files raise ValueError naming the file.
+    """
+    files = find_run_files(path)
+    refuse_legacy_pickle(files)
+    cfg = read_config(files.config)
+    algo = algo or cfg.get("algo") or detect_algo(files.model)
+    if algo == SELECTOR_ALGO or files.model.name == SELECTOR_MODEL_FILE:
+        sel = GainSelector.load(files.model)
+        kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
+        params = make_params(sel.scenario, **{k: v for k, v in kw.items() if k != "render_mode"})
+        if env_id is not None and env_scenario(env_id) != sel.scenario:
+            raise ValueError(f"{files.model} is a gain selector for {sel.scenario!r} missions, not for {env_id}")
+        return GainSelectorPolicy(params, sel, name=name or SELECTOR_ALGO)
+    model = load_model(files.model, algo, device=device)
+    norm = ObsNormalizer.load(files.vecnormalize) if files.vecnormalize else None
+    residual = None
+    if cfg.get("residual_scale") or cfg.get("equilibrium_scale") or cfg.get("obs_features"):
+        eid = env_id or cfg.get("env_id")
+        if eid is None:
+            raise ValueError(f"{files.config} has an action map but no env_id; pass env_id")
+        kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
+        params = make_params(env_scenario(eid), **{k: v for k, v in kw.items() if k != "render_mode"})
+        residual = ResidualMixer.from_config(params, cfg)
+    obs_dim = cfg.get("obs_dim") or model_obs_dim(model, residual)
+    return LearnedPolicy(model, norm, name=name or policy_label(cfg, algo), residual=residual, obs_dim=obs_dim)
+
+
+#: The config record of a run whose output layer was fine-tuned by :mod:`agents.harness.es`.
+ES_RECORD_KEY = "es_finetuned"
+
+
+#: The config record of a learned gain selector (:mod:`agents.harness.selector`).
+SELECTOR_RECORD_KEY = "selector_fit"
+
+
+#: The algorithm name of a learned gain selector (not an SB3 algorithm; :mod:`agents.gain_selector`).
+SELECTOR_ALGO = "selector"
+
+
+#: Its model file in a run dir (what :meth:`agents.gain_selector.GainSelector.save` writes there).
+SELECTOR_MODEL_FILE = "selector.json"
+
+
+def policy_label(cfg: dict[str, Any], algo: str) -> str:
+    """A saved policy's name in tables: its algorithm, ``<algo>_es`` after ES fine-tuning."""
+    return f"{algo}_es" if isinstance(cfg.get(ES_RECORD_KEY), dict) else algo
+
+
+#: The shipped policies' directory (package data).
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+#: The recommended policy of each env: a directory of :data:`PRETRAINED_DIR`.
+RECOMMENDED = {
+    "TetherDeploy-v0": "selector_TetherDeploy-v0",
+    "TetherRetrieve-v0": "ppo_es_TetherRetrieve-v0",
+}
+
+
+def pretrained_dir(name: str) -> Path:
+    """The directory of a shipped policy: an env id (its recommended policy, :data:`RECOMMENDED`)
+    or the name of a directory of :data:`PRETRAINED_DIR`; ValueError naming what is allowed."""
+    shipped = sorted(p.name for p in PRETRAINED_DIR.iterdir() if p.is_dir()) if PRETRAINED_DIR.is_dir() else []
+    d = RECOMMENDED.get(name, name)
+    if d not in shipped:
+        raise ValueError(f"no shipped policy {name!r}; give an env id {sorted(RECOMMENDED)} or one of {shipped}")
+    return PRETRAINED_DIR / d
+
+
+def load_pretrained(env_id: str, env_kwargs: dict[str, Any] | None = None, device: str = "cpu"
+                    ) -> "LearnedPolicy | GainSelectorPolicy":
+    """The recommended policy of ``env_id`` (``"TetherDeploy-v0"`` or ``"TetherRetrieve-v0"``), or a
+    shipped policy by its directory name (see :func:`pretrained_dir`), loaded by :func:`load_policy`
+    for the eval env ``env_kwargs`` (default: the one it was evaluated on, the paper's mission).
+
+    Example::
+
+        import gymnasium, tether_env, agents
+        env = gymnasium.make("TetherRetrieve-v0")
+        policy = agents.load_pretrained("TetherRetrieve-v0")
+        action, _ = policy.predict(env.reset(seed=0)[0])
+    """
+    d = pretrained_dir(env_id)
+    eid = env_id if env_id in RECOMMENDED else None
+    return load_policy(d, env_id=eid, env_kwargs=env_kwargs, device=device)
