@@ -1,12 +1,16 @@
-"""Tune the rate-tracking law's gains with Optuna (CMA-ES) on training seeds only.
+"""Tune the rate-tracking law's gains with CMA-ES on training seeds only, on the project's study
+engine (:mod:`agents.harness.tuning`: one storage, workers, heartbeat, retry and signals).
 
 Usage::
 
     python -m agents.tune_classical --scenario deploy --trials 300 --missions 12 --starts 2 \
-        --paper-starts 4 --exact 1 --storage sqlite:///runs/classical_deploy.db --write
+        --paper-starts 4 --exact 1 --out runs/classical_deploy --workers 2 --write
+
+``--trials`` is the study's total; the same command again resumes the study (``study.db`` in
+``--out``, or ``--storage URL``, e.g. a PostgreSQL database that workers on other machines share).
 
 The objective is the success-weighted mission time on a seeded training set of missions (drawn
-from the issue's mission ranges) and randomized starts, plus randomized and exact starts of the
+from the mission ranges) and randomized starts, plus randomized and exact starts of the
 paper's case (``--paper-starts``, ``--exact``): each episode scores its mission time
 if it succeeds and ``max_time_min + FAIL_EXTRA_MIN`` if not; the mean is minimized. The episodes
 run on the env's own batched step (:class:`tether_env.envs.tether_vector.TetherBatch`).
@@ -21,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-import warnings
 from dataclasses import asdict
 
 import numpy as np
@@ -34,6 +36,11 @@ from agents.evaluation.rollout import check_deadline
 from agents.evaluation.scores import score
 from agents.evaluation.seeds import TUNING_SEED
 from agents.evaluation.sets import run_training_set
+from agents.harness.tuning import (StorageUnreachable, _safe_url, check_resume, add_study_arguments, enqueue_fixed, open_study, run_study,
+                                   study_config, write_trials_csv)
+from tether_env.atomic import write_text_atomic
+from typing import Any
+from pathlib import Path
 
 
 #: Search box of each gain: (low, high, log scale). Gains not searched keep their class default.
@@ -79,10 +86,30 @@ def objective_value(gains: RateTrackingGains, scenario: str, missions, rand, n_s
     return score(res, t_max), float(np.mean([r[0] for r in res]))
 
 
+class ClassicalObjective:
+    """One CMA-ES trial of the law's gains: the score of :func:`objective_value` on the tuning set
+    (picklable, for the study's spawned workers)."""
+
+    def __init__(self, scenario: str, missions, rand, starts: int, seed: int, paper_starts: int, exact: int,
+                 deadline_min: float | None, x0: dict, space: dict):
+        self.scenario, self.missions, self.rand, self.starts, self.seed = scenario, missions, rand, starts, seed
+        self.paper_starts, self.exact, self.deadline_min, self.x0, self.space = paper_starts, exact, deadline_min, x0, space
+
+    def __call__(self, trial: Any) -> float:
+        kw = {**self.x0, **{k: trial.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in self.space.items()}}
+        val, succ = objective_value(RateTrackingGains(**kw), self.scenario, self.missions, self.rand, self.starts,
+                                    self.seed, self.paper_starts, self.exact, self.deadline_min)
+        trial.set_user_attr("success_rate", succ)
+        if trial.number % 10 == 0:
+            print(f"[tune] trial {trial.number}: {val:.2f} min-score, success {succ:.2f}", flush=True)
+        return val
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m agents.tune_classical", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", choices=("deploy", "retrieve"), required=True)
-    ap.add_argument("--trials", type=int, default=200, help="CMA-ES trials to add (default 200; 0 with --storage and --write: write the stored study's best)")
+    ap.add_argument("--trials", type=int, default=200, help="the study's total of CMA-ES trials, over all workers and machines; "
+                    "the same command again resumes it (default 200; 0 with --write: write the stored study's best)")
     ap.add_argument("--missions", type=int, default=12,
                     help="training missions per trial (paper case first); 0 with --exact or --paper-starts: the paper's case only")
     ap.add_argument("--starts", type=int, default=2, help="randomized starts per mission")
@@ -99,11 +126,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="cut every episode at T min: only a success by T counts, and the others are shaped by "
                          "the closest they held the box over a hold window (default: the env's max_time_min)")
     ap.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: CMA-ES's own, 4 + 3 ln n)")
-    ap.add_argument("--ipop", action="store_true", help="restart CMA-ES with a doubled population when it stalls")
     ap.add_argument("--sampler-seed", type=int, default=None, help="CMA-ES seed (default: --seed)")
-    ap.add_argument("--storage", default=None, help="Optuna storage URL (default: in memory)")
+    ap.add_argument("--out", type=Path, default=None, help="the study's directory: study.db (the default storage), trials.csv "
+                    "and best_gains.json (default runs/<study name>)")
     ap.add_argument("--x0", default=None, help="JSON dict of starting gains (default: the class defaults)")
     ap.add_argument("--write", action="store_true", help=f"write the best gains into {GAINS_FILE.name}")
+    add_study_arguments(ap)
     ap.add_argument("--note", default=None, help="with --write: the entry's note (how the study ran); "
                     "without it, an existing note of the entry is kept under 'previous_note'")
     args = ap.parse_args(argv)
@@ -151,40 +179,43 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"a gain is outside its search box {space}")
         except (ValueError, TypeError) as e:  # bad JSON, an unknown gain or a bad value
             ap.error(f"--x0 must be a JSON dict of RateTrackingGains fields {list(x0)}: {e}")
-    with warnings.catch_warnings():  # optuna >= 4.9 deprecates x0/sigma0; they still set CMA-ES's start
-        warnings.simplefilter("ignore", FutureWarning)
-        sampler = optuna.samplers.CmaEsSampler(x0={k: x0[k] for k in space}, sigma0=args.sigma0,
-                                               seed=args.seed if args.sampler_seed is None else args.sampler_seed,
-                                               restart_strategy="ipop" if args.ipop else None, popsize=args.popsize)
-    study = optuna.create_study(direction="minimize", sampler=sampler, storage=args.storage,
-                                study_name=f"rate_tracking_{args.scenario}" + (f"_l0_min_{args.l0_min_km:g}km" if args.l0_min_km else "")
-                                + (f"_region_{args.region}" if region else "")
-                                + (f"_deadline_{args.deadline_min:g}min" if args.deadline_min is not None else ""),
-                                load_if_exists=True)
-    t0 = time.time()
-
-    def objective(trial):
-        kw = {**x0, **{k: trial.suggest_float(k, lo, hi, log=log) for k, (lo, hi, log) in space.items()}}
-        val, succ = objective_value(RateTrackingGains(**kw), args.scenario, missions, rand, args.starts, args.seed,
-                                    args.paper_starts, args.exact, args.deadline_min)
-        trial.set_user_attr("success_rate", succ)
-        return val
-
-    if not study.trials:
-        study.enqueue_trial({k: x0[k] for k in space})
-    for i in range(args.trials):
-        study.optimize(objective, n_trials=1)
-        if i % 10 == 0 or i == args.trials - 1:
-            b = study.best_trial
-            print(f"[{time.time() - t0:7.1f} s] trial {i}: best {b.value:.2f} min-score, success "
-                  f"{b.user_attrs['success_rate']:.2f}, {b.params}", flush=True)
+    name = (f"rate_tracking_{args.scenario}" + (f"_l0_min_{args.l0_min_km:g}km" if args.l0_min_km else "")
+            + (f"_region_{args.region}" if region else "")
+            + (f"_deadline_{args.deadline_min:g}min" if args.deadline_min is not None else ""))
+    out = args.out or Path("runs") / (args.study_name or name).replace(":", "-").replace(",", "_")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        tcfg = study_config(args, out, name, n_trials=max(args.trials, 1), sampler="cmaes", pruner="none",
+                            n_evaluations=1, seed=args.seed if args.sampler_seed is None else args.sampler_seed,
+                            sampler_options={"x0": {k: x0[k] for k in space}, "sigma0": args.sigma0, "popsize": args.popsize})
+    except (ValueError, OSError) as e:
+        ap.error(str(e))
+    objective = ClassicalObjective(args.scenario, missions, rand, args.starts, args.seed, args.paper_starts, args.exact,
+                                   args.deadline_min, x0, space)
+    try:
+        study = open_study(tcfg)
+        settings = {"scenario": args.scenario, "missions": args.missions, "starts": args.starts, "seed": args.seed,
+                    "paper_starts": args.paper_starts, "exact": args.exact, "deadline_min": args.deadline_min,
+                    "l0_min_km": args.l0_min_km, "region": args.region, "sigma0": args.sigma0, "popsize": args.popsize,
+                    "x0": {k: x0[k] for k in space}}
+        check_resume(study, settings)
+        if not study.trials:
+            enqueue_fixed(study, [{k: x0[k] for k in space}])  # CMA-ES's first trial: its start
+        print(f"[tune] study {tcfg.study_name!r} on {_safe_url(tcfg.storage_url)}: {args.trials} trials in total, "
+              f"{tcfg.workers} local worker(s), {len(missions)} missions x {args.starts} starts", flush=True)
+        reports = []
+        if args.trials:
+            study, reports = run_study(tcfg, objective)
+    except (StorageUnreachable, ValueError) as e:
+        ap.error(str(e))
+    write_trials_csv(study, out / "trials.csv")
     if not any(t.state.name == "COMPLETE" for t in study.trials):
         ap.error("the study has no completed trial; run some (--trials N) or name a --storage that has them")
     best = RateTrackingGains(**{**x0, **study.best_trial.params})
-    print(json.dumps({"scenario": args.scenario, "score": study.best_value, "gains": asdict(best)}))
+    result = {"scenario": args.scenario, "score": study.best_value, "gains": asdict(best)}
+    write_text_atomic(out / "best_gains.json", json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result))
     if args.write:
-        from tether_env.atomic import write_text_atomic
-
         data = json.loads(GAINS_FILE.read_text()) if GAINS_FILE.exists() else {}
         n_done = sum(t.state.name == "COMPLETE" for t in study.trials)
         entry = {"gains": asdict(best), "score_min": study.best_value,
@@ -217,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             data[args.scenario] = {**entry, **{k: old[k] for k in ("schedule", "regions") if k in old}}
         write_text_atomic(GAINS_FILE, json.dumps(data, indent=2) + "\n")
-    return 0
+    return 130 if any(r.interrupted for r in reports) else 0
 
 
 if __name__ == "__main__":

@@ -120,7 +120,7 @@ def test_stopping_tension_lets_the_initial_payout_stop_before_the_mission_length
     assert rule["tension_max_N"] == pytest.approx(1604.2, rel=1e-4)
 
 
-def test_tuner_cli_runs_and_refuses_bad_input(capsys):
+def test_tuner_cli_runs_and_refuses_bad_input(capsys, tmp_path):
     pytest.importorskip("optuna")
     pytest.importorskip("cmaes")
     from agents import tune_classical
@@ -129,15 +129,15 @@ def test_tuner_cli_runs_and_refuses_bad_input(capsys):
                 ["--paper-starts", "-1"], ["--exact", "-2"], ["--sigma0", "0"], ["--deadline-min", "5"],
                 ["--deadline-min", "nan"], ["--popsize", "1"]):
         with pytest.raises(SystemExit) as e:
-            tune_classical.main(["--scenario", "deploy", *bad])
+            tune_classical.main(["--out", str(tmp_path / "study1"), "--scenario", "deploy", *bad])
         assert e.value.code == 2
-    assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1"]) == 0
+    assert tune_classical.main(["--out", str(tmp_path / "study2"), "--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1"]) == 0
     assert '"scenario": "deploy"' in capsys.readouterr().out
-    assert tune_classical.main(["--scenario", "retrieve", "--trials", "1", "--missions", "1", "--starts", "1",
+    assert tune_classical.main(["--out", str(tmp_path / "study3"), "--scenario", "retrieve", "--trials", "1", "--missions", "1", "--starts", "1",
                                 "--paper-starts", "1", "--exact", "1"]) == 0
     assert '"scenario": "retrieve"' in capsys.readouterr().out
     # --missions 0 --exact 1: the exact paper start alone (the fastest the law family reaches there).
-    assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "0", "--exact", "1"]) == 0
+    assert tune_classical.main(["--out", str(tmp_path / "study4"), "--scenario", "deploy", "--trials", "1", "--missions", "0", "--exact", "1"]) == 0
     score = float(capsys.readouterr().out.split('"score": ')[1].split(",")[0])
     g = tune_classical.DEFAULT_X0["deploy"]
     want, _ = tune_classical.objective_value(g, "deploy", [], training_set("deploy", 1, 1000)[1], 1, 1000, 0, 1)
@@ -216,11 +216,11 @@ def test_tuner_writes_a_schedule_entry(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(tune_classical, "GAINS_FILE", f)
     monkeypatch.setattr(rate_tracking, "GAINS_FILE", f)
     with pytest.raises(SystemExit):  # the paper's case (l0 = 1 km) is not in the entry's range
-        tune_classical.main(["--scenario", "deploy", "--l0-min-km", "2", "--exact", "1", "--trials", "1"])
+        tune_classical.main(["--out", str(tmp_path / "study5"), "--scenario", "deploy", "--l0-min-km", "2", "--exact", "1", "--trials", "1"])
     with pytest.raises(SystemExit):
-        tune_classical.main(["--scenario", "deploy", "--l0-min-km", "7", "--trials", "1"])
+        tune_classical.main(["--out", str(tmp_path / "study6"), "--scenario", "deploy", "--l0-min-km", "7", "--trials", "1"])
     assert all(m[0] >= 2.0 for m in draw_missions("deploy", 6, 1000, 2.0))
-    assert tune_classical.main(["--scenario", "deploy", "--l0-min-km", "2", "--trials", "1", "--missions", "1",
+    assert tune_classical.main(["--out", str(tmp_path / "study7"), "--scenario", "deploy", "--l0-min-km", "2", "--trials", "1", "--missions", "1",
                                 "--starts", "1", "--write"]) == 0
     data = _json.loads(f.read_text())["deploy"]
     assert data["gains"] == {"c": 0.4} and [e["l0_min_km"] for e in data["schedule"]] == [2.0]
@@ -238,11 +238,11 @@ def test_tuner_write_keeps_a_hand_written_note(tmp_path, monkeypatch, capsys):
     f = tmp_path / "gains.json"
     f.write_text(_json.dumps({"deploy": {"gains": {"c": 0.4}, "note": "by hand"}}))
     monkeypatch.setattr(tune_classical, "GAINS_FILE", f)
-    args = ["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]
+    args = ["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1", "--write", "--out", str(tmp_path / "s")]
     assert tune_classical.main(args) == 0
     entry = _json.loads(f.read_text())["deploy"]
     assert entry["previous_note"] == "by hand" and "note" not in entry
-    assert tune_classical.main(args + ["--note", "new study"]) == 0
+    assert tune_classical.main([*args[:-1], str(tmp_path / "s2"), "--note", "new study"]) == 0
     assert _json.loads(f.read_text())["deploy"]["note"] == "new study"
     assert draw_missions("deploy", 0, 1000) == []
 
@@ -354,7 +354,7 @@ def test_tuner_writes_a_gain_region(tmp_path, monkeypatch, capsys):
                 ["--region", "0.4:2,20:35"], ["--region", "2:0.5,20:35"], ["--region", "0.5:2"],
                 ["--region", "0.5:2,20:35", "--l0-min-km", "2"]):
         with pytest.raises(SystemExit):
-            tune_classical.main(["--scenario", "deploy", "--trials", "1", *bad])
+            tune_classical.main(["--out", str(tmp_path / "study8"), "--scenario", "deploy", "--trials", "1", *bad])
     argv = ["--scenario", "deploy", "--region", "0.5:2,20:35", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]
     assert tune_classical.main(argv) == 0
     assert tune_classical.main(argv + ["--note", "again"]) == 0  # the same box is replaced, not added
@@ -365,5 +365,5 @@ def test_tuner_writes_a_gain_region(tmp_path, monkeypatch, capsys):
     fam = make_params("deploy", l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))
     assert RateTrackingPolicy(fam).regions[0][:2] == box  # the shipped law picks it up
     # Retuning the base gains keeps the regions.
-    assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]) == 0
+    assert tune_classical.main(["--out", str(tmp_path / "study9"), "--scenario", "deploy", "--trials", "1", "--missions", "1", "--starts", "1", "--write"]) == 0
     assert len(_json.loads(f.read_text())["deploy"]["regions"]) == 1

@@ -3,7 +3,10 @@ processes and by workers on other machines.
 
 The engine is written against an objective callable ``objective(trial) -> float`` (picklable, so
 that spawned workers can run it), so it works the same for a real training run
-(:mod:`agents.harness.hyperparams_opt`) and for the millisecond objectives of the tests.
+(:mod:`agents.harness.hyperparams_opt`), the classical gains (:mod:`agents.tune_classical`), the
+output-layer evolution strategy (:mod:`agents.harness.es`, CMA-ES as the study's sampler) and the
+millisecond objectives of the tests. An objective with a ``study_done(study) -> bool`` method
+ends the study itself (e.g. after an evolution strategy's last generation).
 
 Rules that hold for every worker, on any machine, on the same storage URL and study name:
 
@@ -22,6 +25,7 @@ Rules that hold for every worker, on any machine, on the same storage URL and st
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import multiprocessing as mp
@@ -42,7 +46,7 @@ from agents.harness.config import int_ge
 
 log = logging.getLogger(__name__)
 
-SAMPLERS = ("tpe", "random")
+SAMPLERS = ("tpe", "random", "cmaes")
 PRUNERS = ("median", "halving", "none")
 DIRECTIONS = ("minimize", "maximize")
 #: SQLAlchemy backends Optuna's RDBStorage supports.
@@ -68,7 +72,10 @@ class TuneConfig:
         study_name: name of the study in the storage; the same name resumes it.
         n_trials: the study's total of finished (COMPLETE + PRUNED) trials.
         direction: ``minimize`` or ``maximize``.
-        sampler: ``tpe`` or ``random``, seeded from ``seed`` and the trial number.
+        sampler: ``tpe``, ``random`` or ``cmaes``, seeded from ``seed`` and the trial number.
+        sampler_options: ``cmaes`` only: ``x0`` (a dict of starting parameters), ``sigma0`` (the
+            step size, in the units of the search space mapped onto [0, 1] per parameter),
+            and ``popsize`` (None: CMA-ES's own).
         pruner: ``median``, ``halving`` or ``none``.
         n_evaluations: intermediate reports per trial (the objective's business; stored here so
             the pruner's warm-up can be set from it).
@@ -105,6 +112,7 @@ class TuneConfig:
     connect_timeout_s: int = 5
     max_consecutive_errors: int = 3
     enqueued_only: bool = False
+    sampler_options: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         def need(ok: bool, msg: str) -> None:
@@ -128,6 +136,16 @@ class TuneConfig:
         need(isinstance(self.max_consecutive_errors, int) and self.max_consecutive_errors >= 1, f"max_consecutive_errors must be an integer >= 1, got {self.max_consecutive_errors!r}")
         need(isinstance(self.seed, int), f"seed must be an integer, got {self.seed!r}")
         check_storage_url(self.storage_url)
+        opts = dict(self.sampler_options or {})
+        need(self.sampler == "cmaes" or not opts, f"sampler_options are for the cmaes sampler, not {self.sampler!r}")
+        if self.sampler == "cmaes":
+            need(set(opts) <= {"x0", "sigma0", "popsize"}, f"cmaes sampler_options are x0, sigma0 and popsize, got {sorted(opts)}")
+            need(isinstance(opts.get("x0"), Mapping) and opts["x0"], "the cmaes sampler needs sampler_options x0 (a dict of parameters)")
+            sig = opts.get("sigma0")
+            need(isinstance(sig, (int, float)) and not isinstance(sig, bool) and math.isfinite(sig) and sig > 0,
+                 f"cmaes sigma0 must be a positive number, got {sig!r}")
+            pop = opts.get("popsize")
+            need(pop is None or (isinstance(pop, int) and not isinstance(pop, bool) and pop >= 2), f"cmaes popsize must be None or an integer >= 2, got {pop!r}")
 
     @property
     def grace_s(self) -> int:
@@ -255,6 +273,16 @@ def make_sampler(cfg: TuneConfig, trial_number: int = 0) -> Any:
     """
     import optuna
 
+    if cfg.sampler == "cmaes":
+        # CMA-ES keeps its state in the stored trials (it restores the optimizer at each ask), so a
+        # fresh sampler per trial continues the one search; its own seed plus the trial number
+        # seeds each ask.
+        opts = dict(cfg.sampler_options or {})
+        with warnings.catch_warnings():  # optuna >= 4.9 deprecates x0/sigma0; they still set CMA-ES's start
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.samplers.CmaEsSampler(x0=dict(opts["x0"]), sigma0=float(opts["sigma0"]), seed=cfg.seed,
+                                                popsize=opts.get("popsize"), n_startup_trials=0, warn_independent_sampling=False)
     seed = int(np.random.SeedSequence([cfg.seed, trial_number]).generate_state(1)[0])
     if cfg.sampler == "tpe":
         with warnings.catch_warnings():
@@ -488,7 +516,7 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
         warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
         while not sig.stop:
             with lock:
-                trial, done = _next_trial(cfg, study, storage)
+                trial, done = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
             if done:
                 break
             if trial is None:
@@ -535,15 +563,20 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
     return WorkerReport(worker_index, finished, sig.stop)
 
 
-def _next_trial(cfg: TuneConfig, study: Any, storage: Any) -> tuple[Any, bool]:
-    """Under the study lock: ``(trial to run or None, study done)``."""
+def _next_trial(cfg: TuneConfig, study: Any, storage: Any,
+                study_done: Callable[[Any], bool] | None = None) -> tuple[Any, bool]:
+    """Under the study lock: ``(trial to run or None, study done)``. ``study_done(study)``: an
+    objective's own end of the study (e.g. an evolution strategy's last generation), before
+    ``cfg.n_trials``."""
     import optuna
     from optuna.trial import TrialState
 
     optuna.storages.fail_stale_trials(study)  # a killed worker's trial -> FAIL -> retried
     c = study_counts(study)
-    if c.finished >= cfg.n_trials:
+    if c.finished >= cfg.n_trials or (study_done is not None and c.running == 0 and study_done(study)):
         return None, True
+    if study_done is not None and study_done(study):
+        return None, False  # the last trials run elsewhere
     if cfg.enqueued_only and c.waiting == 0:
         # Nothing waiting: done unless something still runs (a stale one comes back as WAITING);
         # failed ones stay failed (a rerun enqueues them again).
@@ -971,3 +1004,40 @@ def optimize_main(args: Any, plan: Any) -> int:
     for k, v in status.items():
         print(f"[train.py]   {k}: {v}", flush=True)
     return 130 if any(r.interrupted for r in reports) else 0
+
+
+# ---------------------------------------------------------------------------------------------
+# The command lines of the other engines (classical gains, evolution strategy)
+# ---------------------------------------------------------------------------------------------
+def add_study_arguments(ap: Any) -> None:
+    """``--storage``, ``--study-name``, ``--workers`` and ``--heartbeat-interval``: the study flags
+    that every search command shares (the study resumes when the same command runs again)."""
+    ap.add_argument("--storage", default=None, metavar="URL",
+                    help="SQLAlchemy URL of the study, e.g. postgresql+psycopg://user@host/db, shared by workers on "
+                         "several machines (default: sqlite in --out)")
+    ap.add_argument("--study-name", default=None, help="study name (default: from the settings); the same name resumes it")
+    ap.add_argument("--workers", type=int_ge(1), default=1, help="local worker processes on the study (default 1)")
+    ap.add_argument("--heartbeat-interval", type=int_ge(1), default=30,
+                    help="seconds between a trial's heartbeats; a worker silent for twice as long is failed and its "
+                         "trial retried (default 30)")
+
+
+def study_config(args: Any, out: Path, default_name: str, **fields: Any) -> TuneConfig:
+    """The :class:`TuneConfig` of a search command from its :func:`add_study_arguments` flags;
+    ValueError naming a bad storage URL or setting."""
+    return TuneConfig(storage_url=args.storage or default_storage_url(out), study_name=args.study_name or default_name,
+                      workers=args.workers, heartbeat_interval_s=args.heartbeat_interval, **fields)
+
+
+def check_resume(study: Any, settings: Mapping[str, Any]) -> None:
+    """Record a search's settings in a new study; in a resumed one, ValueError naming each setting
+    that differs from the run's own (the study's trials were scored under them)."""
+    saved = study.user_attrs.get("settings")
+    plain = json.loads(json.dumps(dict(settings), default=str))
+    if saved is None:
+        study.set_user_attr("settings", plain)
+        return
+    diff = {k: (saved.get(k), v) for k, v in plain.items() if saved.get(k) != v}
+    if diff:
+        raise ValueError(f"study {study.study_name!r} ran with other settings (its value, this run's): {diff}; "
+                         "repeat the run's own settings to resume it, or give another --out or --study-name")
