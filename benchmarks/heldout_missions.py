@@ -8,7 +8,8 @@ ES training episodes use ``4000 + 100000 s + 1000 g``.. (seed s, generation g), 
 ``10000000``..; the default 9500 shares reset seeds only with ES seed 0's generation-5 paper starts,
 which are other episodes (the paper's mission, other start widths). Per policy it prints the success rate, the success-weighted mission time (a
 failure or time-out counts as ``max_time_min``) and the mean paired difference from the law with
-its 95 % normal interval, on how many missions it is faster or slower (by more than 0.05 min),
+its 95 % paired t-interval (``agents.harness.report.paired_difference``, the comparison's verdict
+statistic), on how many missions it is faster or slower (by more than 0.05 min),
 its worst loss and on how many missions it loses more than 20 min (a whole out-of-plane crossing,
 about 22 min, is the usual size of a jump). ``--region L0LO:L0HI,LMLO:LMHI`` (km) draws the missions
 from a box inside the issue's ranges instead, to look at one corner.
@@ -20,13 +21,13 @@ runs/selector_deploy/seed0 runs/selector_deploy/seed1 runs/selector_deploy/seed2
 from __future__ import annotations
 
 import argparse
-import math
 
 import numpy as np
 
 from agents import tune_classical as tc
 from agents.harness.es import check_clear
 from agents.harness.evaluation import env_scenario
+from agents.harness.report import paired_difference
 from agents.learned import load_learned_policy
 from agents.rate_tracking import RateTrackingPolicy
 from tether_env.envs.core import make_params
@@ -77,9 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     for path, pol in policies.items():
         ok, t = mission_times(lambda fam: pol, sc, args.missions, args.seed, region)
         d = t - law_t
-        half = 1.96 * d.std(ddof=1) / math.sqrt(len(d))
+        pd = paired_difference(t, law_t, 0.95)
         print(f"{path:40s} success {ok.mean():.3f}, success-weighted {t.mean():6.1f} min; against the law "
-              f"{d.mean():+.2f} +- {half:.2f} min per mission, faster on {int(np.sum(d < -0.05))}, slower on "
+              f"{pd['mean']:+.2f} +- {pd['ci_high'] - pd['mean']:.2f} min per mission (95 % t-interval), "
+              f"faster on {int(np.sum(d < -0.05))}, slower on "
               f"{int(np.sum(d > 0.05))}; worst loss {d.max():.1f} min, losses over 20 min {int(np.sum(d > 20.0))}",
               flush=True)
     return 0

@@ -21,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from agents.harness.config import RunConfig, UsageError, resume_changes, torch_policy_kwargs
-from agents.harness.report import build_comparison, write_comparison
+from agents.harness.report import build_comparison, verdict_lines, write_comparison
 from agents.harness.rundir import in_main_thread, save_run, write_command, write_text
 from agents.learned import (
     LearnedPolicy, ObsNormalizer, ResidualMixer, RunFiles, algo_class, env_scenario, load_model,
@@ -275,7 +275,8 @@ class Experiment:
         ``predict`` per step (:func:`agents.harness.evaluation.run_scenarios`).
 
         ``write``: write comparison.json/.md (and the figures of the paper case if ``plots``,
-        default ``cfg.plots``).
+        default ``cfg.plots``), then print one verdict line per set of at least 2 episodes
+        (``policy`` against the tuned law, :func:`agents.harness.report.verdict_lines`).
         """
         from agents.harness.evaluation import SEED_POLICY, eval_sets, make_eval_env, run_set
         from agents.learned import base_law
@@ -315,7 +316,7 @@ class Experiment:
         results = {k: results[k] for k in built}  # the sets in their documented order
         comp = build_comparison(cfg.env_id, kw, {k: es.info() for k, es in built.items()},
                                 {k: {p: r.episodes for p, r in res.items()} for k, res in results.items()},
-                                seed_policy=SEED_POLICY, skipped=skipped)
+                                seed_policy=SEED_POLICY, skipped=skipped, learned=name)
         if write:
             self.out.mkdir(parents=True, exist_ok=True)
             print(write_comparison(self.out, comp), flush=True)
@@ -327,6 +328,9 @@ class Experiment:
                     make_plots(results[fig_set], comp, self.out, cfg.env_id, name)
                 except Exception as e:  # noqa: BLE001 - a figure must not lose the comparison
                     print(f"[train.py] warning: plotting failed: {e!r}", file=sys.stderr)
+            md = self.out / "comparison.md"
+            for line in verdict_lines(comp, md) or [f"verdict: none (no set with 2 or more paired episodes; see {md})"]:
+                print(line, flush=True)
         return comp
 
 

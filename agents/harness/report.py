@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from agents.harness.config import _plain
 from agents.harness.rundir import write_text
 
-__all__ = ["METRICS", "MISSION_TIME_DEFINITION", "build_comparison", "comparison_markdown", "summarize", "write_comparison"]
+__all__ = ["METRICS", "MISSION_TIME_DEFINITION", "TUNED_LAW", "VERDICT_CONFIDENCE", "build_comparison", "comparison_markdown",
+           "paired_difference", "summarize", "time_verdict", "verdict_lines", "write_comparison"]
 
 #: Metric name -> per-episode key. Each appears in comparison.json as ``mean_<name>`` and
 #: ``std_<name>`` (population std over the episodes); ``success_rate`` and
@@ -64,9 +66,81 @@ def summarize(episodes: list[dict]) -> dict[str, Any]:
     return out
 
 
+#: The tuned classical law (agents/rate_tracking.py), the law a learned policy is judged against.
+TUNED_LAW = "rate_tracking"
+#: Confidence level of the paired interval behind the verdict.
+VERDICT_CONFIDENCE = 0.95
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float], confidence: float = 0.95) -> dict[str, Any]:
+    """The mean of the paired differences ``a[i] - b[i]`` and its two-sided Student-t interval.
+
+    The interval is ``mean +- t_{(1 + confidence) / 2, n - 1} * s / sqrt(n)`` (``scipy.stats.t``
+    quantile, ``s`` the sample standard deviation of the differences, ddof 1): the standard
+    paired t-interval, which treats the pairs as independent draws. Values keep the units of
+    ``a`` and ``b`` (minutes for mission times).
+
+    Returns:
+        ``{"n", "mean", "sd", "ci_low", "ci_high", "confidence", "method"}``; all values equal
+        give the zero-width interval ``(mean, mean)``.
+
+    Raises:
+        ValueError: ``a`` and ``b`` differ in length, have fewer than 2 pairs or a non-finite
+            value, or ``confidence`` is not in (0, 1).
+    """
+    from scipy.stats import t
+
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.ndim != 1 or x.shape != y.shape:
+        raise ValueError(f"paired_difference needs two sequences of equal length, got {x.shape} and {y.shape}")
+    if x.size < 2:
+        raise ValueError(f"paired_difference needs at least 2 pairs, got {x.size}")
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ValueError("paired_difference needs finite values")
+    if isinstance(confidence, bool) or not isinstance(confidence, (int, float)) or not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    d = x - y
+    n = int(d.size)
+    mean, sd = float(d.mean()), float(d.std(ddof=1))
+    half = float(t.ppf(0.5 + 0.5 * confidence, n - 1)) * sd / math.sqrt(n)
+    return {"n": n, "mean": mean, "sd": sd, "ci_low": mean - half, "ci_high": mean + half,
+            "confidence": float(confidence), "method": "paired Student-t interval (scipy.stats.t)"}
+
+
+def time_verdict(paired: Mapping[str, Any]) -> str:
+    """The verdict on a paired difference of times (:func:`paired_difference`, ``a - b``):
+    ``"faster"`` if its interval lies below 0 (``a`` takes less time), ``"slower"`` if above 0,
+    else ``"no difference shown"``."""
+    if paired["ci_high"] < 0.0:
+        return "faster"
+    if paired["ci_low"] > 0.0:
+        return "slower"
+    return "no difference shown"
+
+
+def _paired_section(policies: Mapping[str, Mapping[str, Any]], learned: str) -> dict[str, Any] | None:
+    """The learned policy against :data:`TUNED_LAW` (else the classical law of the lowest mean
+    mission time) on one set's episodes, paired episode by episode; None with fewer than 2 pairs.
+    Every policy of a set flies the same scenarios (seed ``i`` for episode ``i``), checked here."""
+    laws = [p for p in policies if p != learned]
+    if learned not in policies or not laws:
+        return None
+    law = TUNED_LAW if TUNED_LAW in laws else min(laws, key=lambda p: policies[p]["mean_mission_time_min"])
+    ea, eb = policies[learned]["episodes"], policies[law]["episodes"]
+    if [e.get("seed") for e in ea] != [e.get("seed") for e in eb]:
+        raise ValueError(f"{learned} and {law} flew different episodes (reset seeds); they cannot be paired")
+    if len(ea) < 2:
+        return None
+    stats = paired_difference([e["mission_time_min"] for e in ea], [e["mission_time_min"] for e in eb],
+                              VERDICT_CONFIDENCE)
+    return {"learned": learned, "law": law, "metric": "mission_time_min",
+            "difference": "learned minus law, min per episode (the same episodes)", "unit": "min", **stats,
+            "verdict": time_verdict(stats)}
+
+
 def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[str, Mapping[str, Any]],
                      episodes: Mapping[str, Mapping[str, list[dict]]], seed_policy: str = "",
-                     skipped: Mapping[str, str] | None = None) -> dict[str, Any]:
+                     skipped: Mapping[str, str] | None = None, learned: str | None = None) -> dict[str, Any]:
     """The ``comparison.json`` document.
 
     Args:
@@ -75,6 +149,10 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
         episodes: set name -> policy name -> per-episode metrics.
         seed_policy: which seeds training, tuning and evaluation use.
         skipped: policy name -> why it is not in the comparison.
+        learned: the learned policy's name; with it, every set of at least 2 episodes gets
+            ``paired``: its mission time minus the tuned law's (:data:`TUNED_LAW`, else the
+            classical law of the lowest mean mission time), :func:`paired_difference` plus
+            ``learned``, ``law`` and ``verdict`` (:func:`time_verdict`).
 
     Layout: ``sets.<set>`` = the set's description plus ``policies.<policy>`` = :func:`summarize`.
     The top level keeps the randomized set's ``n_episodes``, ``seed``, ``randomize`` and
@@ -86,6 +164,9 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
     out_sets: dict[str, Any] = {}
     for name, info in sets.items():
         out_sets[name] = {**_plain(dict(info)), "policies": {p: summarize(eps) for p, eps in episodes[name].items()}}
+        paired = _paired_section(out_sets[name]["policies"], learned) if learned is not None else None
+        if paired is not None:
+            out_sets[name]["paired"] = paired
     top = "randomized" if "randomized" in out_sets else next(iter(out_sets))
     t = out_sets[top]
     comp = {
@@ -144,7 +225,8 @@ def _set_table(s: Mapping[str, Any]) -> list[str]:
 
 
 def comparison_markdown(comp: Mapping[str, Any]) -> str:
-    """``comparison.json`` as Markdown: one table per evaluation set (mean ± std, one column per policy)."""
+    """``comparison.json`` as Markdown: one table per evaluation set (mean ± std, one column per policy),
+    then the verdicts of the paired sections (:func:`verdict_lines`)."""
     lines = [
         f"# Comparison on {comp['env_id']}",
         "",
@@ -163,12 +245,37 @@ def comparison_markdown(comp: Mapping[str, Any]) -> str:
             *_set_table(s),
             "",
         ]
+    verdicts = verdict_lines(comp)
+    if verdicts:
+        lines += ["## Verdict", "",
+                  "The learned policy's mission time minus the law's, paired episode by episode over the same "
+                  "episodes of a set (a failure counts max_time_min), with the paired t-interval; faster or slower "
+                  "only when the interval excludes 0.", "", *(f"- {v}" for v in verdicts), ""]
     lines += [
         "Mission time is the time of success; an episode that fails or hits the time limit counts as "
         "max_time_min (the success-weighted mission time); the mean of successes leaves those out. Final "
         "values are at the episode's last state.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _verdict_sentence(p: Mapping[str, Any]) -> str:
+    law = "the tuned law" if p["law"] == TUNED_LAW else f"{p['law']} (the best classical law here)"
+    ci = f"{100 * p['confidence']:g} % CI [{p['ci_low']:.2f}, {p['ci_high']:.2f}]"
+    if p["verdict"] == "faster":
+        return f"{p['learned']} is faster than {law} by {-p['mean']:.2f} min per mission, {ci}"
+    if p["verdict"] == "slower":
+        return f"{p['learned']} is slower than {law} by {p['mean']:.2f} min per mission, {ci}"
+    return f"{p['learned']} against {law}: no difference shown ({p['mean']:+.2f} min per mission), {ci}"
+
+
+def verdict_lines(comp: Mapping[str, Any], md_path: Path | str | None = None) -> list[str]:
+    """One line per set with a ``paired`` section (:func:`build_comparison`), e.g. ``verdict
+    (missions, 40 paired): ppo is faster than the tuned law by 1.23 min per mission, 95 % CI
+    [-2.01, -0.45]``; with ``md_path``, each ends ``(see <md_path>)``."""
+    see = "" if md_path is None else f" (see {md_path})"
+    return [f"verdict ({name}, {s['paired']['n']} paired): {_verdict_sentence(s['paired'])}{see}"
+            for name, s in comp["sets"].items() if s.get("paired")]
 
 
 def write_comparison(out: Path, comp: Mapping[str, Any]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -19,7 +20,9 @@ from agents.harness.config import RunConfig, UsageError
 from agents.harness.evaluation import (
     EVAL_SEEDS, MISSION_RANGES, SEED_POLICY, eval_sets, mission_set, parse_eval_sets, run_scenarios, run_set,
 )
-from agents.harness.report import build_comparison, comparison_markdown
+from agents.harness.report import (
+    build_comparison, comparison_markdown, paired_difference, time_verdict, verdict_lines,
+)
 from agents.length_rate import LengthRatePolicy
 from agents.mission_function import MissionFunctionPolicy
 
@@ -159,7 +162,69 @@ def test_comparison_layout():
     assert only["policies_set"] == "missions"
 
 
-def test_evaluate_shipped_retrieval_on_all_sets(tmp_path):
+def test_paired_difference_is_the_paired_t_interval():
+    # By hand: d = a - b = [1, 2, 3, 4]; mean 2.5, s = sqrt(5/3), t(0.975, 3) = 3.182446305 (tables).
+    pd = paired_difference([11.0, 12.0, 13.0, 14.0], [10.0, 10.0, 10.0, 10.0])
+    half = 3.182446305 * math.sqrt(5.0 / 3.0) / 2.0
+    assert pd["n"] == 4 and pd["mean"] == pytest.approx(2.5) and pd["sd"] == pytest.approx(math.sqrt(5.0 / 3.0))
+    assert (pd["ci_low"], pd["ci_high"]) == pytest.approx((2.5 - half, 2.5 + half), rel=1e-9)
+    # 90 %: t(0.95, 3) = 2.353363435.
+    pd90 = paired_difference([11.0, 12.0, 13.0, 14.0], [10.0] * 4, confidence=0.9)
+    assert pd90["ci_high"] == pytest.approx(2.5 + 2.353363435 * math.sqrt(5.0 / 3.0) / 2.0, rel=1e-9)
+    same = paired_difference([3.0, 3.0], [1.0, 1.0])
+    assert (same["ci_low"], same["ci_high"]) == (2.0, 2.0)
+    for a, b, conf, msg in (([1.0], [2.0], 0.95, "at least 2 pairs"), ([1.0, 2.0], [1.0], 0.95, "equal length"),
+                            ([1.0, math.nan], [1.0, 2.0], 0.95, "finite"), ([1.0, 2.0], [1.0, 3.0], 1.0, "confidence")):
+        with pytest.raises(ValueError, match=msg):
+            paired_difference(a, b, conf)
+
+
+def _ep(seed: int, t: float) -> dict:
+    """A successful synthetic episode of mission time ``t`` [min] on reset seed ``seed``."""
+    return {"seed": seed, "success": True, "mission_time_min": t, "t_end_min": t, "termination_reason": "success",
+            "final_mission_function": 0.1, "final_abs_theta_deg": 1.0, "final_abs_phi_deg": 2.0,
+            "final_length_error_km": 0.3, "peak_tension_N": 5.0, "return": 1.0, "paper_case": False}
+
+
+@pytest.mark.parametrize("shift, want", [(-3.0, "faster"), (3.0, "slower"), (0.2, "no difference shown")])
+def test_verdict_words_on_paired_data(shift, want):
+    """The learned policy's times are the law's plus ``shift`` plus noise of spread 1 min (40 missions)."""
+    rng = np.random.default_rng(7)
+    law = rng.uniform(80.0, 160.0, 40)
+    learned = law + shift + rng.normal(0.0, 1.0, 40)
+    assert time_verdict(paired_difference(learned, law)) == want
+    # The same data through the comparison: paired episode by episode with the tuned law.
+    eps = {p: [_ep(54321 + i, float(t)) for i, t in enumerate(ts)]
+           for p, ts in (("ppo", learned), ("rate_tracking", law), ("length_rate", law + 50.0))}
+    info = {"n_episodes": 40, "seeds": [54321, 54360], "randomize": {}}
+    comp = build_comparison("TetherDeploy-v0", {}, {"missions": info}, {"missions": eps}, learned="ppo")
+    p = comp["sets"]["missions"]["paired"]
+    assert (p["learned"], p["law"], p["n"], p["verdict"]) == ("ppo", "rate_tracking", 40, want)
+    assert p["mean"] == pytest.approx(float(np.mean(learned - law)))
+    line, = verdict_lines(comp, "runs/x/comparison.md")
+    assert line.startswith("verdict (missions, 40 paired): ppo ") and line.endswith("(see runs/x/comparison.md)")
+    assert {"faster": "is faster than the tuned law by", "slower": "is slower than the tuned law by",
+            "no difference shown": "against the tuned law: no difference shown"}[want] in line
+    assert "## Verdict" in comparison_markdown(comp) and line.split(" (see ")[0] in comparison_markdown(comp)
+
+
+def test_verdict_falls_back_to_the_best_law_and_needs_the_same_episodes():
+    eps = {"sac": [_ep(1, 10.0), _ep(2, 12.0), _ep(3, 11.0)], "mission_function": [_ep(1, 30.0), _ep(2, 31.0), _ep(3, 29.0)],
+           "length_rate": [_ep(1, 20.0), _ep(2, 21.0), _ep(3, 22.0)]}
+    info = {"n_episodes": 3, "seeds": [1, 3], "randomize": {}}
+    comp = build_comparison("TetherRetrieve-v0", {}, {"randomized": info, "paper": {**info, "n_episodes": 1}},
+                            {"randomized": eps, "paper": {k: v[:1] for k, v in eps.items()}}, learned="sac")
+    p = comp["sets"]["randomized"]["paired"]
+    assert p["law"] == "length_rate" and p["mean"] == pytest.approx(-10.0) and p["verdict"] == "faster"
+    assert "paired" not in comp["sets"]["paper"]  # one episode: nothing to pair
+    assert "length_rate (the best classical law here)" in verdict_lines(comp)[0]
+    assert "paired" not in build_comparison("TetherRetrieve-v0", {}, {"randomized": info}, {"randomized": eps})["sets"]["randomized"]
+    eps["length_rate"][2] = _ep(4, 22.0)
+    with pytest.raises(ValueError, match="different episodes"):
+        build_comparison("TetherRetrieve-v0", {}, {"randomized": info}, {"randomized": eps}, learned="sac")
+
+
+def test_evaluate_shipped_retrieval_on_all_sets(tmp_path, capsys):
     """train.py --evaluate with the three sets: the learned residual policy flies a batch of missions."""
     out = tmp_path / "ev"
     assert cli.main(["--evaluate", str(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0"), "--eval-env-kwargs", "max_time_min=6",
@@ -181,6 +246,17 @@ def test_evaluate_shipped_retrieval_on_all_sets(tmp_path):
     assert all(20 <= e["l0_km"] <= 150 and 0.5 <= e["lm_km"] <= 5 for e in eps)
     assert comp["policies"]["ppo"]["success_rate"] == comp["sets"]["randomized"]["policies"]["ppo"]["success_rate"]
     assert "## missions: 3 episodes" in (out / "comparison.md").read_text()
+    # The output ends with the verdicts: ppo against the tuned law on each set of 2 or more episodes.
+    tail = capsys.readouterr().out.strip().splitlines()[-2:]
+    for line, name in zip(tail, ("randomized", "missions")):
+        s = comp["sets"][name]
+        assert line.startswith(f"verdict ({name}, {s['n_episodes']} paired): ppo ")
+        assert line.endswith(f"(see {out / 'comparison.md'})")
+        want = paired_difference([e["mission_time_min"] for e in s["policies"]["ppo"]["episodes"]],
+                                 [e["mission_time_min"] for e in s["policies"]["rate_tracking"]["episodes"]])
+        assert s["paired"]["law"] == "rate_tracking" and s["paired"]["ci_low"] == want["ci_low"]
+        assert s["paired"]["verdict"] in line
+    assert "paired" not in comp["sets"]["paper"]
 
 
 def test_train_on_the_mission_distribution_and_resume(tmp_path):
