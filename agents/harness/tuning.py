@@ -793,6 +793,24 @@ def tuning_scenarios(env_id: str, n_episodes: int, seed: int, eval_seed: int, ev
     return scenario_set(env_id, n_episodes + 1, seed=seed - 1, env_kwargs=env_kwargs)[1:]
 
 
+class _ChoiceProbe:
+    """Stands in for an Optuna trial to read a search space: records every categorical
+    parameter's choices (and returns the first); numeric parameters return their lower bound."""
+
+    def __init__(self) -> None:
+        self.choices: dict[str, list[Any]] = {}
+
+    def suggest_categorical(self, name: str, choices: Any) -> Any:
+        self.choices[name] = list(choices)
+        return self.choices[name][0]
+
+    def suggest_float(self, name: str, low: float, high: float, **kw: Any) -> float:
+        return low
+
+    def suggest_int(self, name: str, low: int, high: int, **kw: Any) -> int:
+        return low
+
+
 class TrainingObjective:
     """Train ``base`` with one trial's hyperparameters and score it with :func:`tuning_score` on
     the tuning scenario set (the comparison env kwargs, seeds disjoint from the comparison's).
@@ -818,6 +836,19 @@ class TrainingObjective:
         self.action_map = bool(action_map)
         self.scenarios = tuning_scenarios(base.env_id, tune_episodes, base.eval_seed + TUNE_SEED_OFFSET,
                                           base.eval_seed, base.eval_episodes, base.eval_env_kwargs)
+
+    def min_timesteps(self) -> tuple[int, int]:
+        """``(steps, largest n_steps)``: the smallest per-trial budget [env steps] the search space
+        can honour, one rollout of its largest ``n_steps`` times ``n_envs``. An on-policy trial
+        trains whole rollouts, at least one (so a smaller budget would be exceeded, by up to
+        that rollout), and from there the budget rounded up to whole rollouts, as plain training
+        does; ``(0, 0)`` for a space without ``n_steps`` (off-policy algorithms)."""
+        from agents.harness import hyperparams_opt as hpo
+
+        probe = _ChoiceProbe()
+        hpo.sample(self.base.algo, probe, self.base_flat(), self.action_map)
+        n_steps = max((int(v) for v in probe.choices.get("n_steps", [])), default=0)
+        return n_steps * int(self.base.n_envs), n_steps
 
     def base_flat(self) -> dict[str, Any]:
         """The base config as a flat zoo entry (what --config reads for one env id)."""
@@ -899,6 +930,7 @@ class TrainingObjective:
         trial.report(value, self.n_evaluations - 1)
         trial.set_user_attr("success_rate", float(np.mean([e["success"] for e in eps])))
         trial.set_user_attr("mean_mission_time_min", float(np.mean([e["mission_time_min"] for e in eps])))
+        trial.set_user_attr("num_timesteps", int(summary["num_timesteps"]))  # whole rollouts: >= cfg.timesteps
         trial.set_user_attr("run_dir", str(out))
         trial.set_user_attr("cpu_s", round(time.process_time() - cpu0, 3))  # this process's CPU time
         return value
@@ -916,7 +948,8 @@ def add_arguments(ap: Any) -> None:
         "--optimize runs a study of --n-trials trials in total, shared by every worker on --storage; "
         "several --seed with --workers > 1 or --storage run the seeds as trials of one study, each once.",
     )
-    g.add_argument("--optimize", action="store_true", help="tune hyperparameters (search spaces: agents/harness/hyperparams_opt.py); --timesteps is per trial")
+    g.add_argument("--optimize", action="store_true", help="tune hyperparameters (search spaces: agents/harness/hyperparams_opt.py); --timesteps is per trial, "
+                   "at least one rollout of the space's largest n_steps x --n-envs for ppo/a2c")
     g.add_argument("--n-trials", type=int_ge(1), default=20, help="the study's total of finished trials, over all workers and machines (default 20)")
     g.add_argument("--storage", default=None, metavar="URL", help="SQLAlchemy URL of the study, e.g. postgresql+psycopg://user@host/db (default: sqlite in --out)")
     g.add_argument("--study-name", default=None, help="study name (default <algo>_<env>, or <algo>_<env>_seeds); the same name resumes it")
@@ -954,6 +987,12 @@ def uses_study(args: Any, plan: Any) -> bool:
 def optimize_main(args: Any, plan: Any) -> int:
     """``train.py --optimize``: run the study with --workers local workers, write the outputs."""
     cfg0, out = plan.configs[0], Path(plan.outs[0])
+    objective = TrainingObjective(cfg0, out, args.n_evaluations, args.tune_episodes, args.tune_action_map)
+    need, n_steps = objective.min_timesteps()
+    if cfg0.timesteps < need:
+        raise ValueError(f"--timesteps {cfg0.timesteps} is less than one {cfg0.algo} rollout of the search space "
+                         f"(n_steps up to {n_steps} x {cfg0.n_envs} envs), which every such trial would train: "
+                         f"give --timesteps >= {need}, or fewer --n-envs")
     out.mkdir(parents=True, exist_ok=True)
     tc = TuneConfig(
         storage_url=args.storage or default_storage_url(out),
@@ -962,15 +1001,20 @@ def optimize_main(args: Any, plan: Any) -> int:
         n_evaluations=args.n_evaluations, seed=cfg0.seed, workers=args.workers,
         heartbeat_interval_s=args.heartbeat_interval,
     )
-    objective = TrainingObjective(cfg0, out, args.n_evaluations, args.tune_episodes, args.tune_action_map)
     print(f"[train.py] optimize {cfg0.algo} on {cfg0.env_id}: study {tc.study_name!r} on {_safe_url(tc.storage_url)}, "
           f"{tc.n_trials} trials in total, {tc.workers} local worker(s), {cfg0.timesteps} timesteps per trial; "
           f"objective: success-weighted mission time [min] on {len(objective.scenarios)} tuning episodes "
           f"(seeds {objective.scenarios[0]['seed']}..{objective.scenarios[-1]['seed']}; a failure counts "
           f"max_time_min + {FAILURE_PENALTY_MIN:g}), minimized", flush=True)
     study, reports = run_study(tc, objective)
+    try:
+        trained = study.best_trial.user_attrs.get("num_timesteps")
+    except ValueError:  # no completed trial
+        trained = None
+    rounded = f" (the best trial trained {trained}: whole rollouts)" if trained not in (None, cfg0.timesteps) else ""
     header = (f"Objective: success-weighted mission time [min] on the tuning scenarios (seeds from "
-              f"{objective.scenarios[0]['seed']}), {cfg0.timesteps} timesteps per trial; n_timesteps below is that budget.")
+              f"{objective.scenarios[0]['seed']}), {cfg0.timesteps} timesteps per trial{rounded}; n_timesteps "
+              "below is that budget.")
     status = write_outputs(study, out, objective.to_config, header)
     c = study_counts(study)
     print(f"[train.py] study {tc.study_name!r}: {c.finished} finished trials ({c.failed} failed, {c.running} running); "

@@ -336,6 +336,8 @@ def test_search_spaces_and_best_config():
 # ---------------------------------------------------------------------------------------------
 TINY = ["--env", "TetherDeploy-v0", "--env-kwargs", "max_time_min=12", "--n-envs", "1", "--timesteps", "256", "--val-freq", "0",
         "--eval-episodes", "2", "--eval-missions", "2", "--no-progress", "--no-plots"]  # no step-0 validation: these test tuning, not it
+#: --optimize on TINY: one rollout of PPO's largest n_steps (2048) on 1 env; every n_steps choice divides it.
+TINY_OPTIMIZE = [*TINY, "--timesteps", "2048"]
 
 
 def test_tuning_scenarios_are_disjoint_from_the_comparison():
@@ -360,7 +362,8 @@ def test_optimize_end_to_end_then_retrain_with_best(tmp_path, capsys):
     from agents.harness import cli
 
     out = tmp_path / "tune"
-    argv = ["--optimize", "--n-trials", "2", "--n-evaluations", "2", "--tune-episodes", "2", "--pruner", "none", "--out", str(out), *TINY]
+    argv = ["--optimize", "--n-trials", "2", "--n-evaluations", "2", "--tune-episodes", "2", "--pruner", "none", "--out", str(out),
+            *TINY_OPTIMIZE]
     assert cli.main(argv) == 0
     study = optuna.load_study(study_name="ppo_TetherDeploy-v0", storage=f"sqlite:///{out / 'study.db'}")
     done = finished(study)
@@ -368,6 +371,7 @@ def test_optimize_end_to_end_then_retrain_with_best(tmp_path, capsys):
     # Every tuning episode of 12 min fails (the deployment takes ~125 min): max_time + penalty.
     assert all(t.value == pytest.approx(12.0 + tuning.FAILURE_PENALTY_MIN) for t in done)
     assert all(sorted(t.intermediate_values) == [0, 1] for t in done)
+    assert all(t.user_attrs["num_timesteps"] == 2048 for t in done)  # the budget, whatever n_steps was drawn
     rows = (out / "trials.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[1].startswith("0,COMPLETE,")
     assert (out / "optimization_history.png").is_file()
@@ -412,9 +416,26 @@ def test_tuning_flag_errors(tmp_path, capsys, argv, message):
     from agents.harness import cli
 
     with pytest.raises(SystemExit) as e:
-        cli.main([*argv, "--out", str(tmp_path / "o"), *TINY])
+        cli.main([*argv, "--out", str(tmp_path / "o"), *TINY_OPTIMIZE])
     assert e.value.code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n_envs, timesteps, need", [("1", "256", 2048), ("16", "4096", 32768)])
+def test_optimize_refuses_a_budget_below_one_rollout(tmp_path, capsys, n_envs, timesteps, need):
+    """A PPO trial trains at least one rollout of its n_steps (up to 2048) x n_envs: a smaller
+    --timesteps would be exceeded (and recorded as the budget), so it is refused, naming both."""
+    pytest.importorskip("stable_baselines3")
+    from agents.harness import cli
+
+    out = tmp_path / "o"
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--optimize", "--n-trials", "1", "--n-evaluations", "1", "--tune-episodes", "1", "--pruner", "none",
+                  "--out", str(out), *TINY, "--n-envs", n_envs, "--timesteps", timesteps])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"--timesteps {timesteps} " in err and f">= {need}" in err and f"2048 x {n_envs} envs" in err
+    assert not out.exists()  # refused before anything is written
 
 
 def test_plots_leave_the_global_matplotlib_style_alone(tmp_path):
