@@ -4,7 +4,8 @@
     python -m agents.render_cli --env TetherRetrieve-v0 --policy length_rate --out retrieve.gif
     python -m agents.render_cli --env TetherRetrieve-v0 --model agents/pretrained/ppo_TetherRetrieve-v0 --out learned.gif
 
-``python -m tether_env.render`` runs this same command line. The choice of policy is made here,
+It prints the GIF's path, then the episode's outcome (termination reason, mission time, final
+length, success). ``python -m tether_env.render`` runs this same command line. The choice of policy is made here,
 in the policies package, so that the library (:func:`tether_env.render.record_episode`, which
 takes a policy object) does not depend on it.
 """
@@ -17,7 +18,7 @@ from typing import Any, Callable
 from agents.length_rate import LengthRatePolicy
 from agents.mission_function import MissionFunctionPolicy
 
-__all__ = ["POLICIES", "build_parser", "main", "policy_factory"]
+__all__ = ["POLICIES", "build_parser", "keep_outcome", "main", "outcome_line", "policy_factory"]
 
 #: The law-based policies the command line can pick by name (each is built from the env).
 POLICIES: dict[str, Callable[[Any], Any]] = {
@@ -47,6 +48,35 @@ def policy_factory(name: str | None = None, model: str | None = None, env_id: st
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; choose from {sorted(POLICIES)} or pass --model PATH")
     return POLICIES[name]
+
+
+def keep_outcome(factory: Callable[[Any], Any], outcome: dict[str, Any]) -> Callable[[Any], Any]:
+    """``factory`` (env -> policy) that also makes the env it is given keep the episode's outcome in
+    ``outcome``: the last step's info plus ``max_time_min`` (the env's time limit, min)."""
+    def make(env: Any) -> Any:
+        step = env.step
+        outcome["max_time_min"] = float(env.unwrapped.params.max_time_min)
+
+        def step_and_keep(action: Any) -> tuple:
+            result = step(action)
+            outcome.update(result[4])
+            return result
+
+        env.step = step_and_keep
+        return factory(env)
+
+    return make
+
+
+def outcome_line(outcome: dict[str, Any]) -> str:
+    """The episode's outcome in one line: termination reason and time, mission time (the time of
+    success; an episode that does not succeed counts ``max_time_min``, as in the comparison),
+    final length [km] and success."""
+    success = bool(outcome["is_success"])
+    mission = outcome["t_min"] if success else outcome["max_time_min"]
+    counted = "" if success else ", max_time_min: the episode did not succeed"
+    return (f"outcome: {outcome['termination_reason']} at {outcome['t_min']:.1f} min; mission time {mission:.1f} min"
+            f"{counted}; final length {outcome['l_km']:.2f} km; success {success}")
 
 
 def model_env_id(model: str) -> str:
@@ -86,7 +116,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
-    """Parse ``argv``, record the episode, print the GIF's path; returns the exit code."""
+    """Parse ``argv``, record the episode, print the GIF's path and then the episode's outcome
+    (:func:`outcome_line`); returns the exit code."""
     from tether_env.render import record_episode
 
     ap = build_parser(prog)
@@ -95,11 +126,13 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         if args.env is None:
             args.env = model_env_id(args.model) if args.model is not None else "TetherDeploy-v0"
         factory = policy_factory(args.policy, args.model, env_id=args.env)
-        path = record_episode(args.env, args.out, policy=factory, every=args.every, seed=args.seed,
-                              track_path=args.track)
+        outcome: dict[str, Any] = {}
+        path = record_episode(args.env, args.out, policy=keep_outcome(factory, outcome), every=args.every,
+                              seed=args.seed, track_path=args.track)
     except (ValueError, FileNotFoundError, ImportError) as exc:
         ap.error(str(exc))
     print(path)
+    print(outcome_line(outcome))
     return 0
 
 

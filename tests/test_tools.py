@@ -118,6 +118,33 @@ def test_render_cli_picks_policies_and_learned_models(tmp_path):
     assert exc.value.code == 2 and not (tmp_path / "z.gif").exists()
 
 
+def test_render_cli_prints_the_episode_outcome(tmp_path, capsys):
+    import gymnasium as gym
+
+    from agents import MissionFunctionPolicy
+    from agents.render_cli import main, outcome_line
+
+    assert main(["--env", "TetherDeploy-v0", "--every", "100000", "--out", str(tmp_path / "d.gif")]) == 0
+    path, line = capsys.readouterr().out.strip().splitlines()
+    assert path == str(tmp_path / "d.gif")
+    # The reference: the same episode (the default seed 0) stepped alone.
+    env = gym.make("TetherDeploy-v0")
+    pol = MissionFunctionPolicy(env)
+    obs, _ = env.reset(seed=0)
+    while True:
+        obs, _, term, trunc, info = env.step(pol.predict(obs)[0])
+        if term or trunc:
+            break
+    assert line == (f"outcome: {info['termination_reason']} at {info['t_min']:.1f} min; mission time "
+                    f"{info['t_min']:.1f} min; final length {info['l_km']:.2f} km; success True")
+    assert info["is_success"]
+    # An episode that does not succeed counts the time limit as its mission time, as the comparison does.
+    failed = outcome_line({"termination_reason": "collapse", "t_min": 4.3, "l_km": 0.5, "is_success": False,
+                           "max_time_min": 200.0})
+    assert failed == ("outcome: collapse at 4.3 min; mission time 200.0 min, max_time_min: the episode did not "
+                      "succeed; final length 0.50 km; success False")
+
+
 def test_fastest_openloop_scores_a_schedule_by_its_box_distance_and_failure_time():
     pytest.importorskip("cmaes")
     mod = _load(ROOT / "benchmarks" / "fastest_openloop.py")
