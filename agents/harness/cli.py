@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
             "--config replaces that file, --hyperparams overrides single keys. With --resume/--evaluate the run's\n"
             "saved config.yaml is the base instead. The comparison evaluates the trained policy (deterministic),\n"
             "MissionFunctionPolicy, LengthRatePolicy and RateTrackingPolicy (when agents.rate_tracking exists) on\n"
-            "three sets (agents/harness/evaluation.py): paper (the exact case), randomized (seeds 12345..,\n"
+            "three sets (agents/evaluation/sets.py): paper (the exact case), randomized (seeds 12345..,\n"
             "EVAL_RANDOMIZE) and missions (seeds 54321.., MISSION_RANGES); training uses the run's --seed (small\n"
             "ints), classical tuning 1000..\n"
             "Outputs (in --out): model.zip, vecnormalize.npz, replay_buffer.pkl (off-policy), config.yaml,\n"

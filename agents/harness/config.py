@@ -45,7 +45,7 @@ __all__ = [
 ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
 ALGO_NAMES = ("ppo", "sac", "td3", "a2c", "ddpg")
 #: A learned gain selector (agents.gain_selector): evaluated by train.py, trained by agents.harness.selector.
-SELECTOR_ALGO = "selector"  # agents.learned.SELECTOR_ALGO (that module is imported lazily here)
+SELECTOR_ALGO = "selector"  # agents.loading.SELECTOR_ALGO
 OFF_POLICY = ("sac", "td3", "ddpg")
 #: The shipped hyperparameter files (beside this package in a clone and in site-packages alike).
 HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "tether_env" / "hyperparams"
