@@ -35,8 +35,7 @@ from agents.mission_function import find_task_params
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
 from tether_env.envs.core import MISSION_RANGES_KM
 
-__all__ = ["GainSelector", "GainSelectorPolicy", "check_fit_args", "episode_costs", "fit_selector",
-           "mission_features"]
+__all__ = ["GainSelector", "GainSelectorPolicy", "mission_features"]
 
 
 def mission_features(scenario: str, l0_km: Any, lm_km: Any) -> np.ndarray:

@@ -61,8 +61,7 @@ from agents.action_map import ResidualMixer
 from tether_env.atomic import atomic_write, savez_atomic, write_csv_atomic, write_text_atomic
 from agents.evaluation.seeds import check_clear, es_train_seed, es_used_seeds
 
-__all__ = ["ES_SEED", "OutputLayer", "check_clear", "check_disjoint", "finetune", "main", "reserved_seeds", "train_seed",
-           "used_seeds"]
+__all__ = ["OutputLayer", "check_disjoint", "finetune", "main"]
 
 #: Config-record key of a fine-tuned run (skipped when a config is read back; names the policy ``<algo>_es``).
 RECORD_KEY = ES_RECORD_KEY

@@ -50,7 +50,7 @@ from agents.gain_selector import mission_features
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
 from typing import Callable
 
-__all__ = ["SELECTOR_SEED", "data_seeds", "distinct_entries", "main", "train_selector", "write_seed_summary"]
+__all__ = ["check_fit_args", "distinct_entries", "episode_costs", "fit_selector", "main", "train_selector", "write_seed_summary"]
 
 
 def distinct_entries(entries: Sequence[Any]) -> list[Any]:
