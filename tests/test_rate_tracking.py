@@ -138,11 +138,11 @@ def test_tuner_cli_runs_and_refuses_bad_input(capsys, tmp_path):
     assert '"scenario": "retrieve"' in capsys.readouterr().out
     # --missions 0 --exact 1: the exact paper start alone (the fastest the law family reaches there).
     assert tune_classical.main(["--out", str(tmp_path / "study4"), "--scenario", "deploy", "--trials", "1", "--missions", "0", "--exact", "1"]) == 0
-    score = float(capsys.readouterr().out.split('"score": ')[1].split(",")[0])
+    best = float(capsys.readouterr().out.split('"score": ')[1].split(",")[0])
     g = tune_classical.DEFAULT_X0["deploy"]
     want, _ = tune_classical.objective_value(g, "deploy", [], training_set("deploy", 1, 1000)[1], 1, 1000, 0, 1)
     exact = run_law(g, "deploy", [(1.0, 100.0)], 1, 1000, {k: 0.0 for k in PAPER_RANDOMIZE["deploy"]})
-    assert score == want == score(exact, 200.0)
+    assert best == want == score(exact, 200.0)
 
 
 def test_tuning_objective_counts_the_paper_starts_and_the_exact_start():

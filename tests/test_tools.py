@@ -53,10 +53,13 @@ def test_bench_envs_writes_only_when_asked(tmp_path):
 
 
 def test_render_help_names_the_module_and_the_library_does_not_import_agents():
-    r = _run("-m", "tether_env.render", "--help")
+    r = _run("-m", "agents.render_cli", "--help")
     assert r.returncode == 0, r.stderr
-    assert r.stdout.startswith("usage: python -m tether_env.render")
+    assert r.stdout.startswith("usage: python -m agents.render_cli")
     assert "--model" in r.stdout and "--policy" in r.stdout
+    import tether_env.render
+
+    assert not hasattr(tether_env.render, "main")  # the library has no command line that needs agents
     r = _run("-c", "import sys, tether_env, tether_env.render, tether_env.groundtrack_plot, gymnasium;"
                    "gymnasium.make('TetherDeploy-v0', render_mode='rgb_array').reset(seed=0);"
                    "print(sorted(m for m in sys.modules if m == 'agents' or m.startswith('agents.')))")

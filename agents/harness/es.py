@@ -1,10 +1,10 @@
-"""Evolution-strategy fine-tuning of a saved policy's output layer (CMA-ES on the deterministic policy).
+"""Evolution-strategy fine-tuning of a saved policy's output layer: CMA-ES on the deterministic
+policy, run as a study on the project's search engine (:mod:`agents.harness.tuning`).
 
 Why: PPO's exploration noise wrecks the tuned law that a residual policy starts from, so its
-gradient mostly teaches the policy to live with its own noise (see the README's PPO diagnosis).
-An evolution strategy (Salimans et al., 2017) needs no action noise: it perturbs the weights and
-scores each candidate by running the *deterministic* policy, so it optimizes what the comparison
-measures.
+gradient mostly teaches the policy to live with its own noise. An evolution strategy (Salimans et
+al., 2017) needs no action noise: it perturbs the weights and scores each candidate by running the
+*deterministic* policy, so it optimizes what the comparison measures.
 
 What it searches: the weights and bias of the policy's last layer (PPO's ``action_net``, SAC's
 ``actor.mu``): 65 numbers for a 64-unit network; the hidden layers, the observation statistics and
@@ -12,31 +12,34 @@ the action map stay as saved. ``--residual-finish G`` sets the action map's fini
 flies alone once the tether is within a length ratio G of lm; :class:`agents.action_map.ResidualMixer`)
 for the run and its output; ``--generations 0`` then only validates and writes the start with it.
 
+How it runs: each candidate is one trial of an Optuna study whose sampler is CMA-ES (Optuna's
+``CmaEsSampler``; popsize trials a generation, the state restored from the stored trials), so the
+study's storage, workers, heartbeat, retry and signals are the engine's: ``--workers N`` evaluates N
+candidates of a generation at once, and ``--storage postgresql+psycopg://...`` spreads one run over
+processes and machines. The start is trial 0. Then the mean of each generation (CMA-ES's own, after
+the generation's update) is scored on the validation set in a second study of enqueued trials, run
+by the same workers, and the best-validated weights are kept, the start included, so the result
+is never worse on validation than its start. The same command again resumes both studies; a resume
+with other settings is refused.
+
 Each generation draws fresh training episodes (so the search cannot fit one fixed set): ``n_missions``
-missions from the issue's ranges and ``n_paper_starts`` randomized paper-case starts, on reset seeds
-:func:`agents.evaluation.seeds.es_train_seed` ``(seed, generation)`` = ``ES_SEED + 100000 seed + 1000 generation`` and onwards,
-disjoint from PPO training (small integers), the classical tuning (1000..1539), the validation set
-(2000..2499, 2500..2507) and the comparison (12345.., 54321..). Every candidate of a generation flies
-the same episodes; :func:`check_disjoint` refuses a run whose seeds would reach a reserved block
-(e.g. seed 0 past generation 8 with 500 missions). The score is
-:func:`agents.evaluation.sets.policy_score` (success-weighted mission time, min). After each
-generation the distribution's mean is scored on the validation set
-(:func:`agents.evaluation.sets.validation_score`; ``--validation-missions`` sets its size, 64 by
-default, up to 500 on seeds 2000..2499); the best-validated weights are kept, the starting weights
-included, so the result is never worse on validation than its start. The kept weights are the best
-of many noisy validations, so a small validation set flatters them; a larger one makes the pick
-less of a lottery over the rare missions whose time jumps by a whole libration crossing.
+missions from the mission ranges and ``n_paper_starts`` randomized paper-case starts, on reset seeds
+:func:`agents.evaluation.seeds.es_train_seed` ``(seed, generation)`` and onwards, disjoint from every
+other reserved block (:mod:`agents.evaluation.seeds`); every candidate of a generation flies the
+same episodes, and :func:`check_disjoint` refuses a run whose seeds would reach a reserved block.
+The score is :func:`agents.evaluation.sets.policy_score` (success-weighted mission time, min), the
+validation :func:`agents.evaluation.sets.validation_score` (``--validation-missions``, 64 by default,
+up to 500). With several workers a generation may hold a candidate more than popsize (asked while
+the last ones ran); CMA-ES uses the first popsize that finish.
 
-Output, in ``--out`` (``seed<s>/`` per seed): a run dir that ``train.py --evaluate`` reloads
-(``model.zip``, ``vecnormalize.npz``, ``config.yaml`` with an ``es_finetuned`` record), ``es_log.csv``
-(one row per generation), ``es_state.npz`` (for ``--resume``: the mean, step size and generation;
-the covariance restarts; and the run's missions, paper starts, popsize and validation size, which a
-resume must repeat), ``train_summary.json`` and the comparison of ``train.py --evaluate``.
-With several seeds: ``summary.json``/``summary.md`` (mean and 95 % bootstrap CI) and
-``es_curve_seeds.png`` in ``--out``. Ctrl-C or SIGTERM saves the best weights so far and the state
-of the last finished generation before it exits (status 130).
+Output, in ``--out`` (``seed<s>/`` per seed): ``study.db`` (the two studies, unless ``--storage``),
+a run dir that ``train.py --evaluate`` reloads (``model.zip``, ``vecnormalize.npz``, ``config.yaml``
+with an ``es_finetuned`` record), written once the run is complete, ``es_log.csv`` (one row per
+generation), ``train_summary.json`` and the comparison. With several seeds: ``summary.json`` /
+``summary.md`` (mean and 95 % bootstrap CI) and ``es_curve_seeds.png`` in ``--out``. Ctrl-C or SIGTERM
+ends the running trials cleanly (they are run again on resume) and exits with status 130.
 
-    python -m agents.harness.es --model runs/ppo_deploy_v5/seed{seed} --seed 0 1 2 --out runs/es_deploy
+    python -m agents.harness.es --model runs/ppo_deploy/seed{seed} --seed 0 1 2 --out runs/es_deploy --workers 2
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ import csv
 import io
 import json
 import math
+import pickle
 import shutil
 import sys
 import time
@@ -54,24 +58,27 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from agents.harness.rundir import signals_held, sigterm_as_ctrl_c, write_command
+from agents.action_map import ResidualMixer
+from agents.evaluation.seeds import VALIDATION_MISSIONS, check_clear, es_train_seed, es_used_seeds
+from agents.evaluation.sets import check_validation_missions, policy_score, validation_score
+from agents.harness.rundir import sigterm_as_ctrl_c, write_command
+from agents.harness.tuning import (StorageUnreachable, TuneConfig, add_study_arguments, check_resume, default_storage_url,
+                                   enqueue_fixed, open_study, run_study, run_worker)
 from agents.learned import LearnedPolicy
 from agents.loading import ES_RECORD_KEY, find_run_files, load_policy, policy_label, read_config
-from agents.action_map import ResidualMixer
-from tether_env.atomic import atomic_write, savez_atomic, write_csv_atomic, write_text_atomic
-from agents.evaluation.seeds import check_clear, es_train_seed, es_used_seeds
+from tether_env import env_scenario
+from tether_env.atomic import atomic_write, write_csv_atomic, write_text_atomic
 
-__all__ = ["OutputLayer", "check_disjoint", "finetune", "main"]
+__all__ = ["BOX_HALF_WIDTH", "ESObjective", "ESValidation", "OutputLayer", "check_disjoint", "finetune", "generation_means",
+           "main"]
 
 #: Config-record key of a fine-tuned run (skipped when a config is read back; names the policy ``<algo>_es``).
 RECORD_KEY = ES_RECORD_KEY
-
-
-def check_disjoint(seed: int, generations: int, n_missions: int, n_paper_starts: int, cfg: dict[str, Any]) -> None:
-    """ValueError naming the first generation whose training episodes would reuse a reserved seed."""
-    for g in range(generations):
-        check_clear(es_used_seeds(seed, g, n_missions, n_paper_starts), cfg, f"ES seed {seed}, generation {g}",
-                    "; use fewer missions, generations or another seed")
+#: Half-width of each parameter's search box around its start, in the layer's weight units: wide
+#: enough that CMA-ES never meets it (steps are ~0.01), so the box only maps the search onto [0, 1].
+BOX_HALF_WIDTH = 1.0
+#: Optuna's CmaEsSampler keeps its generation and optimizer in trial system attributes with this prefix.
+_CMA = "cma:"
 
 
 class OutputLayer:
@@ -107,12 +114,22 @@ class OutputLayer:
 class _Candidate:
     """The loaded policy with swappable output weights, as ``make_policy(family_params)``."""
 
-    def __init__(self, model_dir: Path):
+    def __init__(self, model_dir: Path, residual_finish: float | None = None):
         self.files = find_run_files(model_dir)
         self.cfg = read_config(self.files.config)
         if "env_id" not in self.cfg:
             raise ValueError(f"{model_dir}: no config.yaml with an env_id beside the model")
         self.env_id = self.cfg["env_id"]
+        if self.cfg.get("residual_base") == "rate_tracking" and self.cfg.get("residual_scale") and \
+                self.cfg.get("residual_base_gains") is None:
+            # The run dir records the base law's gains it was fine-tuned on.
+            from agents.rate_tracking import tuned_law_record
+
+            self.cfg["residual_base_gains"] = tuned_law_record(env_scenario(self.env_id))
+        if residual_finish is not None:
+            if not self.cfg.get("residual_scale"):
+                raise ValueError(f"{model_dir}: residual_finish needs a residual policy (residual_scale in its config)")
+            self.cfg["residual_finish"] = ResidualMixer.check_finish(residual_finish)
         self.policy = load_policy(model_dir)
         self.layer = OutputLayer(self.policy.model)
 
@@ -123,13 +140,9 @@ class _Candidate:
 
     def score(self, x: np.ndarray, seed: int, n_missions: int, n_paper: int) -> tuple[float, float]:
         self.layer.set(x)
-        from agents.evaluation.sets import policy_score
-
         return policy_score(self, self.env_id, seed, n_missions, n_paper)
 
     def validate(self, x: np.ndarray, n_missions: int) -> tuple[float, float]:
-        from agents.evaluation.sets import validation_score
-
         self.layer.set(x)
         return validation_score(self, self.env_id, n_missions)
 
@@ -148,160 +161,15 @@ def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
 
 
-def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations: int = 20, popsize: int = 12,
-             sigma0: float = 0.02, n_missions: int = 40, n_paper_starts: int = 8, resume: bool = False,
-             evaluate: bool = True, validation_missions: int | None = None, residual_finish: float | None = None,
-             log=print) -> dict[str, Any]:
-    """CMA-ES on the output layer of the policy saved in ``model_dir``; writes the run dir ``out``.
-
-    Args:
-        model_dir: a run dir, checkpoint dir or ``.zip`` with ``config.yaml`` beside it.
-        seed: the ES seed: CMA's sampler and the training episodes (:func:`agents.evaluation.seeds.es_train_seed`).
-        generations: CMA generations in all (``resume`` continues up to this number).
-        popsize: candidates per generation.
-        sigma0: initial step size, in the units of the layer's weights.
-        n_missions, n_paper_starts: training episodes per generation.
-        resume: continue from ``out/es_state.npz``.
-        evaluate: run the comparison (``train.py --evaluate``'s) on the kept weights at the end.
-        validation_missions: missions of the validation set that picks the kept weights
-            (:func:`agents.evaluation.sets.validation_score`; default its 64). More missions make
-            the pick less of a lottery over the rare episodes that change by a whole libration crossing.
-        residual_finish: set the policy's ``residual_finish`` (:class:`agents.action_map.ResidualMixer`:
-            the base law flies alone within that length ratio of lm) for the whole run and the saved
-            run dir; None keeps the saved config's. With ``generations=0`` this only validates and
-            writes the start with the finish set.
-
-    Returns ``{"best_generation", "validation_score", "validation_success", "wall_time_s", ...}``.
-    """
-    from cmaes import CMA
-
-    for name, v, lo in (("generations", generations, 0), ("popsize", popsize, 4), ("n_missions", n_missions, 0),
-                        ("n_paper_starts", n_paper_starts, 0), ("seed", seed, 0)):
-        if not isinstance(v, int) or v < lo:
-            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-    if n_missions + n_paper_starts < 1:
-        raise ValueError("n_missions + n_paper_starts must be >= 1")
-    if n_missions > 500 or n_paper_starts > 500 or generations > 100:
-        raise ValueError(f"at most 500 missions, 500 paper starts and 100 generations (the seed blocks of "
-                         f"train_seed), got {n_missions}, {n_paper_starts}, {generations}")
-    if not (math.isfinite(sigma0) and sigma0 > 0):
-        raise ValueError(f"sigma0 must be a positive number, got {sigma0!r}")
-    from agents.evaluation.seeds import VALIDATION_MISSIONS
-    from agents.evaluation.sets import check_validation_missions
-
-    n_val = VALIDATION_MISSIONS if validation_missions is None else validation_missions
-    check_validation_missions(n_val)
-    out = Path(out)
-    cand = _Candidate(Path(model_dir))
-    if residual_finish is not None:
-        if not cand.cfg.get("residual_scale"):
-            raise ValueError(f"{model_dir}: residual_finish needs a residual policy (residual_scale in its config)")
-        cand.cfg["residual_finish"] = ResidualMixer.check_finish(residual_finish)
-    finish = cand.cfg.get("residual_finish")
-    check_disjoint(seed, generations, n_missions, n_paper_starts, cand.cfg)
-    state_path, log_path = out / "es_state.npz", out / "es_log.csv"
-    t0 = time.perf_counter()
-    if resume:
-        if not state_path.is_file():
-            raise ValueError(f"--resume: no {state_path}")
-        st = np.load(state_path)
-        mean, sigma, start_gen = st["mean"], float(st["sigma"]), int(st["generation"])
-        best_x, best_val, best_gen = st["best_x"], float(st["best_val"]), int(st["best_generation"])
-        best_succ, x_start = float(st["best_success"]), st["x_start"]
-        saved_val = int(st["validation_missions"]) if "validation_missions" in st.files else VALIDATION_MISSIONS
-        if saved_val != n_val:
-            raise ValueError(f"--resume: {state_path} validated on {saved_val} missions, not {n_val}; "
-                             "its kept weights were picked on that set")
-        # The record names one setting for the whole run, so a resume keeps the run's own.
-        for key, now in (("n_missions", n_missions), ("n_paper_starts", n_paper_starts), ("popsize", popsize)):
-            if key in st.files and int(st[key]) != now:
-                raise ValueError(f"--resume: {state_path} ran with {key} = {int(st[key])}, not {now}; "
-                                 "pass the run's own setting or start another --out")
-        was = float(st["residual_finish"]) if "residual_finish" in st.files else math.nan
-        was = None if math.isnan(was) else was
-        if was != finish:
-            raise ValueError(f"--resume: {state_path} ran with residual_finish = {was}, not {finish}; "
-                             "pass the run's own setting or start another --out")
-        elapsed0 = float(st["wall_time_s"])
-        rows = list(csv.DictReader(io.StringIO(log_path.read_text()))) if log_path.is_file() else []
-    else:
-        x_start = cand.layer.get()
-        mean, sigma, start_gen, elapsed0 = x_start.copy(), float(sigma0), 0, 0.0
-        best_val, best_succ = cand.validate(x_start, n_val)
-        best_x, best_gen = x_start.copy(), -1
-        rows = [{"generation": -1, "train_best": "", "train_median": "", "validation_score": best_val,
-                 "validation_success": best_succ, "sigma": sigma, "wall_time_s": 0.0}]
-        log(f"[es] start: validation {best_val:.2f} min, success {best_succ:.3f}")
-    opt = CMA(mean=np.array(mean, dtype=np.float64), sigma=sigma, population_size=popsize, seed=seed + 7919 * start_gen)
-
-    def record(gen_done: int) -> dict[str, Any]:
-        return {"from": str(model_dir), "seed": seed, "generations": gen_done, "popsize": popsize, "sigma0": sigma0,
-                "n_missions": n_missions, "n_paper_starts": n_paper_starts, "train_seed": es_train_seed(seed, 0),
-                "best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
-                "validation_missions": n_val, "parameters": int(best_x.size), "residual_finish": finish,
-                **({"previous": cand.cfg[RECORD_KEY]} if cand.cfg.get(RECORD_KEY) else {})}
-
-    def save(gen_done: int, mean: np.ndarray, sigma: float) -> None:
-        elapsed = elapsed0 + time.perf_counter() - t0
-        savez_atomic(state_path, mean=mean, sigma=sigma, generation=gen_done, best_x=best_x, best_val=best_val,
-                  best_generation=best_gen, best_success=best_succ, x_start=x_start, wall_time_s=elapsed,
-                  validation_missions=n_val, n_missions=n_missions, n_paper_starts=n_paper_starts, popsize=popsize,
-                  residual_finish=math.nan if finish is None else finish)
-        write_csv_atomic(log_path, rows)
-        _write_run(cand, best_x, out, record(gen_done))
-
-    # The last finished generation: what an interrupt saves (the mean before a half-done generation's tell).
-    done, committed = start_gen, (opt.mean.copy(), float(opt._sigma))
-    try:
-        save(done, *committed)
-        for gen in range(start_gen, generations):
-            s = es_train_seed(seed, gen)
-            sols = []
-            for _ in range(opt.population_size):
-                x = opt.ask()
-                sols.append((x, cand.score(x, s, n_missions, n_paper_starts)[0]))
-            opt.tell(sols)
-            fs = np.array([f for _, f in sols])
-            val, succ = cand.validate(opt.mean, n_val)
-            with signals_held():  # the generation is recorded whole or not at all
-                if val < best_val:
-                    best_val, best_succ, best_x, best_gen = val, succ, opt.mean.copy(), gen
-                rows.append({"generation": gen, "train_best": float(fs.min()), "train_median": float(np.median(fs)),
-                             "validation_score": val, "validation_success": succ, "sigma": float(opt._sigma),
-                             "wall_time_s": elapsed0 + time.perf_counter() - t0})
-                log(f"[es] gen {gen}: train best {fs.min():.2f} median {np.median(fs):.2f}; mean validates {val:.2f} "
-                    f"min ({succ:.3f}); best {best_val:.2f} (gen {best_gen}); sigma {opt._sigma:.4f}")
-                save(gen + 1, opt.mean, opt._sigma)
-                done, committed = gen + 1, (opt.mean.copy(), float(opt._sigma))
-    except KeyboardInterrupt:
-        with signals_held():
-            save(done, *committed)
-        log(f"[es] interrupted: saved the best weights so far (gen {best_gen}) to {out}; --resume continues")
-        raise
-    wall = elapsed0 + time.perf_counter() - t0
-    summary = {"best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
-               "validation_missions": n_val, "wall_time_s": wall, "generations": generations, "seed": seed, "from": str(model_dir)}
-    write_text_atomic(out / "train_summary.json", json.dumps(summary, indent=2) + "\n")
-    if evaluate:
-        from agents.harness.config import RunConfig
-        from agents.harness.experiment import Experiment
-
-        cfg = RunConfig.from_dict(read_config(out / "config.yaml"))
-        pol = load_policy(out, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs)
-        Experiment(cfg, out).evaluate(pol)
-    return summary
-
-
 def base_law_validation(model_dir: str | Path) -> tuple[str, float] | None:
     """(name, validation score) of the base law of a residual policy, or None for a plain policy."""
-    from agents.evaluation.sets import validation_score
     from agents.action_map import base_law
 
     cfg = read_config(find_run_files(model_dir).config)
     name = cfg.get("residual_base") if cfg.get("residual_scale") else None
     if name is None:
         return None
-    return name, validation_score(lambda fam: base_law(name, fam), cfg["env_id"])[0]
+    return name, validation_score(lambda fam: base_law(name, fam, cfg.get("residual_base_gains")), cfg["env_id"])[0]
 
 
 def plot_validation_curves(curves: dict[int, tuple[np.ndarray, np.ndarray]], path: Path, xlabel: str,
@@ -344,12 +212,228 @@ def plot_curves(outs: dict[int, Path], path: Path, reference: tuple[str, float] 
     return plot_validation_curves(curves, path, "CMA generation (0: the starting weights)", reference)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agents.harness.es", description=__doc__.split("\n\n")[0])
+def check_disjoint(seed: int, generations: int, n_missions: int, n_paper_starts: int, cfg: dict[str, Any]) -> None:
+    """ValueError naming the first generation whose training episodes would reuse a reserved seed."""
+    for g in range(generations):
+        check_clear(es_used_seeds(seed, g, n_missions, n_paper_starts), cfg, f"ES seed {seed}, generation {g}",
+                    "; use fewer missions, generations or another seed")
+
+
+def _names(n: int) -> list[str]:
+    """The study's parameter names of an ``n``-parameter layer (sorted as they are indexed)."""
+    return [f"w{i:04d}" for i in range(n)]
+
+
+class ESObjective:
+    """One CMA-ES candidate: the output layer's parameters as the trial's, scored by
+    :func:`agents.evaluation.sets.policy_score` on its generation's training episodes (min, lower is
+    better). Picklable (the policy loads once per worker process); ends the study after
+    ``generations`` generations (:meth:`study_done`)."""
+
+    def __init__(self, model_dir: str, x_start: Sequence[float], seed: int, generations: int, n_missions: int,
+                 n_paper_starts: int, residual_finish: float | None = None, n_val: int = VALIDATION_MISSIONS):
+        self.model_dir, self.x_start, self.seed, self.generations = str(model_dir), [float(v) for v in x_start], seed, generations
+        self.n_missions, self.n_paper_starts, self.residual_finish, self.n_val = n_missions, n_paper_starts, residual_finish, n_val
+        self._cand: _Candidate | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_cand": None}
+
+    def candidate(self) -> "_Candidate":
+        if self._cand is None:
+            import torch
+
+            torch.set_num_threads(1)  # results must not depend on the machine's cores
+            self._cand = _Candidate(Path(self.model_dir), self.residual_finish)
+        return self._cand
+
+    def params(self, trial: Any) -> np.ndarray:
+        return np.array([trial.suggest_float(n, x - BOX_HALF_WIDTH, x + BOX_HALF_WIDTH)
+                         for n, x in zip(_names(len(self.x_start)), self.x_start)])
+
+    def __call__(self, trial: Any) -> float:
+        import optuna
+
+        x = self.params(trial)
+        attrs = trial.storage.get_trial_system_attrs(trial._trial_id)
+        gen = attrs.get(_CMA + "generation")
+        if gen is None:
+            if "fixed_params" not in attrs:
+                raise ValueError(f"trial {trial.number} was not sampled by CMA-ES (the start must finish first)")
+            gen = -1  # the start, flown on generation 0's episodes
+        if gen >= self.generations:
+            raise optuna.TrialPruned(f"generation {gen} is past the run's {self.generations}")
+        f, succ = self.candidate().score(x, es_train_seed(self.seed, max(gen, 0)), self.n_missions, self.n_paper_starts)
+        trial.set_user_attr("generation", int(gen))
+        trial.set_user_attr("success_rate", succ)
+        print(f"[es] seed {self.seed} gen {gen} trial {trial.number}: train {f:.2f} min ({succ:.3f})", flush=True)
+        return f
+
+    def study_done(self, study: Any) -> bool:
+        """True once CMA-ES has made its last generation's update (the next ask is past the run)."""
+        return any(t.system_attrs.get(_CMA + "generation", -1) >= self.generations for t in study.get_trials(deepcopy=False))
+
+
+class ESValidation(ESObjective):
+    """The validation score of one generation's mean (an enqueued trial: ``generation`` and the parameters)."""
+
+    def __call__(self, trial: Any) -> float:
+        gen = trial.suggest_int("generation", -1, 10**6)
+        val, succ = self.candidate().validate(self.params(trial), self.n_val)
+        trial.set_user_attr("success_rate", succ)
+        print(f"[es] seed {self.seed} gen {gen}: the mean validates at {val:.2f} min ({succ:.3f})", flush=True)
+        return val
+
+    study_done = None  # the enqueued trials end the study
+
+
+def generation_means(study: Any, x_start: np.ndarray) -> dict[int, tuple[np.ndarray, float]]:
+    """``{g: (mean, sigma)}``: CMA-ES's mean and step size after generation ``g``'s update, in the
+    layer's units, read from the optimizer that Optuna's sampler stores with the trial that asked next."""
+    lo, width = np.asarray(x_start) - BOX_HALF_WIDTH, 2.0 * BOX_HALF_WIDTH
+    out: dict[int, tuple[np.ndarray, float]] = {}
+    for t in study.get_trials(deepcopy=False):
+        keys = sorted((k for k in t.system_attrs if k.startswith(_CMA + "optimizer:")), key=lambda k: int(k.rsplit(":", 1)[1]))
+        if keys:
+            opt = pickle.loads(bytes.fromhex("".join(t.system_attrs[k] for k in keys)))  # noqa: S301 - the study's own
+            out[int(opt.generation) - 1] = (lo + np.asarray(opt.mean) * width, float(opt._sigma) * width)
+    return out
+
+
+def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations: int = 20, popsize: int = 12,
+             sigma0: float = 0.02, n_missions: int = 40, n_paper_starts: int = 8, evaluate: bool = True,
+             validation_missions: int | None = None, residual_finish: float | None = None, workers: int = 1,
+             storage: str | None = None, study_name: str | None = None, heartbeat_interval_s: int = 30,
+             log=print) -> dict[str, Any]:
+    """CMA-ES on the output layer of the policy saved in ``model_dir``; writes the run dir ``out``.
+
+    Args:
+        model_dir: a run dir, checkpoint dir or ``.zip`` with ``config.yaml`` beside it.
+        seed: the ES seed: CMA-ES's sampler and the training episodes (:func:`agents.evaluation.seeds.es_train_seed`).
+        generations: CMA-ES generations in all (the same call again continues up to this number).
+        popsize: candidates per generation.
+        sigma0: initial step size, in the units of the layer's weights.
+        n_missions, n_paper_starts: training episodes per generation.
+        evaluate: run the comparison (``train.py --evaluate``'s) on the kept weights at the end.
+        validation_missions: missions of the validation set that picks the kept weights
+            (:func:`agents.evaluation.sets.validation_score`; default its 64).
+        residual_finish: set the policy's ``residual_finish`` (:class:`agents.action_map.ResidualMixer`)
+            for the whole run and the saved run dir; None keeps the saved config's.
+        workers, storage, study_name, heartbeat_interval_s: the study's (:class:`agents.harness.tuning.TuneConfig`;
+            default storage: ``study.db`` in ``out``).
+
+    Returns ``{"best_generation", "validation_score", "validation_success", "wall_time_s", ...}``.
+    Raises KeyboardInterrupt after SIGINT/SIGTERM (the studies keep what finished; the same call resumes).
+    """
+    for name, v, lo in (("generations", generations, 0), ("popsize", popsize, 4), ("n_missions", n_missions, 0),
+                        ("n_paper_starts", n_paper_starts, 0), ("seed", seed, 0)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    if n_missions + n_paper_starts < 1:
+        raise ValueError("n_missions + n_paper_starts must be >= 1")
+    if n_missions > 500 or n_paper_starts > 500 or generations > 100:
+        raise ValueError(f"at most 500 missions, 500 paper starts and 100 generations (the seed blocks of "
+                         f"es_train_seed), got {n_missions}, {n_paper_starts}, {generations}")
+    if not (isinstance(sigma0, (int, float)) and math.isfinite(sigma0) and 0 < sigma0 < BOX_HALF_WIDTH):
+        raise ValueError(f"sigma0 must be a number in (0, {BOX_HALF_WIDTH}), got {sigma0!r}")
+    n_val = VALIDATION_MISSIONS if validation_missions is None else validation_missions
+    check_validation_missions(n_val)
+    out = Path(out)
+    cand = _Candidate(Path(model_dir), residual_finish)
+    check_disjoint(seed, generations, n_missions, n_paper_starts, cand.cfg)
+    x_start = cand.layer.get()
+    out.mkdir(parents=True, exist_ok=True)
+    name = study_name or f"es_seed{seed}"
+    settings = {"model": str(model_dir), "seed": seed, "popsize": popsize, "sigma0": sigma0, "n_missions": n_missions,
+                "n_paper_starts": n_paper_starts, "residual_finish": cand.cfg.get("residual_finish"),
+                "validation_missions": n_val, "parameters": int(x_start.size)}
+    url = storage or default_storage_url(out)
+    kw = dict(storage_url=url, workers=workers, heartbeat_interval_s=heartbeat_interval_s, seed=seed, pruner="none",
+              n_evaluations=1)
+    search = TuneConfig(study_name=name, n_trials=1 + (generations + 1) * (popsize + workers), sampler="cmaes",
+                        sampler_options={"x0": dict(zip(_names(x_start.size), x_start.tolist())),
+                                         "sigma0": sigma0 / (2.0 * BOX_HALF_WIDTH), "popsize": popsize}, **kw)
+    objective = ESObjective(str(model_dir), x_start, seed, generations, n_missions, n_paper_starts,
+                            cand.cfg.get("residual_finish"), n_val)
+    t0 = time.perf_counter()
+    study = open_study(search)
+    check_resume(study, settings)
+    if not study.trials:
+        enqueue_fixed(study, [dict(zip(_names(x_start.size), x_start.tolist()))])
+    interrupted = False
+    try:
+        # The start first: CMA-ES's search space is read from a finished trial.
+        interrupted = run_worker(TuneConfig(**{**search.__dict__, "n_trials": 1, "workers": 1}), objective).interrupted
+        if not interrupted and generations:
+            study, reports = run_study(search, objective)
+            interrupted = any(r.interrupted for r in reports)
+        means = {-1: (x_start, sigma0), **{g: m for g, m in generation_means(study, x_start).items() if g < generations}}
+        val_cfg = TuneConfig(study_name=f"{name}-validation", n_trials=len(means), sampler="random", enqueued_only=True, **kw)
+        val_study = open_study(val_cfg)
+        if not interrupted:
+            enqueue_fixed(val_study, [{"generation": g, **dict(zip(_names(x_start.size), m[0].tolist()))}
+                                      for g, m in sorted(means.items())])
+            val_study, reports = run_study(val_cfg, ESValidation(str(model_dir), x_start, seed, generations, n_missions,
+                                                                 n_paper_starts, cand.cfg.get("residual_finish"), n_val))
+            interrupted = any(r.interrupted for r in reports)
+    finally:
+        study.set_user_attr("wall_time_s", float(study.user_attrs.get("wall_time_s", 0.0)) + time.perf_counter() - t0)
+    if interrupted:
+        log(f"[es] interrupted: {out} keeps the finished trials; the same command resumes")
+        raise KeyboardInterrupt
+    return _finish(cand, study, val_study, means, out, model_dir, settings, generations, evaluate, log)
+
+
+def _finish(cand: "_Candidate", study: Any, val_study: Any, means: dict, out: Path, model_dir: str | Path,
+            settings: dict[str, Any], generations: int, evaluate: bool, log) -> dict[str, Any]:
+    """Pick the best-validated mean, write the run dir, es_log.csv, train_summary.json and the comparison."""
+    from optuna.trial import TrialState
+
+    vals = {t.params["generation"]: (float(t.value), float(t.user_attrs["success_rate"]))
+            for t in val_study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
+    missing = sorted(set(means) - set(vals))
+    if missing:
+        raise RuntimeError(f"validation of generation(s) {missing} did not finish; run the same command again")
+    best_gen = min(sorted(vals), key=lambda g: vals[g][0])  # ties: the earliest (the start first)
+    train = {}
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        train.setdefault(int(t.user_attrs["generation"]), []).append(float(t.value))
+    rows = [{"generation": g, "train_best": min(train.get(g, [math.nan])), "train_median": float(np.median(train.get(g, [math.nan]))),
+             "validation_score": vals[g][0], "validation_success": vals[g][1], "sigma": means[g][1]} for g in sorted(means)]
+    write_csv_atomic(out / "es_log.csv", rows)
+    best_val, best_succ = vals[best_gen]
+    record = {"from": str(model_dir), "seed": settings["seed"], "generations": generations, "popsize": settings["popsize"],
+              "sigma0": settings["sigma0"], "n_missions": settings["n_missions"], "n_paper_starts": settings["n_paper_starts"],
+              "train_seed": es_train_seed(settings["seed"], 0), "best_generation": best_gen, "validation_score": best_val,
+              "validation_success": best_succ, "validation_missions": settings["validation_missions"],
+              "parameters": settings["parameters"], "residual_finish": settings["residual_finish"],
+              "engine": "optuna CmaEsSampler", "study": study.study_name,
+              **({"previous": cand.cfg[RECORD_KEY]} if cand.cfg.get(RECORD_KEY) else {})}
+    _write_run(cand, means[best_gen][0], out, record)
+    wall = float(study.user_attrs.get("wall_time_s", 0.0))
+    summary = {"best_generation": best_gen, "validation_score": best_val, "validation_success": best_succ,
+               "validation_missions": settings["validation_missions"], "wall_time_s": wall, "generations": generations,
+               "seed": settings["seed"], "from": str(model_dir)}
+    write_text_atomic(out / "train_summary.json", json.dumps(summary, indent=2) + "\n")
+    log(f"[es] seed {settings['seed']}: kept generation {best_gen}, validation {best_val:.2f} min ({best_succ:.3f}); "
+        f"the start {vals[-1][0]:.2f}")
+    if evaluate:
+        from agents.harness.config import RunConfig
+        from agents.harness.experiment import Experiment
+
+        cfg = RunConfig.from_dict(read_config(out / "config.yaml"))
+        pol = load_policy(out, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs)
+        Experiment(cfg, out).evaluate(pol)
+    return summary
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harness.es") -> int:
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", required=True, help="run dir / checkpoint / .zip to start from; '{seed}' is replaced by each seed")
     ap.add_argument("--out", required=True, type=Path, help="output dir (seed<s>/ per seed when several seeds)")
     ap.add_argument("--seed", type=int, nargs="+", default=[0])
-    ap.add_argument("--generations", type=int, default=20)
+    ap.add_argument("--generations", type=int, default=20, help="CMA-ES generations in all (default 20); the same command "
+                    "with more continues the run")
     ap.add_argument("--popsize", type=int, default=12)
     ap.add_argument("--sigma0", type=float, default=0.02)
     ap.add_argument("--missions", type=int, default=40, help="training missions per generation")
@@ -359,28 +443,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--residual-finish", type=float, default=None,
                     help="the base law flies alone once l is within this length ratio (>= 1) of lm; "
                          "with --generations 0 this only validates and writes the start with it")
-    ap.add_argument("--resume", action="store_true", help="continue from each out dir's es_state.npz")
     ap.add_argument("--no-evaluate", action="store_true", help="skip the comparison at the end")
+    add_study_arguments(ap)
     args = ap.parse_args(argv)
     if len(set(args.seed)) != len(args.seed) or min(args.seed) < 0:
         ap.error(f"--seed: distinct integers >= 0, got {args.seed}")
+    if args.storage is not None and args.study_name is not None and len(args.seed) > 1:
+        ap.error("--study-name names one study; with several --seed the names are es_seed<s>")
+    import optuna
     import torch
 
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
     torch.set_num_threads(1)
     outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
     results = {}
     for s, o in outs.items():
         model = args.model.replace("{seed}", str(s))
-        for p in (o / "model.zip", o / "es_state.npz"):
-            if p.exists() and not args.resume:
-                ap.error(f"{p} exists; pass --resume to continue it, or another --out")
         try:
-            with sigterm_as_ctrl_c():  # kill saves as Ctrl-C does
+            with sigterm_as_ctrl_c():  # kill ends the run as Ctrl-C does
                 finetune(model, o, seed=s, generations=args.generations, popsize=args.popsize, sigma0=args.sigma0,
-                         n_missions=args.missions, n_paper_starts=args.paper_starts, resume=args.resume,
-                         evaluate=not args.no_evaluate, validation_missions=args.validation_missions,
-                         residual_finish=args.residual_finish)
-        except (ValueError, FileNotFoundError) as e:
+                         n_missions=args.missions, n_paper_starts=args.paper_starts, evaluate=not args.no_evaluate,
+                         validation_missions=args.validation_missions, residual_finish=args.residual_finish,
+                         workers=args.workers, storage=args.storage, study_name=args.study_name,
+                         heartbeat_interval_s=args.heartbeat_interval)
+        except (ValueError, FileNotFoundError, StorageUnreachable) as e:
             ap.error(str(e))
         except KeyboardInterrupt:
             return 130

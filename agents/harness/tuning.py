@@ -626,6 +626,9 @@ def _tell(study: Any, trial: Any, state: Any, value: float | None, notes: Mappin
 
 def _worker_entry(cfg: TuneConfig, objective: Objective, worker_index: int, queue: Any) -> None:
     """Body of a spawned worker process: run, then report to the parent."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the parent prints the study's progress
     try:
         rep = run_worker(cfg, objective, worker_index)
         queue.put(("ok", worker_index, asdict(rep)))

@@ -19,12 +19,11 @@ pytest.importorskip("torch")
 pytest.importorskip("cmaes")
 
 from agents.harness import es
-from agents.evaluation import sets as evaluation
 from agents.harness.config import RunConfig
 from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
 from agents.loading import load_policy, read_config
 from agents.evaluation.seeds import ES_SEED, check_clear, es_train_seed, reserved_seeds
-from agents.evaluation.sets import policy_score, validation_score
+from agents.evaluation.sets import validation_score
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL = ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0"
@@ -67,68 +66,85 @@ def test_output_layer_round_trip_changes_the_action_and_refuses_bad_vectors():
         layer.set(bad)
 
 
-def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path, monkeypatch):
-    # A small validation set keeps the test fast; the objective and the bookkeeping are the real ones.
-    monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id, n_missions=64: policy_score(make_policy, env_id, 2000, 0, 1))
+def _rows(out):
+    return list(csv.DictReader(io.StringIO((out / "es_log.csv").read_text())))
+
+
+def test_finetune_keeps_the_best_validated_weights_resumes_and_reloads(tmp_path):
     src = tmp_path / "src"
     shutil.copytree(MODEL, src)
     out = tmp_path / "es"
-    kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, log=lambda m: None)
+    kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, validation_missions=1,
+              log=lambda m: None)
     s1 = es.finetune(src, out, generations=1, **kw)
-    rows = list(csv.DictReader(io.StringIO((out / "es_log.csv").read_text())))
+    rows = _rows(out)
     assert [int(r["generation"]) for r in rows] == [-1, 0]
-    start_val = float(rows[0]["validation_score"])
-    assert s1["validation_score"] == min(float(r["validation_score"]) for r in rows) <= start_val
-    s2 = es.finetune(src, out, generations=2, resume=True, **kw)
-    rows = list(csv.DictReader(io.StringIO((out / "es_log.csv").read_text())))
-    assert [int(r["generation"]) for r in rows] == [-1, 0, 1]
-    assert int(np.load(out / "es_state.npz")["generation"]) == 2
-    assert s2["validation_score"] == min(float(r["validation_score"]) for r in rows)
-    # The kept weights were picked on a validation set of a recorded size; a resume on another size is refused.
-    assert s2["validation_missions"] == 64 and read_config(out / "config.yaml")[es.RECORD_KEY]["validation_missions"] == 64
-    with pytest.raises(ValueError, match="validated on 64 missions, not 100"):
-        es.finetune(src, out, generations=3, resume=True, validation_missions=100, **kw)
-    for key, other in (("n_paper_starts", 2), ("popsize", 5), ("n_missions", 3)):
-        with pytest.raises(ValueError, match=f"ran with {key} = {kw[key]}, not {other}"):
-            es.finetune(src, out, generations=3, resume=True, **{**kw, key: other})
-    assert int(np.load(out / "es_state.npz")["generation"]) == 2  # a refused resume changes nothing
+    assert s1["validation_score"] == min(float(r["validation_score"]) for r in rows) <= float(rows[0]["validation_score"])
+    # The same call with more generations continues the study; the first generation is not run again.
+    s2 = es.finetune(src, out, generations=2, **kw)
+    rows2 = _rows(out)
+    assert [int(r["generation"]) for r in rows2] == [-1, 0, 1] and rows2[:2] == rows
+    assert s2["validation_score"] == min(float(r["validation_score"]) for r in rows2)
+    # A resume with other settings is refused, and changes nothing.
+    for key, other in (("validation_missions", 2), ("n_paper_starts", 2), ("popsize", 5), ("n_missions", 3), ("sigma0", 0.02)):
+        with pytest.raises(ValueError, match=f"ran with other settings.*'{key}'"):
+            es.finetune(src, out, generations=3, **{**kw, key: other})
+    assert _rows(out) == rows2
     # The run dir is an ordinary run: its config reads back and its model reloads with the kept weights.
     cfg = read_config(out / "config.yaml")
-    assert cfg[es.RECORD_KEY]["best_generation"] == s2["best_generation"]
+    rec = cfg[es.RECORD_KEY]
+    assert rec["best_generation"] == s2["best_generation"] and rec["validation_missions"] == 1
     RunConfig.from_dict(cfg)
     pol = load_policy(out)
     assert pol.name == "ppo_es" and load_policy(src).name == "ppo"  # tables tell them apart
-    kept = np.load(out / "es_state.npz")["best_x"]
-    np.testing.assert_allclose(es.OutputLayer(pol.model).get(), kept, rtol=0, atol=1e-7)
-    from agents.learned import LearnedPolicy
-    from agents.action_map import ResidualMixer
+    import optuna
 
-    again = policy_score(lambda fam: LearnedPolicy(pol.model, pol.obs_norm, obs_dim=pol.obs_dim,
-                                                       residual=ResidualMixer.from_config(fam, cfg)),
-                             cfg["env_id"], 2000, 0, 1)
+    study = optuna.load_study(study_name="es_seed0", storage=f"sqlite:///{out / 'study.db'}")
+    x_start = es.OutputLayer(load_policy(src).model).get()
+    kept = x_start if s2["best_generation"] == -1 else es.generation_means(study, x_start)[s2["best_generation"]][0]
+    np.testing.assert_allclose(es.OutputLayer(pol.model).get(), kept, rtol=0, atol=1e-7)
+    again = validation_score(lambda fam: es._Candidate(out)(fam), cfg["env_id"], 1)
     assert again[0] == pytest.approx(s2["validation_score"])
 
 
-def test_ctrl_c_saves_the_best_weights_and_state(tmp_path, monkeypatch):
-    monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id, n_missions=64: policy_score(make_policy, env_id, 2000, 0, 1))
+def test_the_kept_mean_is_cma_es_s_own_weighted_recombination(tmp_path):
+    """The mean read back from the stored optimizer is the log-weighted mean of a generation's
+    best half (CMA-ES's update with c_m = 1, Hansen 2016 eq. 49-53), in the layer's own units."""
+    import optuna
+
+    out = tmp_path / "es"
+    es.finetune(MODEL, out, generations=1, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False,
+                validation_missions=1, log=lambda m: None)
+    study = optuna.load_study(study_name="es_seed0", storage=f"sqlite:///{out / 'study.db'}")
+    names = sorted(study.trials[0].params)
+    x_start = np.array([study.trials[0].params[n] for n in names])
+    mean, sigma = es.generation_means(study, x_start)[0]
+    best = sorted((t for t in study.trials if t.user_attrs.get("generation") == 0), key=lambda t: t.value)[:2]
+    w = np.log(2.5) - np.log([1.0, 2.0])
+    want = (w / w.sum()) @ np.array([[t.params[n] for n in names] for t in best])
+    np.testing.assert_allclose(mean, want, rtol=0, atol=1e-12)
+    assert 0 < sigma < 0.05 and not np.allclose(mean, x_start)
+
+
+def test_ctrl_c_ends_the_run_cleanly_and_the_same_call_resumes(tmp_path, monkeypatch):
     calls = {"n": 0}
     real = es._Candidate.score
 
     def score(self, *a):
         calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
+        if calls["n"] == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C inside a candidate's episodes
         return real(self, *a)
 
     monkeypatch.setattr(es._Candidate, "score", score)
     out = tmp_path / "es"
+    kw = dict(popsize=4, n_missions=0, n_paper_starts=1, evaluate=False, validation_missions=1, log=lambda m: None)
     with pytest.raises(KeyboardInterrupt):
-        es.finetune(MODEL, out, generations=3, popsize=4, n_missions=0, n_paper_starts=1, evaluate=False,
-                    log=lambda m: None)
-    assert (out / "model.zip").is_file() and (out / "es_state.npz").is_file()
-    assert int(np.load(out / "es_state.npz")["generation"]) == 0
+        es.finetune(MODEL, out, generations=1, **kw)
+    assert not (out / "model.zip").exists()  # nothing half-made to load as a policy
+    monkeypatch.setattr(es._Candidate, "score", real)
+    s = es.finetune(MODEL, out, generations=1, **kw)
+    assert [int(r["generation"]) for r in _rows(out)] == [-1, 0] and s["generations"] == 1
     load_policy(out)
 
 
@@ -139,11 +155,11 @@ def test_bad_arguments_are_refused_with_the_value(tmp_path):
         es.finetune(MODEL, tmp_path / "x", sigma0=float("nan"))
     with pytest.raises(ValueError, match=">= 1"):
         es.finetune(MODEL, tmp_path / "x", n_missions=0, n_paper_starts=0)
-    with pytest.raises(ValueError, match="es_state"):
-        es.finetune(MODEL, tmp_path / "x", resume=True)
     for bad in (0, 501, 64.0, True):
         with pytest.raises(ValueError, match=r"validation missions must be an integer in 1\.\.500.*got"):
             es.finetune(MODEL, tmp_path / "x", validation_missions=bad)
+    with pytest.raises(ValueError, match="storage"):
+        es.finetune(MODEL, tmp_path / "x", storage="notaurl")
 
 
 def test_the_whole_validation_block_is_reserved():
@@ -184,15 +200,14 @@ def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
     assert score == (rec["validation_score"], rec["validation_success"])
 
 
-def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatch):
+def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path):
     """--residual-finish with 0 generations validates and writes the start with the gate; the run dir
     flies it, the record keeps the source's ES record, and a resume with another gate is refused."""
-    monkeypatch.setattr(evaluation, "validation_score",
-                        lambda make_policy, env_id, n_missions=64: policy_score(make_policy, env_id, 2000, 0, 1))
     src = tmp_path / "src"
     shutil.copytree(ROOT / "agents" / "pretrained" / "ppo_es_TetherDeploy-v0", src)
     out = tmp_path / "gated"
-    kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, log=lambda m: None)
+    kw = dict(seed=0, popsize=4, sigma0=0.01, n_missions=0, n_paper_starts=1, evaluate=False, validation_missions=1,
+              log=lambda m: None)
     s = es.finetune(src, out, generations=0, residual_finish=1.25, **kw)
     cfg = read_config(out / "config.yaml")
     assert cfg["residual_finish"] == 1.25 and RunConfig.from_dict(cfg).action_map.residual_finish == 1.25
@@ -202,10 +217,10 @@ def test_residual_finish_is_set_recorded_and_kept_on_resume(tmp_path, monkeypatc
     pol = load_policy(out)
     assert pol.residual.finish == 1.25 and load_policy(src).residual.finish is None
     np.testing.assert_array_equal(es.OutputLayer(pol.model).get(), es.OutputLayer(load_policy(src).model).get())
-    again = policy_score(lambda fam: es._Candidate(out)(fam), cfg["env_id"], 2000, 0, 1)
+    again = validation_score(lambda fam: es._Candidate(out)(fam), cfg["env_id"], 1)
     assert again[0] == pytest.approx(s["validation_score"])
-    with pytest.raises(ValueError, match="ran with residual_finish = 1.25, not 1.5"):
-        es.finetune(src, out, generations=1, resume=True, residual_finish=1.5, **kw)
+    with pytest.raises(ValueError, match="ran with other settings.*'residual_finish': \\(1.25, 1.5\\)"):
+        es.finetune(src, out, generations=1, residual_finish=1.5, **kw)
     with pytest.raises(ValueError, match="residual_finish must be a finite length ratio"):
         es.finetune(src, tmp_path / "bad", generations=0, residual_finish=0.9, **kw)
 
@@ -218,11 +233,11 @@ def test_sigterm_raises_keyboard_interrupt_only_inside_the_block():
     assert signal.getsignal(signal.SIGTERM) is before
 
 
-def test_kill_saves_the_es_run_and_its_state(tmp_path):
-    """SIGTERM to the CLI (as ``kill`` does to a background run, which ignores SIGINT) saves the kept
-    weights and the state of the last finished generation; --resume then continues from it."""
+def test_kill_ends_the_es_run_cleanly_and_the_same_command_resumes(tmp_path):
+    """SIGTERM to the CLI (as ``kill`` does to a background run, which ignores SIGINT) ends the running
+    trial cleanly (exit 130, no model yet); the same command then finishes the run."""
     out = tmp_path / "es"
-    argv = [sys.executable, "-m", "agents.harness.es", "--model", str(MODEL), "--out", str(out), "--generations", "100",
+    argv = [sys.executable, "-m", "agents.harness.es", "--model", str(MODEL), "--out", str(out), "--generations", "2",
             "--popsize", "4", "--missions", "0", "--paper-starts", "1", "--validation-missions", "1", "--no-evaluate"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -230,7 +245,7 @@ def test_kill_saves_the_es_run_and_its_state(tmp_path):
     try:
         for line in proc.stdout:
             lines.append(line)
-            if line.startswith("[es] gen 0:"):
+            if line.startswith("[es] seed 0 gen 0 trial 2"):
                 break
         proc.send_signal(signal.SIGTERM)
         rest, _ = proc.communicate(timeout=120)
@@ -239,17 +254,12 @@ def test_kill_saves_the_es_run_and_its_state(tmp_path):
             proc.kill()
     text = "".join(lines) + rest
     assert proc.returncode == 130, text
-    assert "interrupted: saved" in text
-    st = np.load(out / "es_state.npz")
-    done = int(st["generation"])
-    assert 1 <= done < 100, text
-    with open(out / "es_log.csv") as f:
-        assert [int(r["generation"]) for r in csv.DictReader(f)] == list(range(-1, done))
-    load_policy(out)
+    assert "interrupted" in text and not (out / "model.zip").exists()
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
-    s = es.finetune(MODEL, out, generations=done + 1, popsize=4, n_missions=0, n_paper_starts=1, resume=True,
-                    validation_missions=1, evaluate=False, log=lambda m: None)
-    assert s["generations"] == done + 1 and int(np.load(out / "es_state.npz")["generation"]) == done + 1
+    r = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert [int(x["generation"]) for x in _rows(out)] == [-1, 0, 1]
+    load_policy(out)
 
 
 def test_signals_held_delivers_a_signal_after_the_block_not_inside_it():

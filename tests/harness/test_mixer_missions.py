@@ -8,6 +8,8 @@ import types
 
 import gymnasium as gym
 import numpy as np
+import dataclasses
+
 import pytest
 
 import tether_env  # noqa: F401
@@ -15,6 +17,7 @@ from agents.learned import LearnedPolicy
 from agents.action_map import ResidualMixer, base_law
 from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.envs.core import make_params
+from agents.rate_tracking import tuned_law_record
 
 RANGES = {
     "TetherDeploy-v0": ("deploy", dict(l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))),
@@ -204,4 +207,7 @@ def test_residual_finish_refuses_bad_values():
     am = ActionMapConfig(residual_scale=0.5, residual_base="rate_tracking", residual_finish=2)
     assert am.as_flat()["residual_finish"] == 2.0 and "residual_finish" not in ActionMapConfig(residual_scale=0.5).as_flat()
     cfg = RunConfig(algo="ppo", env_id="TetherRetrieve-v0", action_map=am)
-    assert RunConfig.from_dict(cfg.to_dict()).action_map == am
+    # the run records the tuned law's gains it trains on; the rest of the action map is as given
+    assert cfg.action_map.residual_base_gains == tuned_law_record("retrieve")
+    assert cfg.action_map == dataclasses.replace(am, residual_base_gains=tuned_law_record("retrieve"))
+    assert RunConfig.from_dict(cfg.to_dict()).action_map == cfg.action_map

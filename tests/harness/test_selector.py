@@ -62,7 +62,7 @@ def test_train_keeps_the_best_validated_network_resumes_from_its_data_and_reload
     assert cfg["algo"] == "selector" and cfg["selector_fit"]["best_step"] == s1["best_step"]
     pol = load_policy(out)
     assert isinstance(pol, gain_selector.GainSelectorPolicy) and pol.name == "selector"
-    again = validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector), "TetherDeploy-v0")
+    again = evaluation.validation_score(lambda fam: gain_selector.GainSelectorPolicy(fam, pol.selector), "TetherDeploy-v0")
     assert again[0] == s1["validation_score"]
     # --resume reuses the data (no episode is flown again) and refits the same network.
     monkeypatch.setattr(selector, "episode_costs", lambda *a, **k: pytest.fail("the data was flown again"))
