@@ -105,8 +105,8 @@ class ClassicalObjective:
         return val
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agents.tune_classical", description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None, prog: str = "python -m agents.tune_classical") -> int:
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", choices=("deploy", "retrieve"), required=True)
     ap.add_argument("--trials", type=int, default=200, help="the study's total of CMA-ES trials, over all workers and machines; "
                     "the same command again resumes it (default 200; 0 with --write: write the stored study's best)")

@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
         "the mission-function baseline on a fixed, seeded scenario set.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=(
+            "Other engines, behind the same entry point: train.py es|selector|tune-law|recipe|render --help\n"
+            "(the output-layer ES, the gain selector, the law's gains, the recipes of the shipped policies, a GIF).\n\n"
             "Hyperparameters come from tether_env/hyperparams/<algo>.yml (rl-zoo3 style, keyed by env id);\n"
             "--config replaces that file, --hyperparams overrides single keys. With --resume/--evaluate the run's\n"
             "saved config.yaml is the base instead. The comparison evaluates the trained policy (deterministic),\n"
@@ -269,8 +271,31 @@ def _train(plan: Plan, cfg, out: Path) -> None:
         exp.close()
 
 
+#: ``train.py <command> ...``: every engine's command line behind the one entry point (each is also
+#: ``python -m <module>`` and a console script).
+SUBCOMMANDS = {
+    "es": "agents.harness.es",
+    "selector": "agents.harness.selector",
+    "tune-law": "agents.tune_classical",
+    "recipe": "agents.harness.recipes",
+    "render": "agents.render_cli",
+}
+
+
+def subcommand_main(name: str, prog: str | None = None):
+    """The ``main(argv)`` of :data:`SUBCOMMANDS` ``[name]``, with its usage line under ``prog``."""
+    import functools
+    import importlib
+
+    return functools.partial(importlib.import_module(SUBCOMMANDS[name]).main, prog=prog or f"train.py {name}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Parse ``argv``, resolve the run(s), train/evaluate; usage errors exit 2 with the message."""
+    """Parse ``argv``, resolve the run(s), train/evaluate; usage errors exit 2 with the message.
+    ``train.py <command> ...`` (:data:`SUBCOMMANDS`) runs another engine's command line."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        return int(subcommand_main(argv[0])(argv[1:]) or 0)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -179,8 +179,8 @@ def plot_curves(outs: dict[int, Path], path: Path, reference: float | None = Non
     return plot_validation_curves(curves, path, "fitting step", None if reference is None else ("rate_tracking", reference))
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agents.harness.selector", description=__doc__.split("\n\n")[0])
+def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harness.selector") -> int:
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", required=True, choices=("TetherDeploy-v0", "TetherRetrieve-v0"))
     ap.add_argument("--out", required=True, type=Path, help="output dir (seed<s>/ per seed when several seeds)")
     ap.add_argument("--seed", type=int, nargs="+", default=[0])

@@ -1,0 +1,68 @@
+#!/usr/bin/env python
+"""Generations per hour of the output-layer ES with 1 and with 2 workers on one study engine.
+
+Each run is a fresh ES study (``agents.harness.es.finetune``) from the same shipped policy with the
+same settings; the runs alternate 1, 2, 1, 2, ... workers (``--repeats`` pairs), so that a change
+of the machine's load hits both. It prints each run's wall time and generations per hour, and the
+ratio of the medians (2 workers over 1). With several workers a generation can hold a candidate
+more than its popsize (asked while the last ones ran), which the figure includes.
+
+    python benchmarks/search_workers.py --generations 3 --popsize 8 --missions 16 --repeats 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default=str(ROOT / "agents" / "pretrained" / "ppo_TetherRetrieve-v0"),
+                    help="the policy to fine-tune (default: the shipped retrieval PPO)")
+    ap.add_argument("--generations", type=int, default=3)
+    ap.add_argument("--popsize", type=int, default=8)
+    ap.add_argument("--missions", type=int, default=16, help="training missions per generation")
+    ap.add_argument("--paper-starts", type=int, default=4)
+    ap.add_argument("--repeats", type=int, default=2, help="pairs of (1 worker, 2 workers) runs")
+    args = ap.parse_args(argv)
+    for name in ("generations", "popsize", "missions", "repeats"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    import optuna
+
+    from agents.harness import es
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    print(f"# ES generations per hour: 1 against 2 workers ({platform.platform()}, {os.cpu_count()} cores; "
+          f"load average {os.getloadavg()[0]:.2f} at the start)")
+    print(f"model {args.model}, {args.generations} generations of {args.popsize}, {args.missions} missions + "
+          f"{args.paper_starts} paper starts a candidate, validation on 1 mission + the paper starts")
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for rep in range(args.repeats):
+            for workers in (1, 2):
+                out = Path(tmp) / f"w{workers}_r{rep}"
+                t0 = time.perf_counter()
+                es.finetune(args.model, out, seed=rep, generations=args.generations, popsize=args.popsize, sigma0=0.01,
+                            n_missions=args.missions, n_paper_starts=args.paper_starts, evaluate=False,
+                            validation_missions=1, workers=workers, log=lambda m: None)
+                wall = time.perf_counter() - t0
+                rates[workers].append(args.generations / wall * 3600.0)
+                print(f"  run {rep}, {workers} worker(s): {wall:7.1f} s, {rates[workers][-1]:6.1f} generations/h", flush=True)
+    m1, m2 = statistics.median(rates[1]), statistics.median(rates[2])
+    print(f"median generations/h: 1 worker {m1:.1f}, 2 workers {m2:.1f}; ratio 2/1 = {m2 / m1:.2f}x "
+          f"(load average {os.getloadavg()[0]:.2f} at the end)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
