@@ -50,7 +50,8 @@ RECIPES: dict[str, tuple[Stage, ...]] = {
                             "--missions", "340", "--paper-starts", "40", "--validation-missions", "400")),
     ),
     "TetherDeploy-v0": (
-        Stage("selector", "selector", ("--env", "TetherDeploy-v0", "--seed", "0")),
+        Stage("selector", "selector", ("--env", "TetherDeploy-v0", "--seed", "0", "--episodes", "6000", "--paper-starts", "600",
+                                       "--steps", "6000", "--check-every", "500")),
     ),
 }
 
@@ -68,9 +69,6 @@ def stage_argv(stage: Stage, out: Path, prev: Path | None, toy: bool = False) ->
         argv = [TOY.get(argv[i - 1], a) if i and argv[i - 1] in TOY else a for i, a in enumerate(argv)]
         if stage.engine == "es" and "--paper-starts" not in argv:
             argv += ["--paper-starts", TOY["--paper-starts"]]
-        if stage.engine == "selector":
-            argv += ["--episodes", TOY["--episodes"], "--paper-starts", TOY["--paper-starts"], "--steps", TOY["--steps"],
-                     "--check-every", TOY["--check-every"]]
         for flag, *value in TOY_EXTRA.get(stage.engine, ()):
             if flag not in argv:
                 argv += [flag, *value]
