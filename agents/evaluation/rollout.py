@@ -11,7 +11,7 @@ import numpy as np
 
 import tether_env  # noqa: F401  (registers the env ids)
 from agents.evaluation.missions import strip_render_mode, family_params
-from agents.evaluation.scores import box_distance
+from agents.evaluation.scores import REPORT_FAILURE_MIN, box_distance, episode_cost_min
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
 from tether_env.envs.core import make_params
 from tether_env.envs.tether_vector import TetherBatch
@@ -181,7 +181,7 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
             "success": success,
             "termination_reason": str(final["termination_reason"][i]),
             "t_end_min": float(final["t_min"][i]),
-            "mission_time_min": float(final["t_min"][i]) if success else float(fam.max_time_min),
+            "mission_time_min": episode_cost_min(success, float(final["t_min"][i]), float(fam.max_time_min), REPORT_FAILURE_MIN),
             "final_mission_function": _finite_or_none(final["mission_function"][i]),
             "final_abs_theta_deg": _finite_or_none(abs(final["theta_deg"][i])),
             "final_abs_phi_deg": _finite_or_none(abs(final["phi_deg"][i])),

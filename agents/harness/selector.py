@@ -43,7 +43,7 @@ from agents.gain_selector import GainSelector, GainSelectorPolicy
 from agents.loading import SELECTOR_MODEL_FILE, SELECTOR_RECORD_KEY
 from tether_env.atomic import savez_atomic, write_csv_atomic, write_text_atomic
 from agents.evaluation.missions import PAPER_RANDOMIZE, paper_case, training_set
-from agents.evaluation.scores import FAIL_EXTRA_MIN
+from agents.evaluation.scores import episode_cost_min
 from agents.evaluation.rollout import run_policy
 from agents.evaluation.seeds import selector_data_seeds
 from agents.gain_selector import mission_features
@@ -270,7 +270,7 @@ def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions:
     n = len(missions)
     if len(seeds) != n or len(randomize) != n or n == 0:
         raise ValueError(f"need one seed and one start width per mission (>= 1), got {n}, {len(seeds)}, {len(randomize)}")
-    fail_min = make_params(scenario).max_time_min + FAIL_EXTRA_MIN
+    max_time_min = make_params(scenario).max_time_min
     groups: dict[str, list[int]] = {}
     for i, w in enumerate(randomize):
         groups.setdefault(json.dumps(w, sort_keys=True), []).append(i)
@@ -279,7 +279,7 @@ def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions:
         for key, rows in groups.items():
             res = run_policy(lambda fam, g=g: RateTrackingPolicy(fam, g), scenario, [missions[i] for i in rows], 1,
                                 0, json.loads(key), seeds=[seeds[i] for i in rows])
-            cost[rows, k] = [t if ok else fail_min for ok, t, *_ in res]
+            cost[rows, k] = [episode_cost_min(ok, t, max_time_min) for ok, t, *_ in res]
         if log is not None:
             log(f"[selector] gain set {k + 1}/{len(entries)}: mean cost {cost[:, k].mean():.1f} min")
     return cost

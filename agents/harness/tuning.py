@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
-from agents.evaluation.scores import FAILURE_PENALTY_MIN, tuning_score
+from agents.evaluation.scores import FAIL_EXTRA_MIN, tuning_score
 from agents.evaluation.seeds import HPO_SEED_OFFSET
 from agents.harness.config import int_ge
 
@@ -1031,7 +1031,7 @@ def optimize_main(args: Any, plan: Any) -> int:
           f"{tc.n_trials} trials in total, {tc.workers} local worker(s), {cfg0.timesteps} timesteps per trial; "
           f"objective: success-weighted mission time [min] on {len(objective.scenarios)} tuning episodes "
           f"(seeds {objective.scenarios[0]['seed']}..{objective.scenarios[-1]['seed']}; a failure counts "
-          f"max_time_min + {FAILURE_PENALTY_MIN:g}), minimized", flush=True)
+          f"max_time_min + {FAIL_EXTRA_MIN:g}), minimized", flush=True)
     study, reports = run_study(tc, objective)
     try:
         trained = study.best_trial.user_attrs.get("num_timesteps")

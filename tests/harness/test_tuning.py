@@ -21,7 +21,7 @@ from optuna.trial import TrialState  # noqa: E402
 
 from agents.harness import tuning  # noqa: E402
 from agents.harness.tuning import StorageUnreachable, TuneConfig, run_study, run_worker  # noqa: E402
-from agents.evaluation.scores import FAILURE_PENALTY_MIN
+from agents.evaluation.scores import FAIL_EXTRA_MIN
 
 PG_URL = os.environ.get("TETHER_TEST_PG_URL")
 PG_SKIP = "TETHER_TEST_PG_URL is not set (.ci/run starts a throwaway PostgreSQL and sets it)"
@@ -352,7 +352,7 @@ def test_tuning_scenarios_are_disjoint_from_the_comparison():
     with pytest.raises(ValueError, match="overlap"):
         tuning_scenarios("TetherDeploy-v0", 4, 12350, 12345, 10)
     eps = [{"success": True, "mission_time_min": 100.0}, {"success": False, "mission_time_min": 200.0}]
-    assert tuning_score(eps, 200.0, penalty_min=100.0) == 200.0  # (100 + 300) / 2
+    assert tuning_score(eps, 200.0, extra_min=100.0) == 200.0  # (100 + 300) / 2
 
 
 @pytest.mark.slow
@@ -370,7 +370,7 @@ def test_optimize_end_to_end_then_retrain_with_best(tmp_path, capsys):
     done = finished(study)
     assert len(done) == 2 and all(t.state == TrialState.COMPLETE for t in done)
     # Every tuning episode of 12 min fails (the deployment takes ~125 min): max_time + penalty.
-    assert all(t.value == pytest.approx(12.0 + FAILURE_PENALTY_MIN) for t in done)
+    assert all(t.value == pytest.approx(12.0 + FAIL_EXTRA_MIN) for t in done)
     assert all(sorted(t.intermediate_values) == [0, 1] for t in done)
     assert all(t.user_attrs["num_timesteps"] == 2048 for t in done)  # the budget, whatever n_steps was drawn
     rows = (out / "trials.csv").read_text().splitlines()
