@@ -13,7 +13,7 @@ import math
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -147,33 +147,23 @@ class TaskParams:
     ln_lm_km: float = field(init=False)
     _missions: OrderedDict = field(init=False, repr=False, compare=False)
     _missions_cap: int = field(init=False, repr=False, compare=False)
+    #: The last mixed-mission decode of :func:`mission_params_from_obs`: (ln entries, shape, batch).
+    _decoded: tuple | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         s = object.__setattr__
         s(self, "_missions", OrderedDict())
         s(self, "_missions_cap", _MISSION_CACHE_SIZE)
-        s(self, "ln_l0_km", math.log(self.l0_km))
-        s(self, "ln_lm_km", math.log(self.lm_km))
-        L = abs(self.l0_km - self.lm_km)
-        s(self, "length_scale_km", L)
-        s(self, "lam_m", self.lm_km / L)
-        s(self, "lam_ref", max(self.l0_km, self.lm_km) / L)
+        s(self, "_decoded", None)
+        # The family's own values first: the mission's derived values read tol_angle_rad.
         s(self, "dtau", self.omega_rad_s * 60.0 * self.control_interval_min)
-        nph = self.mass_kg * self.omega_rad_s**2 * L * 1000.0
-        s(self, "newton_per_hat", nph)
-        s(self, "tension_min_hat", self.tension_min_N / nph)
-        s(self, "tension_max_hat", self.tension_max_N / nph)
-        s(self, "tol_lam", self.length_tol_km / L)
-        s(self, "tol_dlam", self.ldot_tol_km_per_min / (L * self.omega_rad_s * 60.0))
         s(self, "tol_angle_rad", math.radians(self.angle_tol_deg))
         s(self, "hold_steps", max(1, math.ceil(self.hold_min / self.control_interval_min - 1e-9)))
         s(self, "max_steps", math.ceil(self.max_time_min / self.control_interval_min - 1e-9))
-        s(self, "lam_min", self.l_min_km / L)
-        s(self, "lam_max", self.l_max_km / L)
         s(self, "phi_max_rad", math.radians(self.phi_max_deg))
-        # The reward's M_r at the corner of the success box.
-        a = self.tol_angle_rad
-        s(self, "m_tol", _reward_mission(math, self.lam_m + self.tol_lam, self.tol_dlam, a, 0.0, a, 0.0, self))
+        keys = {k: getattr(self, k) for k in MISSION_KEYS}
+        for k, v in _mission_derived(_SCALAR_OPS, self.l0_km, self.lm_km, keys, self).items():
+            s(self, k, v)
 
     @property
     def has_mission_range(self) -> bool:
@@ -394,20 +384,183 @@ def mission_defaults(l0_km: float, lm_km: float, mass_kg: float, omega_rad_s: fl
     the paper's rates it is 1.6 kN. Lengths in km, rates in km/min.
 
     ``init_rates``: ``(ldot0_km_per_min, thetadot0_deg_per_min, phi0_deg, phidot0_deg_per_min)``.
+    The batched form is :meth:`MissionBatch.from_lengths` (the same formula, :func:`_mission_rule`).
     """
+    return _mission_rule(_SCALAR_OPS, l0_km, lm_km, mass_kg, omega_rad_s, init_rates)
+
+
+# ---------------------------------------------------------------------------
+# The mission formulas, written once for one mission (floats) and for a batch (arrays).
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Ops:
+    """The elementwise operations of the mission formulas: builtins and :mod:`math` on floats
+    (:data:`_SCALAR_OPS`), numpy on arrays (:func:`_array_ops`), equal bit for bit."""
+
+    maximum: Callable
+    minimum: Callable
+    abs: Callable
+    where: Callable
+    exp: Callable
+    log: Callable
+    square: Callable  # Python's x**2 (C pow(x, 2.0)), not x*x: they differ in the last bit ~0.1 % of the time
+    hypot: Callable  # math.hypot of three arguments
+
+
+_SCALAR_OPS = _Ops(max, min, abs, lambda c, a, b: a if c else b, math.exp, math.log, lambda x: x**2, math.hypot)
+
+
+def _mission_rule(ops: _Ops, l0_km, lm_km, mass_kg: float, omega_rad_s: float, init_rates: Sequence[float]) -> dict:
+    """:func:`mission_defaults` on floats or on arrays of missions (``ops``)."""
     ldot, thdot, phi, phidot = init_rates
     to_km_s = math.radians(1.0) / 60.0 * l0_km  # deg/min at l0 -> km/s
-    v0_m_s = 1000.0 * math.hypot(ldot / 60.0, thdot * to_km_s * math.cos(math.radians(phi)), phidot * to_km_s)
-    lm_ref, tol_l, tol_v = _BOX_AT_PAPER[l0_km < lm_km]
+    v0_m_s = 1000.0 * ops.hypot(ldot / 60.0, thdot * to_km_s * math.cos(math.radians(phi)), phidot * to_km_s)
+    deploying = l0_km < lm_km
+    lm_ref, tol_l, tol_v = (ops.where(deploying, d, r) for d, r in zip(_BOX_AT_PAPER[True], _BOX_AT_PAPER[False]))
     scale = lm_km / lm_ref
     return {
         "length_tol_km": tol_l * scale,
         "ldot_tol_km_per_min": tol_v * scale,
-        "l_min_km": 0.1 * min(l0_km, lm_km),
-        "l_max_km": 1.5 * max(l0_km, lm_km),
-        "tension_max_N": max(5.0 * 3.0 * mass_kg * omega_rad_s**2 * max(l0_km, lm_km) * 1000.0,
-                             mass_kg * v0_m_s**2 / (abs(lm_km - l0_km) * 1000.0)),
+        "l_min_km": 0.1 * ops.minimum(l0_km, lm_km),
+        "l_max_km": 1.5 * ops.maximum(l0_km, lm_km),
+        # max(5 x 3 m Omega^2 max(l0, lm), m v0^2 / |lm - l0|), km -> m
+        "tension_max_N": ops.maximum(5.0 * 3.0 * mass_kg * omega_rad_s**2 * ops.maximum(l0_km, lm_km) * 1000.0,
+                                     mass_kg * ops.square(v0_m_s) / (ops.abs(lm_km - l0_km) * 1000.0)),
     }
+
+
+def _mission_derived(ops: _Ops, l0_km, lm_km, keys: Mapping[str, Any], p: Any) -> dict:
+    """TaskParams' derived mission values (MISSION_FIELDS after the lengths and MISSION_KEYS), on
+    floats or arrays: ``keys`` holds the MISSION_KEYS values, ``p`` the family's own (``mass_kg``,
+    ``omega_rad_s``, ``tension_min_N``, ``tol_angle_rad``, ``gains``)."""
+    L = ops.abs(l0_km - lm_km)  # the length scale |l0 - lm|, km
+    lam_m = lm_km / L
+    nph = p.mass_kg * p.omega_rad_s**2 * L * 1000.0  # N per unit of T_hat: m Omega^2 L (km -> m)
+    tol_lam = keys["length_tol_km"] / L
+    tol_dlam = keys["ldot_tol_km_per_min"] / (L * p.omega_rad_s * 60.0)  # km/min -> per radian of orbit
+    a = p.tol_angle_rad
+    return {
+        "ln_l0_km": ops.log(l0_km),
+        "ln_lm_km": ops.log(lm_km),
+        "length_scale_km": L,
+        "lam_m": lam_m,
+        "lam_ref": ops.maximum(l0_km, lm_km) / L,
+        "newton_per_hat": nph,
+        "tension_min_hat": p.tension_min_N / nph,
+        "tension_max_hat": keys["tension_max_N"] / nph,
+        "tol_lam": tol_lam,
+        "tol_dlam": tol_dlam,
+        "lam_min": keys["l_min_km"] / L,
+        "lam_max": keys["l_max_km"] / L,
+        # The reward's M_r at the corner of the success box; its angle terms are the family's
+        # (math on floats), so arrays of lam_m / tol_lam / tol_dlam go through the same core.
+        "m_tol": _reward_mission(math, lam_m + tol_lam, tol_dlam, a, 0.0, a, 0.0, _LamGains(lam_m, p.gains)),
+    }
+
+
+@dataclass(frozen=True)
+class _LamGains:
+    """What :func:`_reward_mission` reads of its ``p``."""
+
+    lam_m: Any
+    gains: Gains
+
+
+def _two_product(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(a*b, its rounding error)`` exactly (Dekker's product with Veltkamp's split; what fma
+    gives), for products and errors that neither overflow nor underflow."""
+    c = 134217729.0 * a  # 2**27 + 1
+    a_hi = c - (c - a)
+    a_lo = a - a_hi
+    c = 134217729.0 * b
+    b_hi = c - (c - b)
+    b_lo = b - b_hi
+    p = a * b
+    return p, a_lo * b_lo - (((p - a_hi * b_hi) - a_lo * b_hi) - a_hi * b_lo)
+
+
+def _hypot_like_math(*args) -> np.ndarray:
+    """``math.hypot(*args)`` elementwise on finite float64 arrays, bit for bit: CPython's
+    ``vector_norm`` (3.10+: scale by the max's power of two, sum the exact squares with compensation,
+    sqrt, one differential correction), in the same operations. Exact while the squares of the
+    arguments over the largest one stay normal (ratios above ~1e-154), and for zeros."""
+    vec = [np.abs(np.asarray(x, dtype=np.float64)) for x in args]
+    vec = np.broadcast_arrays(*vec)
+    mx = np.maximum.reduce(vec)
+    if len(vec) <= 1:
+        return np.array(mx, dtype=np.float64)
+    tiny = mx < _DBL_MIN  # CPython rescales subnormal maxima by DBL_MIN first
+    if tiny.any():
+        vec = [np.where(tiny, x / _DBL_MIN, x) for x in vec]
+        mx = np.where(tiny, mx / _DBL_MIN, mx)
+    with np.errstate(invalid="ignore", divide="ignore"):  # max == 0 rows: 0/0, replaced below
+        scale = np.ldexp(1.0, -np.frexp(mx)[1])
+        csum, frac1, frac2 = np.ones_like(mx), np.zeros_like(mx), np.zeros_like(mx)
+        for x in vec:  # the (few) arguments, not the rows
+            x = x * scale  # lossless: a power of two
+            hi, lo = _two_product(x, x)
+            s = csum + hi
+            frac1 = frac1 + lo
+            frac2 = frac2 + ((csum - s) + hi)
+            csum = s
+        h = np.sqrt(csum - 1.0 + (frac1 + frac2))
+        hi, lo = _two_product(-h, h)
+        s = csum + hi
+        frac1 = frac1 + lo
+        frac2 = frac2 + ((csum - s) + hi)
+        csum = s
+        x = csum - 1.0 + (frac1 + frac2)
+        h = h + x / (2.0 * h)
+        out = np.where(mx == 0.0, mx, h / scale)
+    return np.where(tiny, _DBL_MIN * out, out)
+
+
+_DBL_MIN = 2.2250738585072014e-308
+
+
+def _elementwise(f: Callable, nin: int) -> Callable:
+    """``f`` of :mod:`math` applied to every element, as float64 (the exact, slow fallback)."""
+    uf = np.frompyfunc(f, nin, 1)
+    return lambda *a: np.asarray(uf(*a), dtype=np.float64)
+
+
+def _np_square(x):
+    # np.power with an array exponent calls C pow() per element, like Python's x**2; a scalar
+    # exponent 2 (or x**2 on an array) takes numpy's x*x fast path instead.
+    x = np.asarray(x, dtype=np.float64)
+    return np.power(x, np.full(x.shape, 2.0))
+
+
+_ARRAY_OPS: _Ops | None = None
+
+
+def _array_ops() -> _Ops:
+    """The array operations of the mission formulas, checked once against the float ones.
+
+    numpy's float64 exp / log / pow call the C library's, as :mod:`math` and Python's ``**`` do,
+    unless numpy has its own SIMD version for the CPU (AVX512F and up), which can differ in the
+    last bit. A sample decides: any function that differs from the float one on it is replaced by
+    the float one applied to each element (exact, slower)."""
+    global _ARRAY_OPS
+    if _ARRAY_OPS is None:
+        rng = np.random.default_rng(12345)
+        lo, hi = (math.log(v) for v in MISSION_LENGTH_LIMITS_KM)
+        x_ln = rng.uniform(lo, hi, 4096).astype(np.float32).astype(np.float64)  # what decoding takes exp of
+        x_len = np.exp(rng.uniform(lo, hi, 4096))
+        x_v = rng.uniform(0.0, 5000.0, 4096)  # speeds, m/s
+        args = [rng.uniform(-1.0, 1.0, 4096) * 10.0 ** rng.uniform(-6, 3, 4096) for _ in range(3)]
+
+        def same(arr_f, fl_f, *xs):
+            got = arr_f(*xs)
+            want = np.array([fl_f(*v) for v in zip(*(x.tolist() for x in xs))])
+            return np.array_equal(got, want)
+
+        exp = np.exp if same(np.exp, math.exp, x_ln) else _elementwise(math.exp, 1)
+        log = np.log if same(np.log, math.log, x_len) else _elementwise(math.log, 1)
+        square = _np_square if same(_np_square, lambda v: v**2, x_v) else _elementwise(lambda v: v**2, 1)
+        hypot = _hypot_like_math if same(_hypot_like_math, math.hypot, *args) else _elementwise(math.hypot, 3)
+        _ARRAY_OPS = _Ops(np.maximum, np.minimum, np.abs, np.where, exp, log, square, hypot)
+    return _ARRAY_OPS
 
 
 def _length_range(name: str, value: Any) -> tuple[float, float] | None:
@@ -590,19 +743,62 @@ def resolve_mission(rng: np.random.Generator, p: TaskParams, mission: Mapping[st
 
 
 class MissionBatch:
-    """The TaskParams of N missions of one family, duck-typed for the ``_batch`` functions: each of
-    MISSION_FIELDS is an ``(N,)`` float64 array (or ``(...)`` for observation rows), every other
-    attribute is the family's (``gains``, ``dtau``, ``phi_max_rad``, ...)."""
+    """N missions of one family as a struct of arrays, duck-typed as TaskParams for the ``_batch``
+    functions: each of MISSION_FIELDS is a float64 array (``(N,)``, or ``(...)`` for observation
+    rows), every other attribute is the family's (``gains``, ``dtau``, ``phi_max_rad``, ...).
 
-    def __init__(self, family: TaskParams, missions: list[TaskParams]):
+    Built from the missions' TaskParams (``MissionBatch(family, missions)``, a gather), from the
+    lengths by array arithmetic (:meth:`from_lengths`, what decoding an observation uses), or from
+    the field arrays (:meth:`from_fields`). The two agree bit for bit."""
+
+    def __init__(self, family: TaskParams, missions: Sequence[TaskParams]):
         self.family = family
         for k in MISSION_FIELDS:
             setattr(self, k, np.array([getattr(m, k) for m in missions], dtype=np.float64))
+
+    @classmethod
+    def from_fields(cls, family: TaskParams, fields: Mapping[str, np.ndarray]) -> "MissionBatch":
+        """The batch with these MISSION_FIELDS arrays (all of them, one shape)."""
+        missing = set(MISSION_FIELDS) - set(fields)
+        if missing:
+            raise ValueError(f"MissionBatch fields missing: {sorted(missing)}")
+        new = object.__new__(cls)
+        new.family = family
+        for k in MISSION_FIELDS:
+            setattr(new, k, np.asarray(fields[k], dtype=np.float64))
+        return new
+
+    @classmethod
+    def from_lengths(cls, family: TaskParams, l0_km: Any, lm_km: Any) -> "MissionBatch":
+        """The missions ``(l0_km[i], lm_km[i])`` of the family (arrays of one shape, or broadcastable),
+        every field by array arithmetic with :func:`params_for_mission`'s formulas
+        (:func:`_mission_rule`, :func:`_mission_derived`). ValueError, with
+        :func:`params_for_mission`'s message for the first one, if a mission is not valid."""
+        l0, lm = np.broadcast_arrays(np.asarray(l0_km, dtype=np.float64), np.asarray(lm_km, dtype=np.float64))
+        shape = l0.shape
+        l0, lm = l0.reshape(-1), lm.reshape(-1)
+        lo_lim, hi_lim = MISSION_LENGTH_LIMITS_KM
+        # The lengths first (NaN fails every comparison), so that the formulas see no zero scale.
+        _raise_first(family, l0, lm, ~((lo_lim <= l0) & (l0 <= hi_lim) & (lo_lim <= lm) & (lm <= hi_lim)) | (l0 == lm))
+        ops = _array_ops()
+        ip = family.init_physical
+        rule = _mission_rule(ops, l0, lm, family.mass_kg, family.omega_rad_s, (ip[1], ip[3], ip[4], ip[5]))
+        keys = {k: np.full(l0.shape, getattr(family, k)) if k in family.fixed_keys else rule[k] for k in MISSION_KEYS}
+        f = {"l0_km": l0, "lm_km": lm, **keys, **_mission_derived(ops, l0, lm, keys, family)}
+        _raise_first(family, l0, lm, _invalid_missions(f, family))
+        return cls.from_fields(family, {k: v.reshape(shape) for k, v in f.items()})
 
     def __getattr__(self, name: str):
         if name == "family":  # not yet set (copy/unpickle)
             raise AttributeError(name)
         return getattr(self.family, name)
+
+    def __len__(self) -> int:
+        return len(self.l0_km)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.l0_km.shape
 
     @property
     def deploying(self) -> np.ndarray:
@@ -613,20 +809,45 @@ class MissionBatch:
         for k in MISSION_FIELDS:
             getattr(self, k)[i] = getattr(mp, k)
 
+    def assign(self, idx: Any, other: "MissionBatch") -> None:
+        """Make rows ``idx`` the missions of ``other`` (one row of ``other`` per index)."""
+        for k in MISSION_FIELDS:
+            getattr(self, k)[idx] = getattr(other, k)
+
     def take(self, idx) -> "MissionBatch":
         """The rows ``idx``."""
-        new = object.__new__(MissionBatch)
-        new.family = self.family
-        for k in MISSION_FIELDS:
-            setattr(new, k, getattr(self, k)[idx])
-        return new
+        return MissionBatch.from_fields(self.family, {k: getattr(self, k)[idx] for k in MISSION_FIELDS})
 
     def reshape(self, shape) -> "MissionBatch":
-        new = object.__new__(MissionBatch)
-        new.family = self.family
+        return MissionBatch.from_fields(self.family, {k: getattr(self, k).reshape(shape) for k in MISSION_FIELDS})
+
+    def freeze(self) -> "MissionBatch":
+        """Make the arrays read-only (a shared, cached batch); returns self."""
         for k in MISSION_FIELDS:
-            setattr(new, k, getattr(self, k).reshape(shape))
-        return new
+            getattr(self, k).flags.writeable = False
+        return self
+
+
+def _invalid_missions(f: Mapping[str, np.ndarray], p: TaskParams) -> np.ndarray:
+    """Rows of the field arrays ``f`` that :func:`_check_mission` refuses."""
+    l0, lm = f["l0_km"], f["lm_km"]
+    lo, hi = np.minimum(l0, lm), np.maximum(l0, lm)
+    L = f["length_scale_km"]
+    bad = ~((f["l_min_km"] < lo) & (f["l_max_km"] > hi))
+    bad |= f["tension_max_N"] <= p.tension_min_N
+    bad |= f["l_max_km"] / hi > OBS_HIGH[0]
+    for lim in (f["l_min_km"], f["l_max_km"]):
+        bad |= np.abs((lim - lm) / L) > OBS_HIGH[1]
+    return bad
+
+
+def _raise_first(p: TaskParams, l0: np.ndarray, lm: np.ndarray, bad: np.ndarray) -> None:
+    """ValueError for the first ``bad`` mission, with the scalar path's message."""
+    if not bad.any():
+        return
+    i = int(np.flatnonzero(bad)[0])
+    _build_mission(p, float(l0[i]), float(lm[i]))  # raises with the reason
+    raise ValueError(f"mission {_mission_where(float(l0[i]), float(lm[i]))} is not valid")  # pragma: no cover
 
 
 def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
@@ -635,9 +856,11 @@ def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
     ``obs``: ``(OBS_DIM,)`` or ``(..., OBS_DIM)``; ``p``: the family (:func:`find_task_params` of
     the env). Rows whose entries are the float32 of the family's own mission get ``p``'s exact
     lengths (so the paper's case is decoded exactly); other rows get ``exp`` of the float32 entries
-    (relative error ~3e-7) through :func:`params_for_mission`. Returns ``p`` (or the row's
-    TaskParams) when all rows share one mission, else a :class:`MissionBatch` with arrays of shape
-    ``obs.shape[:-1]``. ValueError if an entry is not a valid mission.
+    (relative error ~3e-7). Returns ``p`` (or the row's TaskParams, :func:`params_for_mission`)
+    when all rows share one mission, else a read-only :class:`MissionBatch` with arrays of shape
+    ``obs.shape[:-1]`` (:meth:`MissionBatch.from_lengths`: array arithmetic, no per-row objects; the
+    last such batch is kept on ``p`` and returned again while the entries are the same). ValueError
+    if an entry is not a valid mission.
     """
     o = np.asarray(obs)
     if o.shape[-1] != OBS_DIM:
@@ -645,13 +868,30 @@ def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
     ln = o[..., OBS_DIM - 2:].astype(np.float32).reshape(-1, 2)
     if not np.isfinite(ln).all():
         raise ValueError("observation's mission entries ln_l0_km, ln_lm_km must be finite")
-    if (ln == ln[0]).all():  # one mission (the common case): no unique()
+    if (ln == ln[0]).all():  # one mission (the common case)
         return _decode_mission(p, ln[0])
-    uniq, inv = np.unique(ln, axis=0, return_inverse=True)
-    if len(uniq) > p._missions_cap:  # the whole batch must fit, or the LRU misses on every row
-        object.__setattr__(p, "_missions_cap", len(uniq))
-    missions = [_decode_mission(p, row) for row in uniq]
-    return MissionBatch(p, [missions[i] for i in inv.reshape(-1)]).reshape(o.shape[:-1])
+    shape = o.shape[:-1]
+    last = p._decoded
+    # A rollout's rows keep their missions between resets: decode once per change.
+    if last is not None and last[1] == shape and np.array_equal(last[0], ln):
+        return last[2]
+    own = (ln[:, 0] == np.float32(p.ln_l0_km)) & (ln[:, 1] == np.float32(p.ln_lm_km))
+    x = ln.astype(np.float64)
+    far = (np.abs(x) > _LN_FAR).any(axis=1)  # exp would overflow; far outside MISSION_LENGTH_LIMITS_KM anyway
+    if far.any():
+        i = int(np.flatnonzero(far)[0])
+        raise ValueError(f"observation's mission entries ln_l0_km, ln_lm_km = {x[i].tolist()} (row {i}) give lengths "
+                         f"outside [{MISSION_LENGTH_LIMITS_KM[0]:g}, {MISSION_LENGTH_LIMITS_KM[1]:g}] km")
+    exp = _array_ops().exp
+    l0 = np.where(own, p.l0_km, exp(x[:, 0]))
+    lm = np.where(own, p.lm_km, exp(x[:, 1]))
+    batch = MissionBatch.from_lengths(p, l0, lm).reshape(shape).freeze()
+    object.__setattr__(p, "_decoded", (ln, shape, batch))
+    return batch
+
+
+#: |ln(l / 1 km)| beyond which an observation's mission entry is refused before exp (e^700 ~ 1e304).
+_LN_FAR = 700.0
 
 
 def _decode_mission(p: TaskParams, row: np.ndarray) -> TaskParams:

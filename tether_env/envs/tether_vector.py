@@ -127,6 +127,8 @@ class TetherBatch:
         own = core.params_for_mission(params, params.l0_km, params.lm_km)
         self.mission_list: list[TaskParams] = [own] * n
         self.mp: TaskParams | core.MissionBatch = own
+        #: ``(idx, mp.take(idx))`` of the last step on a subset: kept until the rows or a mission change.
+        self._rows_mp: tuple[np.ndarray, core.MissionBatch] | None = None
 
     # -- seeding and reset ---------------------------------------------------------------------
     def seed_envs(self, idx: Sequence[int], seeds: Sequence[int | None]) -> None:
@@ -151,41 +153,58 @@ class TetherBatch:
             ranges = [fam.randomize if ranges is None else ranges] * idx.size
         if missions is None or isinstance(missions, Mapping):
             missions = [missions] * idx.size
-        for i, rg, ms in zip(idx.tolist(), ranges, missions):
-            if self.rngs[i] is None:
-                self.seed_envs([i], [None])
-            p = core.resolve_mission(self.rngs[i], fam, ms)
-            if check:
-                core.check_start(p, rg)
-            self._set_mission(i, p)
-            pert = core.sample_perturbation(self.rngs[i], rg)
-            try:
-                s = dynamics.validate_state(p.initial_state(pert), "initial state")
-            except ValueError as e:
-                raise ValueError(f"{e} (perturbation {pert}); reduce the randomize ranges") from None
-            if core.failure_code(s, p):
-                raise ValueError(f"initial state {s} is outside the failure limits; check l0_km/l_min_km/l_max_km")
-            self.state[:, i] = s
-            self.pot[i] = core.potential(s, p)
-            self.obs[i] = core.observe(s, 0.0, p)
+        new: dict[int, TaskParams] = {}
+        try:
+            for i, rg, ms in zip(idx.tolist(), ranges, missions):
+                if self.rngs[i] is None:
+                    self.seed_envs([i], [None])
+                p = core.resolve_mission(self.rngs[i], fam, ms)
+                if check:
+                    core.check_start(p, rg)
+                new[i] = p
+                pert = core.sample_perturbation(self.rngs[i], rg)
+                try:
+                    s = dynamics.validate_state(p.initial_state(pert), "initial state")
+                except ValueError as e:
+                    raise ValueError(f"{e} (perturbation {pert}); reduce the randomize ranges") from None
+                if core.failure_code(s, p):
+                    raise ValueError(f"initial state {s} is outside the failure limits; check l0_km/l_min_km/l_max_km")
+                self.state[:, i] = s
+                self.pot[i] = core.potential(s, p)
+                self.obs[i] = core.observe(s, 0.0, p)
+        finally:
+            self._set_missions(new)
         self.steps[idx] = 0
         self.hold[idx] = 0
         self.tension_N[idx] = 0.0
         self.success[idx] = False
         self.reason[idx] = 0
 
-    def _set_mission(self, i: int, p: TaskParams) -> None:
-        if p is self.mission_list[i]:
+    def _set_missions(self, new: Mapping[int, TaskParams]) -> None:
+        """Give envs ``i`` the missions ``new[i]``: one update of the batch per reset. ``mp`` stays the
+        family's TaskParams until an env flies another mission, then is a MissionBatch."""
+        changed = {i: p for i, p in new.items() if p is not self.mission_list[i]}
+        if not changed:
             return
-        self.mission_list[i] = p
+        for i, p in changed.items():
+            self.mission_list[i] = p
+        self._rows_mp = None
         if not isinstance(self.mp, core.MissionBatch):
             self.mp = core.MissionBatch(self.params, self.mission_list)
         else:
-            self.mp.set(i, p)
+            self.mp.assign(list(changed), core.MissionBatch(self.params, list(changed.values())))
 
     def _params(self, idx: np.ndarray | None):
+        """The missions of envs ``idx`` (all if None): ``mp`` or its rows, taken once per set of rows."""
         mp = self.mp
-        return mp if idx is None or not isinstance(mp, core.MissionBatch) else mp.take(idx)
+        if idx is None or not isinstance(mp, core.MissionBatch):
+            return mp
+        last = self._rows_mp
+        if last is not None and last[0].shape == np.shape(idx) and np.array_equal(last[0], idx):
+            return last[1]
+        rows = mp.take(idx)
+        self._rows_mp = (np.array(idx, copy=True), rows)
+        return rows
 
     # -- step ----------------------------------------------------------------------------------
     def step(self, a: np.ndarray, idx: np.ndarray | None = None):
