@@ -147,7 +147,7 @@ class TaskParams:
     ln_lm_km: float = field(init=False)
     _missions: OrderedDict = field(init=False, repr=False, compare=False)
     _missions_cap: int = field(init=False, repr=False, compare=False)
-    #: The last mixed-mission decode of :func:`mission_params_from_obs`: (ln entries, shape, batch).
+    #: The last mixed-mission decode of :func:`mission_params_from_obs`: (float32 ln entries' bytes, shape, batch).
     _decoded: tuple | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -497,6 +497,8 @@ def _hypot_like_math(*args) -> np.ndarray:
         scale = np.ldexp(1.0, -np.frexp(mx)[1])
         csum, frac1, frac2 = np.ones_like(mx), np.zeros_like(mx), np.zeros_like(mx)
         for x in vec:  # the (few) arguments, not the rows
+            if not x.any():  # an all-zero argument adds exact zeros: skip its work (n stays len(args))
+                continue
             x = x * scale  # lossless: a power of two
             hi, lo = _two_product(x, x)
             s = csum + hi
@@ -866,15 +868,17 @@ def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
     if o.shape[-1] != OBS_DIM:
         raise ValueError(f"observation must have last dimension {OBS_DIM}, got shape {o.shape}")
     ln = o[..., OBS_DIM - 2:].astype(np.float32).reshape(-1, 2)
+    shape = o.shape[:-1]
+    key = ln.tobytes()
+    last = p._decoded
+    # A rollout's rows keep their missions between resets: decode once per change (only finite
+    # entries are kept, so a hit needs no finiteness check).
+    if last is not None and last[1] == shape and last[0] == key:
+        return last[2]
     if not np.isfinite(ln).all():
         raise ValueError("observation's mission entries ln_l0_km, ln_lm_km must be finite")
     if (ln == ln[0]).all():  # one mission (the common case)
         return _decode_mission(p, ln[0])
-    shape = o.shape[:-1]
-    last = p._decoded
-    # A rollout's rows keep their missions between resets: decode once per change.
-    if last is not None and last[1] == shape and np.array_equal(last[0], ln):
-        return last[2]
     own = (ln[:, 0] == np.float32(p.ln_l0_km)) & (ln[:, 1] == np.float32(p.ln_lm_km))
     x = ln.astype(np.float64)
     far = (np.abs(x) > _LN_FAR).any(axis=1)  # exp would overflow; far outside MISSION_LENGTH_LIMITS_KM anyway
@@ -886,7 +890,7 @@ def mission_params_from_obs(obs, p: TaskParams) -> "TaskParams | MissionBatch":
     l0 = np.where(own, p.l0_km, exp(x[:, 0]))
     lm = np.where(own, p.lm_km, exp(x[:, 1]))
     batch = MissionBatch.from_lengths(p, l0, lm).reshape(shape).freeze()
-    object.__setattr__(p, "_decoded", (ln, shape, batch))
+    object.__setattr__(p, "_decoded", (key, shape, batch))
     return batch
 
 
