@@ -310,3 +310,139 @@ def test_a_batch_of_more_missions_than_the_old_cache_decodes_from_the_cache(monk
     monkeypatch.setattr(core, "_build_mission", lambda *a: built.append(a) or real(*a))
     again = core.state_and_mission_from_obs(obs, fam)[1]
     assert built == [] and np.array_equal(again.lam_m, first.lam_m)
+
+
+# -- E. missions as arrays: MissionBatch.from_lengths and the decode --------------------------------
+def _bits(a):
+    """float64 values as their bit patterns (so -0.0 != 0.0 and NaN == NaN compare as bits)."""
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
+
+
+def _random_missions(scenario, n, seed):
+    r = core.MISSION_RANGES_KM[scenario]
+    rng = np.random.default_rng(seed)
+    l0 = np.exp(rng.uniform(*np.log(r["l0_km"]), n))
+    lm = np.exp(rng.uniform(*np.log(r["lm_km"]), n))
+    # the corners of the ranges and the paper's case too
+    corners = [(a, b) for a in r["l0_km"] for b in r["lm_km"]] + [(1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)]
+    return np.concatenate([l0, [c[0] for c in corners]]), np.concatenate([lm, [c[1] for c in corners]])
+
+
+@pytest.mark.parametrize("scenario", ["deploy", "retrieve"])
+@pytest.mark.parametrize("extra", [{}, {"thetadot0_deg_per_min": 30.0, "phi0_deg": 10.0, "ldot0_km_per_min": 0.7},
+                                   {"tension_max_N": 900.0, "length_tol_km": 0.3, "mass_kg": 250.0, "r0_km": 7000.0}])
+def test_mission_batch_fields_are_make_params_bit_for_bit(scenario, extra):
+    """Every mission field of MissionBatch.from_lengths, by array arithmetic, is make_params' value
+    for that one mission, to the bit: drawn missions over MISSION_RANGES_KM, the range corners and
+    the paper's case, for the default rule, other initial rates (every hypot argument nonzero) and
+    fixed keys / other mass and orbit."""
+    r = core.MISSION_RANGES_KM[scenario]
+    fam = core.make_params(scenario, l0_range_km=r["l0_km"], lm_range_km=r["lm_km"], **extra)
+    l0, lm = _random_missions(scenario, 300, seed=len(extra))
+    batch = core.MissionBatch.from_lengths(fam, l0, lm)
+    one = [core.make_params(scenario, l0_km=a, lm_km=b, **extra) for a, b in zip(l0.tolist(), lm.tolist())]
+    for k in core.MISSION_FIELDS:
+        np.testing.assert_array_equal(_bits(getattr(batch, k)), _bits([getattr(m, k) for m in one]), err_msg=k)
+    # ... and the gather of the family's own TaskParams per mission, which the env's batch uses
+    gathered = core.MissionBatch(fam, [core.params_for_mission(fam, a, b) for a, b in zip(l0.tolist(), lm.tolist())])
+    for k in core.MISSION_FIELDS:
+        np.testing.assert_array_equal(_bits(getattr(batch, k)), _bits(getattr(gathered, k)), err_msg=k)
+    assert batch.gains is fam.gains and batch.dtau == fam.dtau and batch.shape == l0.shape
+    two_d = core.MissionBatch.from_lengths(fam, l0[:300].reshape(3, 100), lm[:300].reshape(3, 100))
+    np.testing.assert_array_equal(two_d.lam_m, batch.lam_m[:300].reshape(3, 100))
+
+
+def test_the_array_operations_are_maths_bit_for_bit():
+    """The float64 operations of the batch formulas equal math's / Python's on this machine (numpy's
+    exp, log and pow are the C library's unless numpy has its own SIMD version, which the one-time
+    check in core._array_ops would have replaced by math per element)."""
+    ops = core._array_ops()
+    rng = np.random.default_rng(11)
+    lo, hi = (math.log(v) for v in core.MISSION_LENGTH_LIMITS_KM)
+    x = rng.uniform(lo, hi, 100_000).astype(np.float32).astype(np.float64)
+    np.testing.assert_array_equal(_bits(ops.exp(x)), _bits([math.exp(v) for v in x.tolist()]))
+    lengths = np.exp(rng.uniform(lo, hi, 100_000))
+    np.testing.assert_array_equal(_bits(ops.log(lengths)), _bits([math.log(v) for v in lengths.tolist()]))
+    v = rng.uniform(0.0, 3000.0, 100_000)
+    assert np.count_nonzero(v * v != np.array([u**2 for u in v.tolist()])) > 0  # why square is not x*x
+    np.testing.assert_array_equal(_bits(ops.square(v)), _bits([u**2 for u in v.tolist()]))
+    args = [rng.uniform(-1.0, 1.0, 100_000) * 10.0 ** rng.uniform(-8, 4, 100_000) for _ in range(3)]
+    args[1][:20_000] = 0.0
+    args[0][10_000:30_000] = 0.0
+    want = [math.hypot(*t) for t in zip(*(a.tolist() for a in args))]
+    np.testing.assert_array_equal(_bits(ops.hypot(*args)), _bits(want))
+    np.testing.assert_array_equal(_bits(core._hypot_like_math(*args)), _bits(want))
+    assert core._hypot_like_math(0.0, np.zeros(3), 0.0).tolist() == [0.0, 0.0, 0.0]
+    assert core._hypot_like_math(5e-324, 0.0, 1e-320).item() == math.hypot(5e-324, 0.0, 1e-320)  # subnormal max
+
+
+def _mixed_obs(scenario, ranges, n=12, seed=4):
+    venv = gym.make_vec(f"Tether{'Deploy' if scenario == 'deploy' else 'Retrieve'}-v0", num_envs=n, **ranges,
+                        randomize={"theta_deg": 5.0})
+    obs, _ = venv.reset(seed=seed)
+    paper = gym.make(f"Tether{'Deploy' if scenario == 'deploy' else 'Retrieve'}-v0").reset(seed=0)[0]
+    obs = np.concatenate([obs, obs[:3], paper[None], paper[None]])  # repeated missions and the paper's case
+    return venv.tether_params, obs
+
+
+@pytest.mark.parametrize("scenario, ranges", [("deploy", DEPLOY_RANGES), ("retrieve", RETRIEVE_RANGES)])
+def test_decode_of_mixed_missions_equals_the_per_row_decode(scenario, ranges):
+    fam, obs = _mixed_obs(scenario, ranges)
+    mp = core.mission_params_from_obs(obs, fam)
+    assert isinstance(mp, core.MissionBatch) and mp.shape == (len(obs),)
+    rows = [core.mission_params_from_obs(o, fam) for o in obs]
+    assert all(isinstance(r, core.TaskParams) for r in rows)
+    for k in core.MISSION_FIELDS:
+        np.testing.assert_array_equal(_bits(getattr(mp, k)), _bits([getattr(r, k) for r in rows]), err_msg=k)
+    # the paper's rows decode to the exact lengths: l0 1 km -> lm 100 km, or 100 -> 1
+    paper = (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)
+    assert mp.l0_km[-1] == paper[0] and mp.lm_km[-1] == paper[1]
+    # a paper family decodes its own rows exactly too, beside other missions
+    own = core.make_params(scenario)
+    mp_own = core.mission_params_from_obs(obs, own)
+    assert (mp_own.l0_km[-2:] == paper[0]).all() and (mp_own.lm_km[-2:] == paper[1]).all()
+    for k in core.MISSION_FIELDS:
+        assert getattr(mp_own, k)[-1] == getattr(own, k), k
+    # any leading shape
+    mp3 = core.mission_params_from_obs(obs[:12].reshape(3, 4, core.OBS_DIM), fam)
+    assert mp3.shape == (3, 4)
+    np.testing.assert_array_equal(mp3.tension_max_hat.reshape(-1), mp.tension_max_hat[:12])
+    # the state decode reads the same missions
+    state, mp2 = core.state_and_mission_from_obs(obs, fam)
+    np.testing.assert_array_equal(mp2.lam_ref, mp.lam_ref)
+    np.testing.assert_array_equal(state[0], obs[:, 0].astype(np.float64) * mp.lam_ref)
+
+
+def test_the_decoded_batch_is_kept_read_only_and_follows_the_entries():
+    fam, obs = _mixed_obs("retrieve", RETRIEVE_RANGES)
+    first = core.mission_params_from_obs(obs, fam)
+    assert core.mission_params_from_obs(obs.copy(), fam) is first  # same entries: no new decode
+    with pytest.raises(ValueError):
+        first.lam_m[0] = 1.0
+    other = obs.copy()
+    other[0, 10] = np.float32(math.log(3.3))  # another target length on row 0
+    second = core.mission_params_from_obs(other, fam)
+    assert second is not first and second.lm_km[0] == math.exp(float(np.float32(math.log(3.3))))
+    np.testing.assert_array_equal(second.lm_km[1:], first.lm_km[1:])
+    assert core.mission_params_from_obs(obs[:-2], fam) is not first  # other rows: another batch
+    taken = first.take([0, 2])
+    taken.lam_m[0] = 0.0  # a take is the caller's own copy
+    assert first.lam_m[0] != 0.0
+
+
+@pytest.mark.parametrize("l0_ln, lm_ln, match", [
+    (math.log(50.0), math.log(2e5), r"lm_km must be in \[0.001, 100000\] km"),
+    (math.log(3.0), math.log(3.0), r"l0_km and lm_km must differ"),
+    (math.log(50.0), 1e30, r"ln_l0_km, ln_lm_km = \[.*\] \(row 1\) give lengths outside"),
+    (math.log(50.0), float("nan"), r"must be finite"),
+    (math.log(50.0), math.log(49.9), r"observation bound"),
+])
+def test_a_bad_row_in_a_mixed_decode_is_a_value_error_naming_it(l0_ln, lm_ln, match):
+    fam = core.make_params("retrieve", **RETRIEVE_RANGES)
+    obs = np.zeros((3, core.OBS_DIM), dtype=np.float32)
+    obs[:, 9], obs[:, 10] = np.float32(math.log(60.0)), np.float32(math.log(2.0))
+    obs[1, 9], obs[1, 10] = l0_ln, lm_ln
+    with pytest.raises(ValueError, match=match):
+        core.mission_params_from_obs(obs, fam)
+    with pytest.raises(ValueError, match=r"l0_km and lm_km must differ"):
+        core.MissionBatch.from_lengths(fam, [60.0, 2.0], [2.0, 2.0])

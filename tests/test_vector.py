@@ -240,3 +240,42 @@ def test_render_rgb_array():
     assert len(frames) == 2 and frames[0].ndim == 3 and frames[0].shape[2] == 3
     env.close()
     assert math.isfinite(float(frames[1].mean()))
+
+
+def test_the_batch_of_missions_follows_the_resets_and_the_row_subsets():
+    """TetherBatch updates its MissionBatch once per reset (the envs' own TaskParams, gathered) and
+    takes a subset of rows once per set of rows; both follow the missions through autoresets."""
+    from tether_env.envs import core
+    from tether_env.envs.tether_vector import TetherBatch
+
+    ranges = dict(l0_range_km=(20.0, 150.0), lm_range_km=(0.5, 5.0))
+    venv = gym.make_vec("TetherRetrieve-v0", num_envs=6, max_time_min=1.0, **ranges)
+    b = venv.unwrapped.batch
+    venv.reset(seed=2)
+    fam = venv.tether_params
+
+    def check():
+        want = core.MissionBatch(fam, b.mission_list)
+        for k in core.MISSION_FIELDS:
+            np.testing.assert_array_equal(getattr(b.mp, k), getattr(want, k), err_msg=k)
+        # ... which is the vectorized build of the same lengths, bit for bit
+        vec = core.MissionBatch.from_lengths(fam, want.l0_km, want.lm_km)
+        for k in core.MISSION_FIELDS:
+            np.testing.assert_array_equal(getattr(vec, k), getattr(want, k), err_msg=k)
+
+    check()
+    idx = np.array([1, 4])
+    sub = b._params(idx)
+    assert b._params(idx.copy()) is sub  # the same rows: the same taken batch
+    np.testing.assert_array_equal(sub.lam_m, b.mp.lam_m[idx])
+    for _ in range(12):  # 10-step episodes: every env autoresets to a new mission
+        venv.step(np.zeros((6, 1)))
+    check()
+    again = b._params(idx)
+    assert again is not sub and np.array_equal(again.lam_m, b.mp.lam_m[idx])
+    assert not np.array_equal(again.lam_m, sub.lam_m)
+    # a batch whose envs all fly the family's own mission keeps its scalar TaskParams
+    paper = TetherBatch(core.make_params("retrieve"), 3)
+    paper.seed_envs([0, 1, 2], [0, 1, 2])
+    paper.reset_envs(np.arange(3))
+    assert isinstance(paper.mp, core.TaskParams) and paper._params(np.array([0, 2])) is paper.mp
