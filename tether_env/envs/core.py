@@ -146,14 +146,12 @@ class TaskParams:
     ln_l0_km: float = field(init=False)
     ln_lm_km: float = field(init=False)
     _missions: OrderedDict = field(init=False, repr=False, compare=False)
-    _missions_cap: int = field(init=False, repr=False, compare=False)
     #: The last mixed-mission decode of :func:`mission_params_from_obs`: (float32 ln entries' bytes, shape, batch).
     _decoded: tuple | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         s = object.__setattr__
         s(self, "_missions", OrderedDict())
-        s(self, "_missions_cap", _MISSION_CACHE_SIZE)
         s(self, "_decoded", None)
         # The family's own values first: the mission's derived values read tol_angle_rad.
         s(self, "dtau", self.omega_rad_s * 60.0 * self.control_interval_min)
@@ -362,9 +360,8 @@ MISSION_FIELDS = (
     "newton_per_hat", "tension_min_hat", "tension_max_hat", "tol_lam", "tol_dlam", "lam_min", "lam_max", "m_tol",
 )
 
-#: Missions kept per family by :func:`params_for_mission` (about 2.5 kB each), at least. A batch
-#: decodes every row's mission on every step, and an LRU smaller than the batch's missions would
-#: miss on every row, so a batch raises its family's cache to its own count of missions.
+#: Missions kept per family by :func:`params_for_mission` (about 2.5 kB each): the envs' resets and
+#: one-mission decodes. A decode of mixed missions builds no TaskParams (:meth:`MissionBatch.from_lengths`).
 _MISSION_CACHE_SIZE = 1024
 
 
@@ -583,8 +580,8 @@ def _mission_where(l0_km: float, lm_km: float) -> str:
 
 
 def params_for_mission(p: TaskParams, l0_km: float, lm_km: float) -> TaskParams:
-    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 1024 missions, or
-    the most missions one decoded batch held).
+    """The TaskParams of mission ``(l0_km, lm_km)`` of the family ``p``, cached (LRU, 1024 missions).
+    Many missions at once, as arrays: :meth:`MissionBatch.from_lengths` (the same values).
 
     The MISSION_KEYS follow the mission by :func:`mission_defaults` unless ``p`` fixes them
     (``p.fixed_keys``); everything else is ``p``'s. The initial rates are ``p``'s. The result has no
@@ -603,7 +600,7 @@ def params_for_mission(p: TaskParams, l0_km: float, lm_km: float) -> TaskParams:
         return mp
     mp = _build_mission(p, l0, lm)
     cache[key] = mp
-    if len(cache) > p._missions_cap:
+    if len(cache) > _MISSION_CACHE_SIZE:
         cache.popitem(last=False)
     return mp
 
@@ -751,7 +748,7 @@ class MissionBatch:
 
     Built from the missions' TaskParams (``MissionBatch(family, missions)``, a gather), from the
     lengths by array arithmetic (:meth:`from_lengths`, what decoding an observation uses), or from
-    the field arrays (:meth:`from_fields`). The two agree bit for bit."""
+    the field arrays (:meth:`from_fields`). The first two agree bit for bit (tests/test_missions.py)."""
 
     def __init__(self, family: TaskParams, missions: Sequence[TaskParams]):
         self.family = family
