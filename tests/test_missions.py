@@ -446,3 +446,22 @@ def test_a_bad_row_in_a_mixed_decode_is_a_value_error_naming_it(l0_ln, lm_ln, ma
         core.mission_params_from_obs(obs, fam)
     with pytest.raises(ValueError, match=r"l0_km and lm_km must differ"):
         core.MissionBatch.from_lengths(fam, [60.0, 2.0], [2.0, 2.0])
+
+
+def test_the_exact_fallback_operations_give_the_same_batch(monkeypatch):
+    """Where numpy's exp / log / pow differ from math's (its own SIMD versions), core._array_ops
+    falls back to math per element: that path gives the same batch, and decodes too."""
+    fallback = core._Ops(np.maximum, np.minimum, np.abs, np.where, core._elementwise(math.exp, 1),
+                         core._elementwise(math.log, 1), core._elementwise(lambda v: v**2, 1),
+                         core._elementwise(math.hypot, 3))
+    fam = core.make_params("deploy", **DEPLOY_RANGES)
+    l0, lm = _random_missions("deploy", 200, seed=9)
+    fast = core.MissionBatch.from_lengths(fam, l0, lm)
+    monkeypatch.setattr(core, "_ARRAY_OPS", fallback)
+    slow = core.MissionBatch.from_lengths(fam, l0, lm)
+    for k in core.MISSION_FIELDS:
+        np.testing.assert_array_equal(_bits(getattr(slow, k)), _bits(getattr(fast, k)), err_msg=k)
+    fam2, obs = _mixed_obs("deploy", DEPLOY_RANGES, n=5)
+    rows = [core.mission_params_from_obs(o, fam2) for o in obs]
+    mp = core.mission_params_from_obs(obs, fam2)
+    np.testing.assert_array_equal(_bits(mp.tension_max_hat), _bits([r.tension_max_hat for r in rows]))
