@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 
-
 class ResidualMixer:
     """Maps a learned action in [-1, 1] to the env's tension action, for policies trained that way.
 

@@ -22,8 +22,6 @@ from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormali
 from tether_env import env_scenario
 from tether_env.envs.core import make_params
 
-
-
 #: Algorithms the harness knows, by name, as ``(module, class)``.
 ALGOS = {
     "ppo": ("stable_baselines3", "PPO"),

@@ -8,8 +8,6 @@ from typing import Any
 
 import numpy as np
 
-
-
 #: The file name of the observation statistics in a run dir (see :class:`ObsNormalizer`).
 NORMALIZER_FILE = "vecnormalize.npz"
 

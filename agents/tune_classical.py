@@ -26,22 +26,30 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import asdict
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region, in_region
-from tether_env.envs.core import MISSION_RANGES_KM, make_params
 from agents.evaluation.missions import paper_case, parse_region, training_set
 from agents.evaluation.rollout import check_deadline
 from agents.evaluation.scores import score
 from agents.evaluation.seeds import TUNING_SEED
 from agents.evaluation.sets import run_training_set
-from agents.harness.tuning import (StorageUnreachable, _safe_url, check_resume, add_study_arguments, enqueue_fixed, open_study, run_study,
-                                   study_config, write_trials_csv)
+from agents.harness.tuning import (
+    StorageUnreachable,
+    _safe_url,
+    add_study_arguments,
+    check_resume,
+    enqueue_fixed,
+    open_study,
+    run_study,
+    study_config,
+    write_trials_csv,
+)
+from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region, in_region
 from tether_env.atomic import write_text_atomic
-from typing import Any
-from pathlib import Path
-
+from tether_env.envs.core import MISSION_RANGES_KM, make_params
 
 #: Search box of each gain: (low, high, log scale). Gains not searched keep their class default.
 _COMMON_SPACE = {

@@ -29,13 +29,13 @@ from scipy.integrate import solve_ivp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tether_env.orbit import (  # noqa: E402
-    VALIDATION_CASES,
-    two_body_j2_rhs,
     MU_KM3_S2,
+    VALIDATION_CASES,
     J2Propagator,
     datetime_to_jd,
     elements_to_cartesian,
     ground_track,
+    two_body_j2_rhs,
 )
 
 DAY = 86400.0

@@ -30,7 +30,6 @@ import numpy as np
 from tether_env import dynamics
 from tether_env.envs.core import make_params, params_for_mission
 
-
 HOLD_GAIN = 20.0  # rate loop of the hold: Lambda'' = -HOLD_GAIN Lambda' (per radian of orbit)
 
 

@@ -24,14 +24,14 @@ import argparse
 
 import numpy as np
 
+from agents.evaluation.missions import parse_region, training_set
+from agents.evaluation.rollout import run_policy
 from agents.evaluation.seeds import check_clear
 from agents.harness.report import paired_difference
 from agents.loading import load_policy
-from tether_env import env_scenario
 from agents.rate_tracking import RateTrackingPolicy
+from tether_env import env_scenario
 from tether_env.envs.core import make_params
-from agents.evaluation.missions import parse_region, training_set
-from agents.evaluation.rollout import run_policy
 
 
 def mission_times(make_policy, scenario: str, n: int, seed: int, region: tuple | None = None

@@ -30,11 +30,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents import tune_classical as tc  # noqa: E402
-from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, rate_tracking_tension_hat  # noqa: E402
-from tether_env.envs.core import make_params  # noqa: E402
 from agents.evaluation.missions import family_params, training_set
 from agents.evaluation.rollout import run_policy
 from agents.evaluation.scores import score
+from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, rate_tracking_tension_hat  # noqa: E402
+from tether_env.envs.core import make_params  # noqa: E402
 
 
 def encode(g: dict, space: dict) -> np.ndarray:

@@ -20,8 +20,8 @@ import argparse
 
 import numpy as np
 
-from agents.harness.es import OutputLayer
 from agents.evaluation.sets import policy_score
+from agents.harness.es import OutputLayer
 from agents.loading import find_run_files, load_policy, read_config
 
 

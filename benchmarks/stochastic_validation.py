@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from agents.loading import find_run_files, load_policy, read_config
 from agents.evaluation.sets import validation_score
+from agents.loading import find_run_files, load_policy, read_config
 
 
 class Sampled:

@@ -207,7 +207,6 @@ def test_failure_penalty_and_finite_obs():
     s0 = env.unwrapped.state
     total, n = 0.0, 0
     while True:
-        prev = env.unwrapped.state
         obs, r, term, trunc, info = env.step(np.ones(1, np.float32))
         total += r
         n += 1

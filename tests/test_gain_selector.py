@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agents.evaluation.missions import PAPER_RANDOMIZE, training_set
+from agents.evaluation.rollout import run_law, run_policy
+from agents.evaluation.scores import FAIL_EXTRA_MIN
 from agents.gain_selector import GainSelector, GainSelectorPolicy, mission_features
 from agents.harness.selector import check_fit_args, episode_costs, fit_selector
 from agents.rate_tracking import RateTrackingPolicy
 from tether_env.envs.core import make_params
-from agents.evaluation.missions import PAPER_RANDOMIZE, training_set
-from agents.evaluation.rollout import run_law, run_policy
-from agents.evaluation.scores import FAIL_EXTRA_MIN
 
 
 def _entries():

@@ -17,10 +17,9 @@ from scipy.integrate import solve_ivp
 
 from tether_env import orbit
 from tether_env.orbit import (
-    VALIDATION_CASES,
-    two_body_j2_rhs,
     MU_KM3_S2,
     R_EARTH_KM,
+    VALIDATION_CASES,
     WGS84_F,
     J2Propagator,
     cartesian_to_elements,
@@ -34,6 +33,7 @@ from tether_env.orbit import (
     ground_track,
     lvlh_to_eci,
     solve_kepler,
+    two_body_j2_rhs,
 )
 
 DAY = 86400.0

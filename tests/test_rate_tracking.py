@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 import tether_env  # noqa: F401
-from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, load_tuned_gains, rate_tracking_tension_hat
-from tether_env import dynamics
-from tether_env.envs.core import make_params, mission_defaults, params_for_mission, state_and_mission_from_obs
 from agents.evaluation.missions import PAPER_RANDOMIZE, draw_missions, training_set
 from agents.evaluation.rollout import run_law, run_policy
 from agents.evaluation.scores import FAIL_EXTRA_MIN, score
+from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy, load_tuned_gains, rate_tracking_tension_hat
+from tether_env import dynamics
+from tether_env.envs.core import make_params, mission_defaults, params_for_mission, state_and_mission_from_obs
 
 
 def _states(rng, n):

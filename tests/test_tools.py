@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from agents.evaluation.missions import training_set
 from agents.evaluation.rollout import run_law, run_policy
 

@@ -34,7 +34,7 @@ from gymnasium import spaces
 
 from tether_env.envs import core
 from tether_env.envs.core import TaskParams, make_params
-from tether_env.envs.tether_vector import INFO_KEYS, TetherBatch, check_actions, check_num_envs
+from tether_env.envs.tether_vector import TetherBatch, check_actions, check_num_envs
 
 __all__ = ["TetherSB3VecEnv", "make_vec_env"]
 

@@ -12,7 +12,6 @@ from tether_env import env_scenario
 from tether_env.envs.core import MISSION_RANGES_KM, TaskParams, make_params
 
 
-
 def paper_case(scenario: str) -> tuple[float, float]:
     """The paper's (l0_km, lm_km) of ``"deploy"`` or ``"retrieve"``."""
     return (1.0, 100.0) if scenario == "deploy" else (100.0, 1.0)

@@ -10,12 +10,11 @@ import gymnasium as gym
 import numpy as np
 
 import tether_env  # noqa: F401  (registers the env ids)
-from agents.evaluation.missions import strip_render_mode, family_params
+from agents.evaluation.missions import family_params, strip_render_mode
 from agents.evaluation.scores import REPORT_FAILURE_MIN, box_distance, episode_cost_min
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
 from tether_env.envs.core import make_params
 from tether_env.envs.tether_vector import TetherBatch
-
 
 
 def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,

@@ -26,12 +26,24 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from agents.evaluation.missions import (MISSION_RANGES, PAPER_RANDOMIZE, strip_render_mode, eval_randomize, mission_randomize,
-                                        paper_case, training_set)
+from agents.evaluation.missions import (
+    MISSION_RANGES,
+    PAPER_RANDOMIZE,
+    eval_randomize,
+    mission_randomize,
+    paper_case,
+    strip_render_mode,
+    training_set,
+)
 from agents.evaluation.rollout import EvalResult, run_policy, run_scenarios
 from agents.evaluation.scores import score
-from agents.evaluation.seeds import (EVAL_SEEDS, VALIDATION_MAX_MISSIONS, VALIDATION_MISSIONS, VALIDATION_PAPER_STARTS,
-                                     VALIDATION_SEED)
+from agents.evaluation.seeds import (
+    EVAL_SEEDS,
+    VALIDATION_MAX_MISSIONS,
+    VALIDATION_MISSIONS,
+    VALIDATION_PAPER_STARTS,
+    VALIDATION_SEED,
+)
 from tether_env import env_scenario
 from tether_env.envs.core import RANDOMIZE_KEYS, make_params
 

@@ -17,6 +17,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
 from agents.harness.config import int_ge
 
 __all__ = ["build_parser", "main", "resolve"]
@@ -116,8 +117,8 @@ def _check_out_dir(path: Path, force: bool) -> None:
 
 def _check_env_kwargs(env_id: str, kw: dict[str, Any], what: str) -> None:
     """Construct the env once (and reset it) so unknown or bad kwargs fail before training."""
-    from agents.harness.config import UsageError
     from agents.evaluation.rollout import make_eval_env
+    from agents.harness.config import UsageError
 
     try:
         env = make_eval_env(env_id, kw)
@@ -227,11 +228,10 @@ def resolve(args: argparse.Namespace) -> Plan:
 def _evaluate(plan: Plan, cfg, out: Path) -> None:
     import yaml
 
+    from agents.harness.config import UsageError
     from agents.harness.experiment import Experiment
     from agents.harness.rundir import write_command, write_text
     from agents.loading import load_policy
-
-    from agents.harness.config import UsageError
 
     try:
         policy = load_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,

@@ -16,13 +16,13 @@ without the ``train`` extra.
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
-import argparse
 
 __all__ = [
     "ACTIVATIONS",
@@ -283,9 +283,9 @@ _RULES: dict[str, dict[str, Any]] = {
 
 def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
     """Validated SB3 kwargs: known keys only, numbers in range; UsageError naming the value."""
-    from agents.loading import algo_class
-
     import inspect
+
+    from agents.loading import algo_class
 
     if algo == SELECTOR_ALGO:  # a gain selector's settings live in its config record, not here
         if hp:

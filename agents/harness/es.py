@@ -62,8 +62,17 @@ from agents.action_map import ResidualMixer
 from agents.evaluation.seeds import VALIDATION_MISSIONS, check_clear, es_train_seed, es_used_seeds
 from agents.evaluation.sets import check_validation_missions, policy_score, validation_score
 from agents.harness.rundir import sigterm_as_ctrl_c, write_command
-from agents.harness.tuning import (StorageUnreachable, TuneConfig, add_study_arguments, check_resume, default_storage_url,
-                                   enqueue_fixed, open_study, run_study, run_worker)
+from agents.harness.tuning import (
+    StorageUnreachable,
+    TuneConfig,
+    add_study_arguments,
+    check_resume,
+    default_storage_url,
+    enqueue_fixed,
+    open_study,
+    run_study,
+    run_worker,
+)
 from agents.learned import LearnedPolicy
 from agents.loading import ES_RECORD_KEY, find_run_files, load_policy, policy_label, read_config
 from tether_env import env_scenario

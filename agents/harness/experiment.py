@@ -20,13 +20,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from agents.action_map import ResidualMixer
 from agents.harness.config import RunConfig, UsageError, resume_changes, torch_policy_kwargs
 from agents.harness.report import build_comparison, verdict_lines, write_comparison
 from agents.harness.rundir import in_main_thread, save_run, write_command, write_text
 from agents.learned import LearnedPolicy
-from agents.obs_stats import ObsNormalizer
-from agents.action_map import ResidualMixer
 from agents.loading import RunFiles, algo_class, load_model, refuse_legacy_pickle
+from agents.obs_stats import ObsNormalizer
 from tether_env import env_scenario
 from tether_env.envs.core import make_params
 
@@ -180,8 +180,8 @@ class Experiment:
         cbs = self.callbacks()
         val_cb = None
         if cfg.val_freq:
-            from agents.harness.callbacks import BestOnValidation
             from agents.evaluation.sets import validation_score
+            from agents.harness.callbacks import BestOnValidation
 
             val_cb = BestOnValidation(lambda: validation_score(self._validation_policy, cfg.env_id), self.venv,
                                       cfg.val_freq, _log)
@@ -279,10 +279,10 @@ class Experiment:
         default ``cfg.plots``), then print one verdict line per set of at least 2 episodes
         (``policy`` against the tuned law, :func:`agents.harness.report.verdict_lines`).
         """
+        from agents.action_map import base_law
+        from agents.evaluation.rollout import make_eval_env
         from agents.evaluation.seeds import SEED_POLICY
         from agents.evaluation.sets import eval_sets, run_set
-        from agents.evaluation.rollout import make_eval_env
-        from agents.action_map import base_law
 
         cfg = self.cfg
         kw = dict(cfg.eval_env_kwargs if env_kwargs is None else env_kwargs)

@@ -31,8 +31,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterator
 
-from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
 from agents.loading import RunFiles, find_run_files
+from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
 from tether_env.atomic import atomic_write, write_text_atomic
 
 __all__ = [

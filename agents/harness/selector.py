@@ -35,20 +35,18 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from agents.gain_selector import GainSelector, GainSelectorPolicy
-from agents.loading import SELECTOR_MODEL_FILE, SELECTOR_RECORD_KEY
-from tether_env.atomic import savez_atomic, write_csv_atomic, write_text_atomic
 from agents.evaluation.missions import PAPER_RANDOMIZE, paper_case, training_set
-from agents.evaluation.scores import episode_cost_min
 from agents.evaluation.rollout import run_policy
+from agents.evaluation.scores import episode_cost_min
 from agents.evaluation.seeds import selector_data_seeds
-from agents.gain_selector import mission_features
+from agents.gain_selector import GainSelector, GainSelectorPolicy, mission_features
+from agents.loading import SELECTOR_MODEL_FILE, SELECTOR_RECORD_KEY
 from agents.rate_tracking import RateTrackingGains, RateTrackingPolicy
-from typing import Callable
+from tether_env.atomic import savez_atomic, write_csv_atomic, write_text_atomic
 
 __all__ = ["check_fit_args", "distinct_entries", "episode_costs", "fit_selector", "main", "train_selector", "write_seed_summary"]
 
@@ -104,10 +102,10 @@ def train_selector(env_id: str, out: str | Path, seed: int = 0, n_missions: int 
     "wall_time_s", ...}``."""
     import yaml
 
-    from agents.harness.config import RunConfig
-    from tether_env import env_scenario
     from agents.evaluation.sets import validation_score
+    from agents.harness.config import RunConfig
     from agents.rate_tracking import RateTrackingPolicy
+    from tether_env import env_scenario
     from tether_env.envs.core import make_params
 
     cfg = RunConfig(algo="selector", env_id=env_id, seed=seed, timesteps=0)

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
+
 from agents.evaluation.scores import FAIL_EXTRA_MIN, tuning_score
 from agents.evaluation.seeds import HPO_SEED_OFFSET
 from agents.harness.config import int_ge

@@ -18,9 +18,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
-from agents.harness import cli as train
 from agents.evaluation.rollout import run_scenarios
 from agents.evaluation.sets import scenario_set
+from agents.harness import cli as train
 from agents.loading import load_policy
 from agents.mission_function import MissionFunctionPolicy
 from tether_env.envs.core import make_params

@@ -12,7 +12,14 @@ pytest.importorskip("stable_baselines3")
 
 from agents.harness import cli
 from agents.harness.config import (
-    RunConfig, UsageError, apply_overrides, from_zoo, load_zoo_config, parse_kv, parse_policy_kwargs, resume_changes,
+    RunConfig,
+    UsageError,
+    apply_overrides,
+    from_zoo,
+    load_zoo_config,
+    parse_kv,
+    parse_policy_kwargs,
+    resume_changes,
 )
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -18,12 +18,12 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 pytest.importorskip("cmaes")
 
+from agents.evaluation.seeds import ES_SEED, check_clear, es_train_seed, reserved_seeds
+from agents.evaluation.sets import validation_score
 from agents.harness import es
 from agents.harness.config import RunConfig
 from agents.harness.rundir import signals_held, sigterm_as_ctrl_c
 from agents.loading import load_policy, read_config
-from agents.evaluation.seeds import ES_SEED, check_clear, es_train_seed, reserved_seeds
-from agents.evaluation.sets import validation_score
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL = ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0"
@@ -184,8 +184,8 @@ SHIPPED_RETRIEVE = ROOT / "agents" / "pretrained" / "ppo_es_TetherRetrieve-v0"
 
 
 def test_the_shipped_retrieval_es_model_reproduces_its_validation_score():
-    from agents.learned import LearnedPolicy
     from agents.action_map import ResidualMixer
+    from agents.learned import LearnedPolicy
 
     cfg = read_config(SHIPPED_RETRIEVE / "config.yaml")
     rec = cfg[es.RECORD_KEY]

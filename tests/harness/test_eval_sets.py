@@ -15,12 +15,12 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import tether_env  # noqa: F401
-from agents.harness import cli
-from agents.harness.config import RunConfig, UsageError
 from agents.evaluation.missions import MISSION_RANGES
 from agents.evaluation.rollout import run_scenarios
 from agents.evaluation.seeds import EVAL_SEEDS, SEED_POLICY
 from agents.evaluation.sets import eval_sets, mission_set, parse_eval_sets
+from agents.harness import cli
+from agents.harness.config import RunConfig, UsageError
 from agents.harness.report import build_comparison, comparison_markdown, paired_difference, time_verdict, verdict_lines
 from agents.length_rate import LengthRatePolicy
 from agents.mission_function import MissionFunctionPolicy

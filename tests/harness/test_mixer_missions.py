@@ -2,22 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import sys
 import types
 
 import gymnasium as gym
 import numpy as np
-import dataclasses
-
 import pytest
 
 import tether_env  # noqa: F401
-from agents.learned import LearnedPolicy
 from agents.action_map import ResidualMixer, base_law
+from agents.learned import LearnedPolicy
 from agents.mission_function import TensionLawPolicy, find_task_params
-from tether_env.envs.core import make_params
 from agents.rate_tracking import tuned_law_record
+from tether_env.envs.core import make_params
 
 RANGES = {
     "TetherDeploy-v0": ("deploy", dict(l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))),
@@ -152,6 +151,7 @@ def test_law_units_let_the_residual_cut_full_braking():
     # from below 2 km: the schedule's entry from 2 km coasts at first, and a long mission's hold
     # curve lets the burst run.)
     import gymnasium as gym
+
     from agents.action_map import ResidualMixer
 
     env = gym.make_vec("TetherDeploy-v0", num_envs=3, l0_range_km=(0.5, 1.9), lm_range_km=(20.0, 40.0))

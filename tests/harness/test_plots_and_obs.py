@@ -10,10 +10,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.evaluation.rollout import EvalResult, HISTORY_KEYS
+from agents.action_map import ResidualMixer
+from agents.evaluation.rollout import HISTORY_KEYS, EvalResult
 from agents.harness.plots import ground_tracks, policy_styles, time_histories
 from agents.learned import LearnedPolicy
-from agents.action_map import ResidualMixer
 from agents.loading import load_policy
 from tether_env.envs.core import OBS_DIM, make_params
 

@@ -14,11 +14,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from agents.action_map import ResidualMixer
 from agents.harness import cli
 from agents.harness.rundir import checkpoint_dir, convert_pickle, save_checkpoint
-from agents.obs_stats import ObsNormalizer
-from agents.action_map import ResidualMixer
 from agents.loading import find_run_files, load_policy
+from agents.obs_stats import ObsNormalizer
 from tether_env.envs.core import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -112,8 +112,8 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
     run.mkdir()
     shutil.copy(SHIPPED / "model.zip", run / "model.zip")
     shutil.copy(SHIPPED / "config.yaml", run / "config.yaml")
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
     import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     import tether_env  # noqa: F401
 

@@ -12,14 +12,14 @@ pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
 from agents import gain_selector
+from agents.evaluation import sets as evaluation
+from agents.evaluation.seeds import SELECTOR_BLOCK, SELECTOR_SEED, selector_data_seeds
+from agents.evaluation.sets import policy_score, validation_score
 from agents.harness import cli as train
 from agents.harness import selector
-from agents.evaluation import sets as evaluation
-from agents.harness.config import RunConfig, SELECTOR_ALGO, UsageError
+from agents.harness.config import SELECTOR_ALGO, RunConfig, UsageError
 from agents.loading import SELECTOR_ALGO as LEARNED_SELECTOR_ALGO
 from agents.loading import load_policy, read_config
-from agents.evaluation.sets import policy_score, validation_score
-from agents.evaluation.seeds import SELECTOR_BLOCK, SELECTOR_SEED, selector_data_seeds
 
 
 def _small_validation(monkeypatch):

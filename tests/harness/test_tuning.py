@@ -19,9 +19,9 @@ optuna = pytest.importorskip("optuna")
 
 from optuna.trial import TrialState  # noqa: E402
 
+from agents.evaluation.scores import FAIL_EXTRA_MIN
 from agents.harness import tuning  # noqa: E402
 from agents.harness.tuning import StorageUnreachable, TuneConfig, run_study, run_worker  # noqa: E402
-from agents.evaluation.scores import FAIL_EXTRA_MIN
 
 PG_URL = os.environ.get("TETHER_TEST_PG_URL")
 PG_SKIP = "TETHER_TEST_PG_URL is not set (.ci/run starts a throwaway PostgreSQL and sets it)"
@@ -341,9 +341,9 @@ TINY_OPTIMIZE = [*TINY, "--timesteps", "2048"]
 
 
 def test_tuning_scenarios_are_disjoint_from_the_comparison():
+    from agents.evaluation.scores import tuning_score
     from agents.evaluation.sets import scenario_set
     from agents.harness.tuning import tuning_scenarios
-    from agents.evaluation.scores import tuning_score
 
     tune = tuning_scenarios("TetherDeploy-v0", 4, 112345, 12345, 10)
     comp = scenario_set("TetherDeploy-v0", 10, seed=12345)

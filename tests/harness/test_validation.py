@@ -10,13 +10,13 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
-from agents.harness import cli as train
 from agents.evaluation import sets as evaluation
+from agents.evaluation.seeds import EVAL_SEEDS, TUNING_SEED, VALIDATION_MISSIONS, VALIDATION_SEED
+from agents.evaluation.sets import make_params, validation_score
+from agents.harness import cli as train
 from agents.harness.config import RunConfig, UsageError
 from agents.loading import load_policy
 from agents.rate_tracking import RateTrackingPolicy
-from agents.evaluation.seeds import EVAL_SEEDS, TUNING_SEED, VALIDATION_MISSIONS, VALIDATION_SEED
-from agents.evaluation.sets import make_params, validation_score
 
 
 def _paper_obs() -> np.ndarray:

@@ -234,7 +234,7 @@ def make_params(
 
         allowed = [k for k in inspect.signature(make_params).parameters if k not in ("scenario", "unknown")]
         raise ValueError(f"unknown keyword argument(s) {sorted(unknown)}; allowed keys are {allowed}")
-    from tether_env.orbit import R_EARTH_KM, A_MAX_KM
+    from tether_env.orbit import A_MAX_KM, R_EARTH_KM
 
     sc = get_scenario(scenario)
     given = {"length_tol_km": length_tol_km, "ldot_tol_km_per_min": ldot_tol_km_per_min, "l_min_km": l_min_km,

@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from tether_env import dynamics
 from tether_env.envs import core
-from tether_env.envs.core import OBS_DIM, TERMINATION_REASONS, TaskParams, make_params
+from tether_env.envs.core import TERMINATION_REASONS, TaskParams, make_params
 from tether_env.mission import mission_function, state_to_physical
 
 __all__ = ["TetherEnv"]

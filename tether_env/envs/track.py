@@ -23,7 +23,6 @@ import numpy as np
 
 from tether_env import orbit
 
-
 #: Control steps per chunk of the host track, and chunks kept (about 1 KB per step).
 CHUNK_STEPS = 512
 CACHE_CHUNKS = 8
