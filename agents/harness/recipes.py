@@ -56,7 +56,8 @@ RECIPES: dict[str, tuple[Stage, ...]] = {
 }
 
 #: The toy size: flag -> value (flags a stage does not have are left out), plus flags added to a stage.
-TOY = {"--timesteps": "4096", "--generations": "1", "--popsize": "4", "--missions": "2", "--paper-starts": "1",
+#: An ES stage at toy size scores and validates its start only (the engine's own tests run generations).
+TOY = {"--timesteps": "4096", "--generations": "0", "--popsize": "4", "--missions": "2", "--paper-starts": "1",
        "--validation-missions": "1", "--episodes": "6", "--steps": "20", "--check-every": "20"}
 TOY_EXTRA = {"train": (("--val-freq", "0"), ("--eval-missions", "2"), ("--eval-episodes", "2")),
              "selector": (("--no-evaluate",),), "es": (("--no-evaluate",),)}

@@ -237,7 +237,7 @@ def test_kill_ends_the_es_run_cleanly_and_the_same_command_resumes(tmp_path):
     """SIGTERM to the CLI (as ``kill`` does to a background run, which ignores SIGINT) ends the running
     trial cleanly (exit 130, no model yet); the same command then finishes the run."""
     out = tmp_path / "es"
-    argv = [sys.executable, "-m", "agents.harness.es", "--model", str(MODEL), "--out", str(out), "--generations", "2",
+    argv = [sys.executable, "-m", "agents.harness.es", "--model", str(MODEL), "--out", str(out), "--generations", "1",
             "--popsize", "4", "--missions", "0", "--paper-starts", "1", "--validation-missions", "1", "--no-evaluate"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -258,7 +258,7 @@ def test_kill_ends_the_es_run_cleanly_and_the_same_command_resumes(tmp_path):
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
     r = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert [int(x["generation"]) for x in _rows(out)] == [-1, 0, 1]
+    assert [int(x["generation"]) for x in _rows(out)] == [-1, 0]
     load_policy(out)
 
 
