@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from agents.harness.config import int_ge
 from tether_env.atomic import write_text_atomic
 
 __all__ = ["RECIPES", "Stage", "TOY", "main", "stage_argv"]
@@ -63,8 +64,9 @@ TOY_EXTRA = {"train": (("--val-freq", "0"), ("--eval-missions", "2"), ("--eval-e
              "selector": (("--no-evaluate",),), "es": (("--no-evaluate",),)}
 
 
-def stage_argv(stage: Stage, out: Path, prev: Path | None, toy: bool = False) -> list[str]:
-    """The stage's engine command line, writing ``out`` (and starting from ``prev``)."""
+def stage_argv(stage: Stage, out: Path, prev: Path | None, toy: bool = False, workers: int = 1) -> list[str]:
+    """The stage's engine command line, writing ``out`` (and starting from ``prev``); an ES stage
+    runs on ``workers`` local worker processes."""
     argv = list(stage.argv)
     if toy:
         argv = [TOY.get(argv[i - 1], a) if i and argv[i - 1] in TOY else a for i, a in enumerate(argv)]
@@ -75,7 +77,7 @@ def stage_argv(stage: Stage, out: Path, prev: Path | None, toy: bool = False) ->
                 argv += [flag, *value]
     argv += ["--out", str(out)]
     if stage.engine == "es":
-        argv += ["--model", str(prev)]
+        argv += ["--model", str(prev)] + (["--workers", str(workers)] if workers > 1 else [])
     if stage.engine == "train":
         argv += ["--force"]  # an interrupted PPO stage starts again in its own dir
     if stage.engine == "selector" and (out / "dataset.npz").is_file():
@@ -98,6 +100,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
     ap.add_argument("env", choices=sorted(RECIPES), help="the env whose recommended policy to rebuild")
     ap.add_argument("--out", type=Path, required=True, help="the recipe's dir: one dir per stage, and recipe.json")
     ap.add_argument("--toy", action="store_true", help="every stage at a toy size (checks the recipe in seconds)")
+    ap.add_argument("--workers", type=int_ge(1), default=1, help="worker processes of each ES stage (default 1)")
     ap.add_argument("--dry-run", action="store_true", help="print the stages' commands and run nothing")
     args = ap.parse_args(argv)
     stages = RECIPES[args.env]
@@ -105,7 +108,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
     record = {"env_id": args.env, "toy": args.toy, "stages": []}
     for st in stages:
         out = args.out / st.name
-        cmd = stage_argv(st, out, prev, args.toy)
+        cmd = stage_argv(st, out, prev, args.toy, args.workers)
         shown = {"train": "python train.py", "es": "python -m agents.harness.es",
                  "selector": "python -m agents.harness.selector"}[st.engine]
         record["stages"].append({"name": st.name, "command": f"{shown} {' '.join(cmd)}", "dir": str(out)})
