@@ -7,7 +7,7 @@ regions. A :class:`GainSelector` replaces the boxes with a small network fitted 
 
 Training (:func:`episode_costs`, :func:`fit_selector`; the CLI is :mod:`agents.harness.selector`):
 every candidate gain set flies the same training episodes, each episode from the same start under
-every set (missions drawn from the issue's ranges, plus randomized starts of the paper's mission,
+every set (missions drawn from the mission ranges, plus randomized starts of the paper's mission,
 on reset seeds disjoint from validation and evaluation). An episode's cost under a set is its
 mission time, or ``max_time_min + FAIL_EXTRA_MIN`` for a failure (min). The network regresses
 every set's cost on the mission's normalized ``(ln l0, ln lm)`` (mean squared error), so it learns

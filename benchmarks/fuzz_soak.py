@@ -109,7 +109,7 @@ def random_kwargs(rng: np.random.Generator, env_id: str) -> dict[str, Any]:
     picked = rng.choice(len(names), size=int(rng.integers(0, 5)), replace=False)
     kw = {names[i]: choices[names[i]]() for i in sorted(picked)}
     if rng.random() < 0.1:
-        # Edges (issue 11, item 4): a mission length close to the start, a huge orbit radius or
+        # Edges: a mission length close to the start, a huge orbit radius or
         # initial rate. Either the observations stay in bounds or the constructor refuses them.
         edge = int(rng.integers(3))
         if edge == 0:
@@ -142,7 +142,7 @@ def random_widths(rng: np.random.Generator, env_id: str, kw: dict[str, Any]) -> 
 
 
 def adversarial_options(rng: np.random.Generator, env) -> dict[str, Any]:
-    """Reset options near the edges: phi close to its limit, large rates (issue 11, item 1)."""
+    """Reset options near the edges: phi close to its limit, large rates."""
     p = env.unwrapped.params if hasattr(env, "unwrapped") else env.params
     return {"randomize": {
         "l_km": 0.0,
@@ -323,7 +323,7 @@ def soak_vector(rep: Report, rng: np.random.Generator, steps: int, num_envs: int
 def _first_reset(rep: Report, rng, venv, where: str, ctx: dict[str, Any]):
     n = venv.num_envs
     rep.starts += n
-    if n > 1 and rng.random() < 0.3:  # a partial first reset (issue 11, item 6)
+    if n > 1 and rng.random() < 0.3:  # a partial first reset
         mask = rng.random(n) < 0.5
         mask[int(rng.integers(n))] = True
         if not mask.all():
@@ -408,8 +408,8 @@ def _run_vector(rep: Report, rng, venv, where: str, ctx: dict[str, Any], until: 
 # Fixed adversarial scenarios (always run)
 # ---------------------------------------------------------------------------------------------
 def soak_fixed(rep: Report) -> None:
-    """The issue's reproductions: a step through phi = 90 deg with a full-tension hold, single
-    and vector (issue 11, item 1), and a partial first vector reset (item 6)."""
+    """The known reproductions: a step through phi = 90 deg with a full-tension hold, single
+    and vector, and a partial first vector reset (item 6)."""
     opts = {"randomize": {"phi_deg": 60.0, "phidot_deg_per_min": 100.0}}
     env = gym.make("TetherDeploy-v0")
     ctx = {"kwargs": {}, "seed": 0, "options": opts, "case": "phi through 90 deg"}
@@ -433,7 +433,7 @@ def soak_fixed(rep: Report) -> None:
                 _check_scalar(rep, f"{where} env {i}", "reward", reward[i], {**ctx, "step": k})
                 _check_info(rep, f"{where} env {i}", info, {**ctx, "step": k}, row=i)
                 l_km = float(np.asarray(info["l_km"])[i])
-                if l_km > 1e6:  # issue 11, item 1: l_km = 2.4e75 was returned
+                if l_km > 1e6:  # l_km = 2.4e75 was returned
                     rep.add("out_of_bounds", f"{where} env {i}", f"info['l_km'] = {l_km:.3g} (state blew up)", **ctx, step=k)
                 reported[i] = len(rep.findings) > before  # one report per env is enough here
     except Exception as exc:  # noqa: BLE001

@@ -1,7 +1,7 @@
 """Saved policies against the tuned law on many fresh missions, paired mission by mission.
 
 The comparison's mission set has 40 missions; this flies ``--missions`` more, drawn like the
-classical tuner's training missions (``agents.tune_classical.training_set``: the issue's ranges
+classical tuner's training missions (``agents.tune_classical.training_set``: the mission ranges
 and the comparison's start widths) on reset seeds ``--seed..``, which must stay clear of the
 classical tuning, validation and evaluation blocks (``agents.evaluation.seeds.reserved_seeds``; checked).
 ES training episodes use ``4000 + 100000 s + 1000 g``.. (seed s, generation g), and the selector's
@@ -12,7 +12,7 @@ its 95 % paired t-interval (``agents.harness.report.paired_difference``, the com
 statistic), on how many missions it is faster or slower (by more than 0.05 min),
 its worst loss and on how many missions it loses more than 20 min (a whole out-of-plane crossing,
 about 22 min, is the usual size of a jump). ``--region L0LO:L0HI,LMLO:LMHI`` (km) draws the missions
-from a box inside the issue's ranges instead, to look at one corner.
+from a box inside the mission ranges instead, to look at one corner.
 
 Usage: ``python benchmarks/heldout_missions.py --env TetherDeploy-v0 --missions 400 --seed 9500
 runs/selector_deploy/seed0 runs/selector_deploy/seed1 runs/selector_deploy/seed2``

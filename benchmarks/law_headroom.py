@@ -1,6 +1,6 @@
 """Headroom of the tuned rate-tracking law, mission by mission: its gains re-tuned for one exact start.
 
-For each of ``--missions`` missions drawn from the issue's ranges (reset seeds ``--seed + i``, the
+For each of ``--missions`` missions drawn from the mission ranges (reset seeds ``--seed + i``, the
 comparison's start widths), CMA-ES searches the law's gain box (``agents.tune_classical``'s
 search space, in the unit cube, log-scaled where the tuner is) from the gains the shipped law flies
 on that mission (its schedule entry, or its gain region), scoring that one start only (``agents.evaluation.scores.score``). It prints,
@@ -10,7 +10,7 @@ What it shows: the env is deterministic and fully observed, so a law tuned for o
 feedback policy that reaches the box in that time from that start. The per-mission best is
 therefore a mission time that some policy reaches: evidence of how much faster than the shipped
 law (a few gain sets for the whole range) a policy that adapts to the mission could be. It is not
-a policy that generalizes: tuned on one start, such gains fail nearby starts (see the README's
+a policy that generalizes: tuned on one start, such gains fail nearby starts (see docs/findings.md,
 exact-start tuning).
 
     python benchmarks/law_headroom.py --scenario deploy --missions 40 --trials 240 --check-starts 8 --seed 3000

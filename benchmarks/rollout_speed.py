@@ -3,7 +3,7 @@
 Run:  python benchmarks/rollout_speed.py [--missions 38] [--starts 10] [--repeats 3] [--profile N]
 
 The episode set is :func:`agents.tune_classical.run_policy`'s over the retrieval family: ``--missions``
-missions drawn from the issue's ranges (the paper's case first; :func:`agents.tune_classical.training_set`,
+missions drawn from the mission ranges (the paper's case first; :func:`agents.tune_classical.training_set`,
 with its start half-widths) x ``--starts`` seeded starts each, all in one :class:`TetherBatch`
 (38 x 10 = 380 episodes by default). Rows:
 

@@ -1,6 +1,6 @@
-"""The README's measured claims about the baseline that a short run can check (issue 11, item 14).
+"""The docs' measured claims about the baseline that a short run can check.
 
-The held retrieval at 0.01 min (30000 steps) is checked by hand; see the README's baseline section.
+The held retrieval at 0.01 min (30000 steps) is checked by hand; see docs/findings.md.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from tether_env.envs import core
 def test_reward_mission_function_at_the_deployment_start():
     p = core.make_params("deploy")
     s0 = p.initial_state()
-    assert core._reward_mission(np, *s0, p) == pytest.approx(28.49, abs=0.01)  # README: M_r(s0) = 28.49
+    assert core._reward_mission(np, *s0, p) == pytest.approx(28.49, abs=0.01)  # M_r(s0) = 28.49
     assert mission.mission_function(s0, p.lam_m, p.gains) == pytest.approx(2523, rel=1e-3)
 
 

@@ -250,7 +250,7 @@ def test_baseline_completes_deployment_and_matches_continuous_law():
 
 
 def test_baseline_retrieval_runs_end_to_end():
-    """Honest outcome: the held law loses the retrieval near the end (see README)."""
+    """Honest outcome: the held law loses the retrieval near the end (see docs/findings.md)."""
     env = gym.make("TetherRetrieve-v0")
     _, rewards, infos, term, trunc = run_episode(env, MissionFunctionPolicy(env))
     last = infos[-1]

@@ -1,6 +1,6 @@
 """Short form of the fuzz soak (benchmarks/fuzz_soak.py): seeded, a few seconds.
 
-Random actions, random valid kwargs and randomize widths, adversarial starts and the issue's
+Random actions, random valid kwargs and randomize widths, adversarial starts and the known
 reproductions, single and vector envs; every returned value must be finite, every observation
 inside the declared space, and nothing may raise. The long form: ``python
 benchmarks/fuzz_soak.py --steps N``.
@@ -30,7 +30,7 @@ def _fuzz():
 def test_fuzz_soak_short_form_finds_nothing():
     fuzz = _fuzz()
     rep = fuzz.soak(steps=1500, vector_steps=150, num_envs=6, seed=0, max_episode_steps=250)
-    # The issue's phi-through-90 reproduction now ends as phi_limit at step 459 (it used to run to 1105).
+    # The audit's phi-through-90 reproduction now ends as phi_limit at step 459 (it used to run to 1105).
     assert rep.single_steps >= 1500 + 459 and rep.vector_steps >= 150
     # The samplers draw valid kwargs, bar a few edges that the constructor may refuse.
     assert rep.starts > 10 and rep.refused_kwargs <= max(3, rep.constructed // 5)

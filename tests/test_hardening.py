@@ -1,4 +1,4 @@
-"""Issue 11 (hardening): faults end cleanly, bad input is refused at construction, memory is bounded."""
+"""Hardening: faults end cleanly, bad input is refused at construction, memory is bounded."""
 
 import math
 
@@ -59,7 +59,7 @@ def test_diverging_rates_come_back_as_nan():
 def test_single_env_through_90_deg_ends_as_phi_limit_with_finite_values():
     env = gym.make("TetherDeploy-v0")
     env.reset(seed=0, options={"randomize": WILD})
-    for _ in range(1200):  # the issue's run raised OverflowError at step 1105
+    for _ in range(1200):  # the audit's run raised OverflowError at step 1105
         obs, reward, term, trunc, info = env.step(np.ones(1))
         assert np.isfinite(obs).all() and math.isfinite(reward) and _finite_info(info)
         if term or trunc:

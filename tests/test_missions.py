@@ -1,4 +1,4 @@
-"""Issue 9/11: the reward's closed form, episode length through make/make_vec/SB3, missions as a
+"""The reward's closed form, episode length through make/make_vec/SB3, missions as a
 distribution, start widths and observation bounds checked at construction, policies per row."""
 
 import math

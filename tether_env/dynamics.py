@@ -1,6 +1,6 @@
 """Equations of motion of a tethered subsatellite, Fujii, Uchiyama & Kokubun, Eqs. (1a)-(1c).
 
-Frame (see ``README.md``): origin at the main body's centre of mass C on a circular orbit of rate
+Frame (see ``docs/envs.md``): origin at the main body's centre of mass C on a circular orbit of rate
 Omega; X radially outward, Y along the orbital velocity, Z along the orbital angular velocity.
 The subsatellite sits at ``l (cos phi cos Theta, cos phi sin Theta, sin phi)``.
 

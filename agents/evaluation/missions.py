@@ -53,7 +53,7 @@ def parse_region(text: str, scenario: str) -> tuple[tuple[float, float], tuple[f
 
 
 def family_params(scenario: str, randomize: dict | None = None, max_time_min: float | None = None) -> TaskParams:
-    """The env's family of missions over the issue's ranges (the rule sets box, limits and tension);
+    """The env's family of missions over the mission ranges (the rule sets box, limits and tension);
     ``max_time_min`` cuts the episodes earlier than the scenario's limit."""
     r = MISSION_RANGES_KM[scenario]
     return make_params(scenario, l0_range_km=r["l0_km"], lm_range_km=r["lm_km"], randomize=randomize,
@@ -122,7 +122,7 @@ def eval_randomize(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> 
     return widths
 
 
-#: The mission ranges of issue 9 (log-uniform draws by the env: ``l0_range_km`` / ``lm_range_km``).
+#: The mission ranges (log-uniform draws by the env: ``l0_range_km`` / ``lm_range_km``).
 MISSION_RANGES: dict[str, dict[str, tuple[float, float]]] = {
     sc: {"l0_range_km": r["l0_km"], "lm_range_km": r["lm_km"]} for sc, r in MISSION_RANGES_KM.items()
 }

@@ -214,7 +214,7 @@ def evaluate_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] |
 def policy_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_paper_starts: int,
                  exact: int = 0) -> tuple[float, float]:
     """(score, success rate) of a deterministic policy, lower is better: ``n_missions`` missions
-    drawn from the issue's ranges (the paper's case first) with the classical tuner's start widths
+    drawn from the mission ranges (the paper's case first) with the classical tuner's start widths
     (reset seeds ``seed..``), ``n_paper_starts`` randomized paper-case starts (``seed + 500..``) and,
     with ``exact``, the exact paper start (seed ``seed``). The score is
     :func:`agents.evaluation.scores.score` (success-weighted mission time, min, with a failure counted

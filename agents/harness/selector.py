@@ -5,7 +5,7 @@
 Per seed ``s``:
 
 1. **Data.** The candidates are the shipped law's distinct gain sets
-   (``RateTrackingPolicy.entries``). ``--episodes`` missions from the issue's ranges (the comparison's
+   (``RateTrackingPolicy.entries``). ``--episodes`` missions from the mission ranges (the comparison's
    start widths) and ``--paper-starts`` randomized starts of the paper's mission
    (:data:`agents.tune_classical.PAPER_RANDOMIZE`) are flown under every candidate, on reset seeds
    :func:`agents.evaluation.seeds.selector_data_seeds` ``(s)``: ``SELECTOR_SEED + 100000 s ..`` for the missions and ``.. + 50000 ..``
