@@ -105,9 +105,12 @@ def write_text(path: Path, text: str) -> None:
 
 
 def write_command(out: Path, argv: list[str] | None = None) -> None:
-    """``command.txt``: the command line that made the run."""
+    """``command.txt``: the command line that made the run, with the password of any URL in it
+    masked (:func:`agents.harness.tuning.redact_url`)."""
+    from agents.harness.tuning import redact_url
+
     args = [sys.executable, *(sys.argv if argv is None else argv)]
-    write_text(out / "command.txt", " ".join(shlex.quote(a) for a in args) + "\n")
+    write_text(out / "command.txt", " ".join(shlex.quote(redact_url(a)) for a in args) + "\n")
 
 
 def _remove_stale_temps(d: Path) -> None:

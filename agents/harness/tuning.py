@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import multiprocessing as mp
+import re
 import signal
 import threading
 import time
@@ -148,6 +149,10 @@ class TuneConfig:
             pop = opts.get("popsize")
             need(pop is None or (isinstance(pop, int) and not isinstance(pop, bool) and pop >= 2), f"cmaes popsize must be None or an integer >= 2, got {pop!r}")
 
+    def __repr__(self) -> str:  # the storage URL's password stays out of logs and tracebacks
+        fields = ", ".join(f"{k}={redact_url(v) if k == 'storage_url' else v!r}" for k, v in self.__dict__.items())
+        return f"TuneConfig({fields})"
+
     @property
     def grace_s(self) -> int:
         """The effective grace period in seconds."""
@@ -162,14 +167,44 @@ def default_storage_url(out_dir: str | Path) -> str:
     return f"sqlite:///{(Path(out_dir).resolve() / 'study.db')}"
 
 
-def _safe_url(url: str) -> str:
-    """The URL with any password masked, for messages."""
-    try:
+def _redact_token(tok: str) -> str:
+    """One whitespace-free token with the password of a URL in it masked (see :func:`redact_url`)."""
+    if tok.lower().startswith("password="):  # a libpq key=value connection string
+        return "password=***"
+    at = tok.rfind("@")
+    if at < 0:
+        return tok
+    head = tok[:at]
+    # The user info starts after the scheme's "//" (or, in a malformed URL, its first "/").
+    start = head.find("//")
+    start = start + 2 if start >= 0 else head.find("/") + 1
+    colon = head.find(":", start)
+    if colon < 0:
+        return tok  # no password (user@host, or a path with an "@")
+    return tok[: colon + 1] + "***" + tok[at:]
+
+
+def redact_url(text: Any) -> str:
+    """``text`` (a URL, a command-line argument, a message) with the password of every URL in it
+    masked: ``postgresql+psycopg://user:***@host/db``, also in a malformed URL
+    (``postgresql+psycopg//user:***@host/db``) or a ``--storage=URL`` argument. The one redaction
+    of everything the project writes or prints: command files, logs, messages, trials.csv."""
+    text = str(text)
+    flag, _, value = text.partition("=") if text.startswith("--") else ("", "", text)
+    try:  # a whole URL (an argument, a setting), whatever its password holds
         from sqlalchemy.engine import make_url
 
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:  # noqa: BLE001 - only used for messages
-        return "<unparseable URL>"
+        u = make_url(value)
+        if u.password is not None:
+            text = flag + _ + u.render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - not one URL
+        pass
+    # Then each word: a malformed URL, a URL in a message, an "@" in a password.
+    return re.sub(r"\S+", lambda m: _redact_token(m.group()), text)
+
+
+#: The old name of :func:`redact_url`.
+_safe_url = redact_url
 
 
 def check_storage_url(url: str) -> str:
@@ -188,14 +223,14 @@ def check_storage_url(url: str) -> str:
         u = make_url(url)
     except ArgumentError:
         raise ValueError(
-            f"bad storage URL {url!r}: expected a SQLAlchemy URL such as sqlite:///runs/tune/study.db "
+            f"bad storage URL {redact_url(url)!r}: expected a SQLAlchemy URL such as sqlite:///runs/tune/study.db "
             "or postgresql+psycopg://user@host:5432/db"
         ) from None
     backend = u.get_backend_name()
     if backend not in BACKENDS:
         raise ValueError(f"storage URL {_safe_url(url)!r}: backend {backend!r} is not one of {BACKENDS}")
     if backend == "sqlite" and (u.database in (None, "", ":memory:")):
-        raise ValueError(f"storage URL {url!r} is an in-memory SQLite database, which worker processes cannot share; give a file, e.g. sqlite:///study.db")
+        raise ValueError(f"storage URL {redact_url(url)!r} is an in-memory SQLite database, which worker processes cannot share; give a file, e.g. sqlite:///study.db")
     return backend
 
 
@@ -240,7 +275,7 @@ def make_storage(cfg: TuneConfig) -> Any:
     except sqlalchemy.exc.DBAPIError as e:
         raise StorageUnreachable(
             f"cannot reach the database at {_safe_url(cfg.storage_url)} within {cfg.connect_timeout_s} s: "
-            f"{str(e.orig).strip() if e.orig is not None else e}"
+            f"{redact_url(str(e.orig).strip() if e.orig is not None else e)}"
         ) from None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
@@ -546,8 +581,8 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
                     state = None  # declared stale meanwhile, see _tell
                 except Exception as e:  # noqa: BLE001 - recorded in the study, re-raised if it repeats
                     errors += 1
-                    notes["error"] = repr(e)[:2000]
-                    log.error("trial %d failed:\n%s", trial.number, traceback.format_exc())
+                    notes["error"] = redact_url(repr(e))[:2000]
+                    log.error("trial %d failed:\n%s", trial.number, redact_url(traceback.format_exc()))
                     if errors >= cfg.max_consecutive_errors:
                         _tell(study, trial, TrialState.FAIL, None, notes)
                         raise
@@ -634,7 +669,7 @@ def _worker_entry(cfg: TuneConfig, objective: Objective, worker_index: int, queu
         rep = run_worker(cfg, objective, worker_index)
         queue.put(("ok", worker_index, asdict(rep)))
     except BaseException as e:  # noqa: BLE001 - the parent reports it
-        queue.put(("error", worker_index, f"{type(e).__name__}: {e}"))
+        queue.put(("error", worker_index, redact_url(f"{type(e).__name__}: {e}")))
         raise
 
 
@@ -713,7 +748,8 @@ def write_trials_csv(study: Any, path: str | Path) -> Path:
             w.writerow([
                 t.number, t.state.name, "" if t.value is None else repr(float(t.value)),
                 t.datetime_start.isoformat() if t.datetime_start else "", t.datetime_complete.isoformat() if t.datetime_complete else "",
-                dur, *[t.params.get(k, "") for k in pnames], *[t.user_attrs.get(k, "") for k in anames],
+                dur, *[t.params.get(k, "") for k in pnames],
+                *[redact_url(v) if isinstance(v, str) else v for v in (t.user_attrs.get(k, "") for k in anames)],
             ])
     tmp.replace(path)
     return path

@@ -455,3 +455,91 @@ def test_plots_leave_the_global_matplotlib_style_alone(tmp_path):
     assert write_plots(study, tmp_path)["optimization_history.png"] == "written"
     assert plt.rcParams["axes.prop_cycle"] == before["axes.prop_cycle"]
     assert plt.rcParams["axes.facecolor"] == before["axes.facecolor"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Secrets: a storage URL's password is masked in everything written or printed
+# ---------------------------------------------------------------------------------------------
+SECRET = "S3cretPW-not-for-files"
+
+
+@pytest.mark.parametrize("text, want", [
+    (f"postgresql+psycopg://user:{SECRET}@host/db", "postgresql+psycopg://user:***@host/db"),
+    (f"postgresql+psycopg//user:{SECRET}@h/db", "postgresql+psycopg//user:***@h/db"),  # malformed: colon missing
+    (f"--storage=mysql://u:{SECRET}@h:3306/db", "--storage=mysql://u:***@h:3306/db"),
+    (f"postgresql://u:{SECRET}@with@h/db", "postgresql://u:***@h/db"),  # an "@" in the password
+    (f"cannot reach 'postgresql://u:{SECRET}@h/db' within 5 s", "cannot reach 'postgresql://u:***@h/db' within 5 s"),
+    ("sqlite:////tmp/a@b/study.db", "sqlite:////tmp/a@b/study.db"),  # no password: unchanged
+    ("postgresql+psycopg://user@host:5432/db", "postgresql+psycopg://user@host:5432/db"),
+])
+def test_redact_url(text, want):
+    assert tuning.redact_url(text) == want
+
+
+def test_write_command_masks_url_passwords(tmp_path):
+    from agents.harness.rundir import write_command
+
+    write_command(tmp_path, ["train.py", "--optimize", "--storage", f"postgresql+psycopg://user:{SECRET}@host/db",
+                             f"--storage=postgresql+psycopg//user:{SECRET}@h/db", "--out", "runs/x"])
+    text = (tmp_path / "command.txt").read_text()
+    assert SECRET not in text
+    assert "'postgresql+psycopg://user:***@host/db'" in text and "--out runs/x" in text
+
+
+def test_a_malformed_url_is_refused_without_its_password():
+    with pytest.raises(ValueError, match="bad storage URL") as e:
+        cfg_for(f"postgresql+psycopg//user:{SECRET}@h/db")
+    assert SECRET not in str(e.value) and "user:***@h/db" in str(e.value)
+    cfg = cfg_for(f"postgresql+psycopg://user:{SECRET}@h/db")
+    assert SECRET not in repr(cfg) and "user:***@h" in repr(cfg)
+
+
+class CommandObjective(TinyObjective):
+    """TinyObjective that writes a trial run dir's command.txt (as a training trial does) and fails
+    its trial 1 with an error that names the storage URL."""
+
+    def __init__(self, out: str, url: str):
+        super().__init__()
+        self.out, self.url = out, url
+
+    def __call__(self, trial) -> float:
+        from pathlib import Path
+
+        from agents.harness.rundir import write_command
+
+        d = Path(self.out) / "trials" / f"trial_{trial.number:04d}"
+        d.mkdir(parents=True, exist_ok=True)
+        write_command(d, ["train.py", "--optimize", "--storage", self.url, "--out", self.out])
+        if trial.number == 1:
+            raise RuntimeError(f"lost the connection to {self.url}")
+        return super().__call__(trial)
+
+
+def _files_holding(root, secret: str) -> list:
+    return [str(p) for p in root.rglob("*") if p.is_file() and secret.encode() in p.read_bytes()]
+
+
+def test_no_password_in_a_study_run_tree(tmp_path, capsys, caplog):
+    """A tiny study, on PostgreSQL with a password in its URL: no file of the run tree, no line
+    printed or logged, holds the password."""
+    if not PG_URL:
+        pytest.skip(PG_SKIP)
+    from sqlalchemy.engine import make_url
+
+    from agents import tune_classical
+
+    url = make_url(PG_URL).set(password=SECRET).render_as_string(hide_password=False)  # trust auth ignores it
+    out = tmp_path / "study"
+    cfg = cfg_for(url, n_trials=3, workers=1, max_consecutive_errors=5)
+    study, _ = run_study(cfg, CommandObjective(str(out), url))
+    tuning.write_outputs(study, out, lambda raw: {"x": raw})
+    assert (out / "trials" / "trial_0001" / "command.txt").is_file() and (out / "trials.csv").is_file()
+    assert "lost the connection" in (out / "trials.csv").read_text()
+    # The classical tuner's command line on the same storage.
+    tc = tmp_path / "classical"
+    assert tune_classical.main(["--scenario", "deploy", "--trials", "1", "--missions", "0", "--exact", "1",
+                                "--out", str(tc), "--storage", url, "--study-name", f"test-{uuid.uuid4().hex[:10]}"]) == 0
+    printed = capsys.readouterr()
+    assert _files_holding(tmp_path, SECRET) == []
+    assert SECRET not in printed.out + printed.err + caplog.text
+    assert ":***@" in printed.out
