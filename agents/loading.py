@@ -8,8 +8,10 @@ runs only from trusted sources. A gain selector's run is plain JSON.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,13 +44,154 @@ def algo_class(name: str):
     return getattr(importlib.import_module(mod), cls)
 
 
+#: Limits of the YAML and JSON a run dir or a user gives: size [bytes] and nesting (a config is a
+#: few kB and 6 levels deep; a selector.json 100 kB).
+MAX_TEXT_BYTES = 1 << 20
+MAX_SELECTOR_BYTES = 64 << 20
+MAX_NESTING = 64
+#: The most the entries of a model zip / an observation-statistics ``.npz`` may inflate to [bytes]
+#: (the shipped ones: 160 kB and 2 kB).
+MAX_MODEL_BYTES = 200 << 20
+MAX_NORMALIZER_BYTES = 1 << 20
+
+
+class LimitError(ValueError):
+    """Input past a limit of the safe readers: too large, nested too deeply, or a YAML alias."""
+
+
+def _one_line(e: BaseException | str) -> str:
+    return " ".join(str(e).split())
+
+
+def read_text_limited(path: str | os.PathLike, max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes``; ValueError naming the file otherwise
+    (a device such as /dev/zero, a FIFO or a directory is refused before it is read)."""
+    p = Path(path)
+    try:
+        if not p.is_file():
+            raise ValueError(f"{path} is not a regular file" if p.exists() else f"{path} does not exist")
+        with open(p, "rb") as f:
+            raw = f.read(max_bytes + 1)
+        if len(raw) > max_bytes:
+            raise LimitError(f"{path} is larger than {max_bytes} bytes, the most it may be")
+        return raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot read {path}: {_one_line(e)}") from None
+
+
+@functools.lru_cache(maxsize=None)
+def _limited_yaml_loader() -> type:
+    import yaml
+
+    class LimitedLoader(yaml.SafeLoader):
+        """SafeLoader without anchors and aliases (whose expansion turns a 2 kB file into gigabytes)
+        and with at most ``max_depth`` levels of nesting (deeper ones overflow the stack)."""
+
+        max_depth = MAX_NESTING
+        _depth = 0
+
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            at = f"(line {event.start_mark.line + 1}, column {event.start_mark.column + 1})"
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                raise LimitError(f"anchors and aliases (&name, *name, <<: *name) are not allowed; write the values out {at}")
+            if self._depth >= self.max_depth:
+                raise LimitError(f"nested more than {self.max_depth} levels deep {at}")
+            self._depth += 1
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+
+    return LimitedLoader
+
+
+def load_yaml(text: str, where: str, max_depth: int = MAX_NESTING) -> Any:
+    """Parse YAML ``text`` (from ``where``: a file or a flag) as plain data: the one YAML reader of run
+    dirs' and users' YAML. No tags (SafeLoader), no anchors or aliases, at most ``max_depth`` levels,
+    at most :data:`MAX_TEXT_BYTES`; ValueError naming ``where`` in one line otherwise."""
+    import yaml
+
+    if len(text) > MAX_TEXT_BYTES:
+        raise LimitError(f"{where} is larger than {MAX_TEXT_BYTES} bytes, the most it may be")
+    loader = _limited_yaml_loader()(text)
+    loader.max_depth = max_depth
+    try:
+        return loader.get_single_data()
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        msg = "; ".join(x for x in (getattr(e, "context", None), getattr(e, "problem", None)) if x) or str(e)
+        at = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        raise ValueError(f"cannot parse {where}: {_one_line(msg)}{at}") from None
+    except LimitError as e:
+        raise LimitError(f"cannot parse {where}: {e}") from None
+    except RecursionError:
+        raise LimitError(f"cannot parse {where}: nested too deeply (at most {max_depth} levels)") from None
+    finally:
+        loader.dispose()
+
+
+def read_yaml(path: str | os.PathLike, max_bytes: int = MAX_TEXT_BYTES, max_depth: int = MAX_NESTING) -> Any:
+    """:func:`load_yaml` of a file (:func:`read_text_limited`)."""
+    return load_yaml(read_text_limited(path, max_bytes), str(path), max_depth)
+
+
+def _json_depth(text: str, limit: int) -> int:
+    """The bracket nesting of JSON ``text`` (strings skipped), counted up to ``limit + 1``."""
+    depth = deepest = 0
+    for tok in re.finditer(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', text):
+        c = tok.group()
+        if c in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > limit:
+                    break
+        elif c in "]}":
+            depth -= 1
+    return deepest
+
+
+def parse_json_limited(text: str, where: str, max_depth: int = MAX_NESTING) -> Any:
+    """``json.loads`` of ``text`` (from ``where``) with at most ``max_depth`` levels of nesting;
+    ValueError naming ``where`` in one line otherwise."""
+    if _json_depth(text, max_depth) > max_depth:
+        raise LimitError(f"cannot parse {where}: nested more than {max_depth} levels deep")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"cannot parse {where}: {e}") from None
+    except RecursionError:
+        raise LimitError(f"cannot parse {where}: nested too deeply (at most {max_depth} levels)") from None
+
+
+def read_json_limited(path: str | os.PathLike, max_bytes: int = MAX_TEXT_BYTES, max_depth: int = MAX_NESTING) -> Any:
+    """:func:`parse_json_limited` of a file of at most ``max_bytes`` (:func:`read_text_limited`)."""
+    return parse_json_limited(read_text_limited(path, max_bytes), str(path), max_depth)
+
+
+def check_zip_size(path: str | os.PathLike, max_bytes: int, what: str) -> None:
+    """ValueError naming ``path`` if its zip entries inflate to more than ``max_bytes`` in all (read
+    from the zip's directory, before anything is inflated)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            total = sum(i.file_size for i in zf.infolist())
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise ValueError(f"{path} is not {what}: {type(e).__name__}: {e}") from None
+    if total > max_bytes:
+        raise LimitError(f"{path}: its entries inflate to {total} bytes, more than the {max_bytes} bytes {what} may hold")
+
+
 def _model_data(model_zip: str | os.PathLike) -> dict:
     """The JSON ``data`` entry of an SB3 zip; ValueError naming the file for anything else."""
+    if not Path(model_zip).is_file():
+        raise ValueError(f"{model_zip} is not a regular file")
+    check_zip_size(model_zip, MAX_MODEL_BYTES, "a Stable-Baselines3 model zip")
     try:
         with zipfile.ZipFile(model_zip) as zf:
             raw = zf.read("data")
-        data = json.loads(raw.decode())
-    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError, OSError, EOFError) as e:
+        data = parse_json_limited(raw.decode(), f"the 'data' entry of {model_zip}")
+    except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, OSError, EOFError) as e:
         raise ValueError(f"{model_zip} is not a Stable-Baselines3 model zip: {type(e).__name__}: {e}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{model_zip} is not a Stable-Baselines3 model zip: its 'data' entry is not a JSON object")
@@ -100,6 +243,18 @@ def _visible(p: Path) -> bool:
     return not p.name.startswith(".")
 
 
+def _regular(p: Path) -> bool:
+    """True for a regular file (or a link to one); False if nothing is there; ValueError naming
+    anything else (a link to /dev/zero, a FIFO, a directory), which a run's piece must never be."""
+    if p.is_file():
+        return True
+    if p.is_symlink() and not p.exists():
+        raise ValueError(f"{p} is a broken symbolic link")
+    if p.exists():
+        raise ValueError(f"{p} is not a regular file")
+    return False
+
+
 def find_run_files(path: str | os.PathLike) -> RunFiles:
     """Locate a model zip and its companions from a run directory, a checkpoint directory or a ``.zip``.
 
@@ -114,7 +269,7 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
         # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
         for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip",
                      p / SELECTOR_MODEL_FILE):
-            if cand.is_file():
+            if _regular(cand):
                 p = cand
                 break
         else:
@@ -123,8 +278,8 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
                 found = ", ".join(z.name for z in zips) or "none"
                 raise FileNotFoundError(f"no model.zip (or single .zip) in {path}; .zip files found: {found}")
             p = zips[0]
-    elif not p.is_file():
-        if p.with_suffix(".zip").is_file():
+    elif not _regular(p):
+        if _regular(p.with_suffix(".zip")):
             p = p.with_suffix(".zip")
         else:
             raise FileNotFoundError(f"model not found: {path}")
@@ -133,7 +288,7 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
     def first(*names):
         for n in names:
             c = d / n
-            if c.is_file():
+            if _regular(c):
                 return c
         return None
 
@@ -161,12 +316,7 @@ def read_config(path: Path | None) -> dict[str, Any]:
     """A saved ``config.yaml`` as a dict ({} for None); ValueError naming the file if it is not a mapping."""
     if path is None:
         return {}
-    import yaml
-
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (yaml.YAMLError, OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"cannot read {path}: {e}") from None
+    data = read_yaml(path)
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -204,14 +354,23 @@ def load_policy(
     cfg = read_config(files.config)
     algo = algo or cfg.get("algo") or detect_algo(files.model)
     if algo == SELECTOR_ALGO or files.model.name == SELECTOR_MODEL_FILE:
+        if not isinstance(read_json_limited(files.model, MAX_SELECTOR_BYTES), dict):  # size and depth first
+            raise ValueError(f"{files.model}: not a gain selector (a JSON object)")
         sel = GainSelector.load(files.model)
         kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
         params = make_params(sel.scenario, **{k: v for k, v in kw.items() if k != "render_mode"})
         if env_id is not None and env_scenario(env_id) != sel.scenario:
             raise ValueError(f"{files.model} is a gain selector for {sel.scenario!r} missions, not for {env_id}")
         return GainSelectorPolicy(params, sel, name=name or SELECTOR_ALGO)
+    if cfg.get("normalize") and files.vecnormalize is None:
+        raise ValueError(f"{files.model.parent}: its config says normalize: {cfg['normalize']!r}, but there is no "
+                         f"{NORMALIZER_FILE} (the observation statistics the model was trained with) beside the model")
     model = load_model(files.model, algo, device=device)
     norm = ObsNormalizer.load(files.vecnormalize) if files.vecnormalize else None
+    n_in = getattr(getattr(model, "observation_space", None), "shape", None)
+    if norm is not None and n_in and norm.obs_mean.shape[0] != int(n_in[0]):
+        raise ValueError(f"{files.vecnormalize} holds statistics of {norm.obs_mean.shape[0]} observation entries; "
+                         f"the model {files.model} takes {int(n_in[0])}")
     residual = None
     if cfg.get("residual_scale") or cfg.get("equilibrium_scale") or cfg.get("obs_features"):
         eid = env_id or cfg.get("env_id")

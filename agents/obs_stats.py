@@ -83,7 +83,13 @@ class ObsNormalizer:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ObsNormalizer":
-        """Read a file written by :meth:`save`; ValueError naming the file if it is not one."""
+        """Read a file written by :meth:`save`; ValueError naming the file if it is not one (or if it
+        is not a regular file, or its entries inflate to more than ``agents.loading.MAX_NORMALIZER_BYTES``)."""
+        from agents.loading import MAX_NORMALIZER_BYTES, check_zip_size
+
+        if not os.path.isfile(path):
+            raise ValueError(f"{path} is not a regular file")
+        check_zip_size(path, MAX_NORMALIZER_BYTES, f"an observation-statistics file ({NORMALIZER_FILE})")
         try:
             with np.load(path, allow_pickle=False) as z:
                 if str(z["format"]) != cls.FORMAT:

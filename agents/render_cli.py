@@ -81,12 +81,10 @@ def outcome_line(outcome: dict[str, Any]) -> str:
 
 def model_env_id(model: str) -> str:
     """The env id a saved run was trained on (its ``config.yaml``), for ``--model`` without ``--env``."""
-    import yaml
-
-    from agents.loading import find_run_files
+    from agents.loading import find_run_files, read_config
 
     files = find_run_files(model)
-    cfg = yaml.safe_load(files.config.read_text()) if files.config else None
+    cfg = read_config(files.config) if files.config else None
     if not isinstance(cfg, dict) or not isinstance(cfg.get("env_id"), str):
         raise ValueError(f"{model}: no config.yaml with an env_id beside the model; pass --env")
     return cfg["env_id"]

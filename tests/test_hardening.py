@@ -294,3 +294,157 @@ def test_first_vector_reset_must_reset_every_env():
     assert not term.any() and (info["termination_reason"] == "").all() and (reward > -1).all()
     _, info = env.reset(seed=1, options={"reset_mask": mask})  # later, a partial reset is fine
     assert np.array_equal(info["_t_min"], mask) and info["t_min"][1] > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Run dirs that are not what they say: missing or fake statistics, bombs, deep nesting
+# ---------------------------------------------------------------------------------------------
+def _run_copy(tmp_path, name="ppo_TetherRetrieve-v0"):
+    import shutil
+
+    from agents.loading import PRETRAINED_DIR
+
+    d = tmp_path / name
+    shutil.copytree(PRETRAINED_DIR / name, d)
+    return d
+
+
+def test_normalized_run_without_statistics_is_refused(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents.loading import load_policy
+
+    d = _run_copy(tmp_path)
+    (d / "vecnormalize.npz").unlink()
+    with pytest.raises(ValueError, match=f"{d}: its config says normalize: True, but there is no vecnormalize.npz"):
+        load_policy(d)
+
+
+@pytest.mark.parametrize("target", ["/dev/zero", "dir", "dangling"])
+def test_statistics_that_are_not_a_regular_file_are_refused(tmp_path, target):
+    pytest.importorskip("stable_baselines3")
+    from agents.loading import load_policy
+
+    d = _run_copy(tmp_path)
+    (d / "vecnormalize.npz").unlink()
+    if target == "dir":
+        (d / "vecnormalize.npz").mkdir()
+    else:
+        (d / "vecnormalize.npz").symlink_to(target if target != "dangling" else tmp_path / "nothing")
+    with pytest.raises(ValueError, match="vecnormalize.npz is (not a regular file|a broken symbolic link)"):
+        load_policy(d)
+
+
+def test_statistics_of_the_wrong_length_are_refused(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents.loading import load_policy
+    from agents.obs_stats import ObsNormalizer
+
+    d = _run_copy(tmp_path)
+    ObsNormalizer(obs_mean=np.zeros(11), obs_var=np.ones(11), obs_count=1.0).save(d / "vecnormalize.npz")
+    with pytest.raises(ValueError, match=r"vecnormalize.npz holds statistics of 11 observation entries; the model .* takes 13"):
+        load_policy(d)
+
+
+def test_zip_bombs_are_refused_before_they_inflate(tmp_path):
+    import zipfile
+
+    from agents.loading import MAX_MODEL_BYTES, detect_algo, load_model
+    from agents.obs_stats import ObsNormalizer
+
+    d = _run_copy(tmp_path)
+    with zipfile.ZipFile(d / "model.zip") as zf:
+        entries = {n: zf.read(n) for n in zf.namelist()}
+    bomb = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        with zf.open("data", "w", force_zip64=True) as f:  # valid JSON: the data entry and blanks
+            f.write(entries["data"])
+            chunk = b" " * (1 << 24)
+            for _ in range(MAX_MODEL_BYTES // len(chunk) + 1):
+                f.write(chunk)
+        for n, raw in entries.items():
+            if n != "data":
+                zf.writestr(n, raw)
+    assert bomb.stat().st_size < 2e6
+    for call in (lambda: detect_algo(bomb), lambda: load_model(bomb, "ppo")):
+        with pytest.raises(ValueError, match=f"{bomb}: its entries inflate to .* bytes, more than the {MAX_MODEL_BYTES}"):
+            call()
+    npz = tmp_path / "vecnormalize.npz"
+    with zipfile.ZipFile(npz, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("obs_mean.npy", b"\0" * (2 << 20))
+    with pytest.raises(ValueError, match="its entries inflate to"):
+        ObsNormalizer.load(npz)
+
+
+ALIAS_BOMB = """hyperparams:
+  policy_kwargs:
+    a: &a ["x", "x", "x", "x", "x", "x", "x", "x", "x"]
+    b: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]
+    c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]
+    d: &d [*c, *c, *c, *c, *c, *c, *c, *c, *c]
+    e: &e [*d, *d, *d, *d, *d, *d, *d, *d, *d]
+    f: &f [*e, *e, *e, *e, *e, *e, *e, *e, *e]
+    g: &g [*f, *f, *f, *f, *f, *f, *f, *f, *f]
+    h: &h [*g, *g, *g, *g, *g, *g, *g, *g, *g]
+    i: [*h, *h, *h, *h, *h, *h, *h, *h, *h]
+"""
+
+
+def test_yaml_alias_bomb_in_a_config_is_refused(tmp_path):
+    import time
+
+    from agents.harness.config import RunConfig, UsageError
+    from agents.loading import read_config
+
+    d = _run_copy(tmp_path)
+    cfg = d / "config.yaml"
+    cfg.write_text(cfg.read_text().replace("hyperparams:\n", "hyperparams_old:\n") + ALIAS_BOMB)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=f"cannot parse {cfg}: anchors and aliases .* are not allowed"):
+        read_config(cfg)
+    with pytest.raises(UsageError, match="anchors and aliases"):
+        RunConfig.from_yaml(cfg)
+    assert time.perf_counter() - t0 < 5.0
+
+
+@pytest.mark.parametrize("depth", [65, 20000])
+def test_deep_yaml_config_is_a_one_line_error(tmp_path, depth):
+    from agents.harness.config import RunConfig, UsageError, load_zoo_config, parse_kv
+    from agents.loading import read_config
+
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text("a: " + "[" * depth + "]" * depth + "\n")
+    for call in (lambda: read_config(cfg), lambda: RunConfig.from_yaml(cfg), lambda: load_zoo_config("ppo", "TetherDeploy-v0", cfg)):
+        with pytest.raises(ValueError, match="nested more than 64 levels deep") as e:
+            call()
+        assert "\n" not in str(e.value) and str(cfg) in str(e.value)
+    with pytest.raises(UsageError, match="--env-kwargs randomize: nested more than 64 levels deep"):
+        parse_kv(["randomize=" + "[" * 3000 + "]" * 3000], "--env-kwargs")
+    # A plain string that is no YAML stays a string; a shallow list parses.
+    assert parse_kv(["a=[[1]]", "b=x: y: z"], "--env-kwargs") == {"a": [[1]], "b": "x: y: z"}
+
+
+def test_oversized_config_is_refused(tmp_path):
+    from agents.loading import MAX_TEXT_BYTES, read_config
+
+    cfg = tmp_path / "config.yaml"
+    cfg.write_text("a: 1\n" + "#" * MAX_TEXT_BYTES + "\n")
+    with pytest.raises(ValueError, match=f"{cfg} is larger than {MAX_TEXT_BYTES} bytes"):
+        read_config(cfg)
+
+
+@pytest.mark.parametrize("depth", [65, 100000])
+def test_deep_selector_json_is_a_one_line_error(tmp_path, depth):
+    from agents.loading import load_policy
+
+    d = _run_copy(tmp_path, "selector_TetherDeploy-v0")
+    (d / "selector.json").write_text("[" * depth + "]" * depth)
+    with pytest.raises(ValueError, match=f"cannot parse {d / 'selector.json'}: nested more than 64 levels deep"):
+        load_policy(d)
+
+
+def test_json_depth_skips_strings():
+    from agents.loading import parse_json_limited
+
+    assert parse_json_limited('{"a": "[[[[[[[[[[", "b": ["\\"[[["]}', "x", max_depth=2) == {"a": "[" * 10, "b": ['"[[[']}
+    with pytest.raises(ValueError, match="x: nested more than 2 levels"):
+        parse_json_limited('[[["a"]]]', "x", max_depth=2)

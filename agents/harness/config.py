@@ -99,10 +99,11 @@ class UsageError(ValueError):
 # ---------------------------------------------------------------------------------------------
 # Literal parsing
 # ---------------------------------------------------------------------------------------------
-def parse_value(text: str) -> Any:
+def parse_value(text: str, where: str = "the value") -> Any:
     """A ``key=value`` value: a Python literal if it is one, else YAML, else the string itself.
 
-    An empty value is an error (``l0_km=`` must not silently mean the default).
+    An empty value is an error (``l0_km=`` must not silently mean the default), and so is YAML past
+    the safe reader's limits (:func:`agents.loading.load_yaml`: nesting, aliases, size).
     """
     if not text.strip():
         raise UsageError("empty value")
@@ -110,12 +111,14 @@ def parse_value(text: str) -> Any:
         return ast.literal_eval(text)
     except (ValueError, SyntaxError, MemoryError, RecursionError):
         pass
-    import yaml
+    from agents.loading import LimitError, load_yaml
 
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
+        return load_yaml(text, where)
+    except LimitError as e:
+        raise UsageError(str(e)) from None
+    except ValueError:
+        return text  # not YAML either: the string itself
 
 
 def parse_kv(items: list[str] | None, what: str) -> dict[str, Any]:
@@ -128,10 +131,9 @@ def parse_kv(items: list[str] | None, what: str) -> dict[str, Any]:
         k = k.strip()
         if not k.isidentifier():
             raise UsageError(f"{what}: bad key {k!r} in {item!r}")
-        try:
-            out[k] = parse_value(v)
-        except UsageError:
-            raise UsageError(f"{what}: {k} has an empty value in {item!r}; give a value or leave the key out") from None
+        if not v.strip():
+            raise UsageError(f"{what}: {k} has an empty value in {item!r}; give a value or leave the key out")
+        out[k] = parse_value(v, f"the value of {what} {k}")
     return out
 
 
@@ -609,19 +611,16 @@ class RunConfig:
     @classmethod
     def from_yaml(cls, source: str | Path, **overrides: Any) -> "RunConfig":
         """From YAML text or a ``config.yaml`` path (a :class:`Path`)."""
-        import yaml
+        from agents.loading import load_yaml, read_text_limited
 
         where = "config"
-        if isinstance(source, Path):
-            where = str(source)
-            try:
-                source = source.read_text()
-            except OSError as e:
-                raise UsageError(f"cannot read {where}: {e}") from None
         try:
-            data = yaml.safe_load(source)
-        except yaml.YAMLError as e:
-            raise UsageError(f"cannot parse {where}: {e}") from None
+            if isinstance(source, Path):
+                where = str(source)
+                source = read_text_limited(source)
+            data = load_yaml(source, where)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
         if not isinstance(data, dict):
             raise UsageError(f"{where} must be a mapping of config keys, got {type(data).__name__}")
         return cls.from_dict(data, **overrides)
@@ -632,15 +631,15 @@ class RunConfig:
 # ---------------------------------------------------------------------------------------------
 def load_zoo_config(algo: str, env_id: str, path: Path | None = None) -> dict[str, Any]:
     """The flat settings for ``env_id`` from an rl-zoo-style YAML (``default`` merged under the env's entry)."""
-    import yaml
+    from agents.loading import read_yaml
 
     cfg_path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
-    if not cfg_path.is_file():
+    if not cfg_path.exists():
         raise UsageError(f"config file not found: {cfg_path}")
     try:
-        data = yaml.safe_load(cfg_path.read_text()) or {}
-    except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise UsageError(f"cannot parse config {cfg_path}: {e}") from None
+        data = read_yaml(cfg_path) or {}
+    except ValueError as e:
+        raise UsageError(f"config: {e}") from None
     if not isinstance(data, dict):
         raise UsageError(f"config {cfg_path} must map env ids to hyperparameter dicts, got {type(data).__name__}")
     unknown_ids = [k for k in data if k not in ENV_IDS and k != "default"]
