@@ -123,12 +123,25 @@ def test_step_after_the_end_is_a_clear_error(action):
         (dict(inclination_deg=-1.0), "inclination_deg"),
         (dict(step_rate=1e-320), r"step_rate must be in \[1e-06, 0.5\]"),
         (dict(l_max_km=7000.0), "l_max_km must be < r0_km"),
+        (dict(l0_km=1e-6), r"l0_km must be in \[0.001, 100000\] km \(the observation carries ln l0\), got 1e-06"),
+        (dict(l0_km=1e-12), r"l0_km must be in \[0.001, 100000\] km"),
+        (dict(lm_km=2e5), r"lm_km must be in \[0.001, 100000\] km"),
     ],
 )
 def test_bad_kwargs_refused_at_construction(kwargs, match):
     for make in (lambda: gym.make("TetherDeploy-v0", **kwargs), lambda: TetherVectorEnv(2, **kwargs)):
         with pytest.raises(ValueError, match=match):
             make()
+
+
+def test_mission_lengths_the_observation_cannot_carry_are_refused():
+    with pytest.raises(ValueError, match=r"lm_km must be in \[0.001, 100000\] km .*got 1e-06"):
+        gym.make("TetherRetrieve-v0", lm_km=1e-6)
+    # The edge itself: ln l0 and ln lm stay within the observation's bounds.
+    for env_id, kw in (("TetherDeploy-v0", dict(l0_km=1e-3)), ("TetherRetrieve-v0", dict(lm_km=1e-3))):
+        env = gym.make(env_id, **kw)
+        obs, _ = env.reset(seed=0)
+        assert env.observation_space.contains(obs), obs
 
 
 def test_unknown_kwarg_is_a_value_error_listing_the_keys():

@@ -246,6 +246,10 @@ def make_params(
 
     l0 = _positive("l0_km", pick(l0_km, sc.l0_km))
     lm = _positive("lm_km", pick(lm_km, sc.lm_km))
+    lo_lim, hi_lim = MISSION_LENGTH_LIMITS_KM
+    for name, v in (("l0_km", l0), ("lm_km", lm)):
+        if not lo_lim <= v <= hi_lim:  # obs[9], obs[10] = ln(l0 / 1 km), ln(lm / 1 km) within the observation's bounds
+            raise ValueError(f"{name} must be in [{lo_lim:g}, {hi_lim:g}] km (the observation carries ln {name[:2]}), got {v!r}")
     if l0 == lm:
         raise ValueError(f"l0_km and lm_km must differ (Lambda = l/|l0 - lm|), both are {l0}")
     init = (
