@@ -383,6 +383,66 @@ def load_policy(
     return LearnedPolicy(model, norm, name=name or policy_label(cfg, algo), residual=residual, obs_dim=obs_dim)
 
 
+def training_missions(cfg: dict[str, Any], scenario: str) -> dict[str, tuple[float, float]]:
+    """The missions a saved policy was trained on, ``{"l0_km": (lo, hi), "lm_km": (lo, hi)}`` [km]:
+    its config's training ``env_kwargs`` ``l0_range_km`` / ``lm_range_km``, else the fixed ``l0_km`` /
+    ``lm_km`` it trained on (the scenario's by default); a gain selector is fitted on the supported
+    ranges (:data:`tether_env.envs.core.MISSION_RANGES_KM`). ValueError for a malformed entry."""
+    from tether_env.envs.core import MISSION_RANGES_KM
+
+    if cfg.get("algo") == SELECTOR_ALGO:
+        return dict(MISSION_RANGES_KM[scenario])
+    kw = cfg.get("env_kwargs") or {}
+    nominal = make_params(scenario)
+    out = {}
+    for key in ("l0_km", "lm_km"):
+        rng = kw.get(f"{key[:2]}_range_km")
+        try:
+            out[key] = (float(rng[0]), float(rng[1])) if rng is not None else (float(kw.get(key, getattr(nominal, key))),) * 2
+        except (TypeError, ValueError, IndexError, KeyError):
+            raise ValueError(f"the config's env_kwargs {key[:2]}_range_km / {key} must be lengths in km, got {rng!r}") from None
+    return out
+
+
+def warn_untrained_missions(cfg: dict[str, Any], scenario: str, env_kwargs: dict[str, Any] | None,
+                            mission_set: bool = False, name: str = "the policy") -> str | None:
+    """Warn once (:func:`warnings.warn`) if the evaluation with ``env_kwargs`` flies a mission outside
+    :func:`training_missions` of the policy's config ``cfg``; returns the message (None: all covered,
+    or no config to tell). The evaluation flies ``env_kwargs``' nominal mission (``l0_km``, ``lm_km``;
+    the scenario's by default) and its ``l0_range_km`` / ``lm_range_km``, which the mission set
+    (``mission_set``) replaces by the supported ranges where they are not given."""
+    import warnings
+
+    from tether_env.envs.core import MISSION_RANGES_KM
+
+    if not cfg:
+        return None
+    trained = training_missions(cfg, scenario)
+    kw = {k: v for k, v in (env_kwargs or {}).items() if v is not None}
+    nominal = make_params(scenario)
+    flown, outside = {}, []
+    for key in ("l0_km", "lm_km"):
+        v = float(kw.get(key, getattr(nominal, key)))
+        lo, hi = v, v
+        rng = kw.get(f"{key[:2]}_range_km") or (MISSION_RANGES_KM[scenario][key] if mission_set else None)
+        if rng is not None:
+            lo, hi = min(lo, float(rng[0])), max(hi, float(rng[1]))
+        flown[key] = (lo, hi)
+        t = trained[key]
+        if lo < t[0] or hi > t[1]:
+            outside.append(f"{key[:2]} {lo:g} km" if lo == hi else f"{key[:2]} {lo:g}-{hi:g} km")
+    if not outside:
+        return None
+    span = lambda r: f"{r[0]:g} km" if r[0] == r[1] else f"{r[0]:g}-{r[1]:g} km"  # noqa: E731
+    n0, nm = (float(kw.get(k, getattr(nominal, k))) for k in ("l0_km", "lm_km"))
+    wrong = " (a retrieval: l0 > lm)" if scenario == "deploy" and n0 > nm else \
+        " (a deployment: l0 < lm)" if scenario == "retrieve" and n0 < nm else ""
+    msg = (f"{name} was trained on {scenario} missions with l0 {span(trained['l0_km'])} and lm {span(trained['lm_km'])}, "
+           f"but this evaluation flies {' and '.join(outside)}{wrong}: its results there are outside what it was trained for")
+    warnings.warn(msg, UserWarning, stacklevel=2)
+    return msg
+
+
 #: The config record of a run whose output layer was fine-tuned by :mod:`agents.harness.es`.
 ES_RECORD_KEY = "es_finetuned"
 
@@ -438,4 +498,8 @@ def load_pretrained(env_id: str, env_kwargs: dict[str, Any] | None = None, devic
     """
     d = pretrained_dir(env_id)
     eid = env_id if env_id in RECOMMENDED else None
-    return load_policy(d, env_id=eid, env_kwargs=env_kwargs, device=device)
+    policy = load_policy(d, env_id=eid, env_kwargs=env_kwargs, device=device)
+    if env_kwargs is not None:
+        cfg = read_config(find_run_files(d).config)
+        warn_untrained_missions(cfg, env_scenario(cfg.get("env_id", eid)), env_kwargs, name=f"the shipped policy {d.name}")
+    return policy

@@ -95,3 +95,30 @@ def test_every_shipped_residual_records_its_base_gains():
         cfg = read_config(d / "config.yaml")
         if cfg.get("residual_base") == "rate_tracking":
             rate_tracking.law_from_record(cfg["residual_base_gains"])  # a valid record
+
+
+@pytest.mark.parametrize("env_id, kw, outside", [
+    ("TetherDeploy-v0", {"l0_km": 100.0, "lm_km": 2.0}, "l0 100 km and lm 2 km (a retrieval: l0 > lm)"),
+    ("TetherDeploy-v0", {"lm_km": 200.0}, "lm 200 km"),
+    ("TetherRetrieve-v0", {"l0_range_km": (10.0, 150.0)}, "l0 10-150 km"),
+])
+def test_load_pretrained_warns_once_outside_the_training_missions(env_id, kw, outside):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        load_pretrained(env_id, env_kwargs=kw)
+    msgs = [str(w.message) for w in caught if "trained" in str(w.message)]
+    assert len(msgs) == 1, msgs
+    assert f"flies {outside}: its results there are outside what it was trained for" in msgs[0]
+    assert "l0 " in msgs[0] and RECOMMENDED[env_id] in msgs[0]
+
+
+def test_load_pretrained_inside_the_training_missions_does_not_warn():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_pretrained("TetherDeploy-v0", env_kwargs={"l0_km": 2.0, "lm_km": 50.0})
+        load_pretrained("TetherRetrieve-v0", env_kwargs={"l0_km": 60.0, "lm_km": 2.0})
+        load_pretrained("TetherRetrieve-v0")

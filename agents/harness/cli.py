@@ -238,6 +238,14 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
                                      device=cfg.device)
     except ValueError as e:  # a corrupt or foreign file: the user's input
         raise UsageError(f"--evaluate: {e}") from None
+    from agents.loading import read_config, warn_untrained_missions
+    from tether_env import env_scenario
+
+    try:
+        warn_untrained_missions(read_config(plan.files.config), env_scenario(cfg.env_id), cfg.eval_env_kwargs,
+                                mission_set="missions" in cfg.eval_sets, name=f"--evaluate {plan.files.model.parent}")
+    except ValueError as e:
+        raise UsageError(f"--evaluate: {e}") from None
     import torch
 
     # Float32 matmuls round differently with other thread counts (final states by ~1e-5), so the
@@ -245,7 +253,7 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
     d = cfg.to_dict()
-    from agents.loading import ES_RECORD_KEY, SELECTOR_RECORD_KEY, read_config
+    from agents.loading import ES_RECORD_KEY, SELECTOR_RECORD_KEY
 
     saved = read_config(plan.files.config) if plan.files.config else {}
     for key in (ES_RECORD_KEY, SELECTOR_RECORD_KEY):  # keep the training record (and so the policy's name)

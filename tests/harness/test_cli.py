@@ -219,3 +219,28 @@ def test_action_maps_and_features():
     aug = eq.augment(obs)
     assert aug.shape == (2, len(obs[0]) + 2) and np.isfinite(aug).all()  # the env obs + 2 features
     assert eq.combine(obs[0], rng.uniform(-1, 1, (1,))).shape == (1,)
+
+
+@pytest.mark.parametrize("name, kw, warned", [
+    ("ppo_TetherDeploy-v0", ["l0_km=100", "lm_km=2"], "flies l0 0.5-100 km and lm 2-150 km (a retrieval: l0 > lm)"),
+    ("ppo_TetherDeploy-v0", ["l0_km=2", "lm_km=50", "lm_range_km=[20, 300]"], "flies lm 20-300 km"),
+    ("ppo_TetherDeploy-v0", ["l0_km=2", "lm_km=50"], None),
+    ("selector_TetherDeploy-v0", ["lm_km=10"], "flies lm 10-150 km"),  # the mission set adds the standard ranges
+])
+def test_evaluate_warns_once_outside_the_training_missions(tmp_path, monkeypatch, name, kw, warned):
+    import warnings
+
+    from agents.harness.experiment import Experiment
+
+    ran = []
+    monkeypatch.setattr(Experiment, "evaluate", lambda self, policy=None, **k: ran.append(policy))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert train.main(["--evaluate", str(ROOT / "agents" / "pretrained" / name), "--eval-env-kwargs", *kw,
+                           "--out", str(tmp_path / "ev"), "--no-plots"]) == 0
+    msgs = [str(w.message) for w in caught if "trained on" in str(w.message)]
+    assert len(ran) == 1
+    if warned is None:
+        assert msgs == []
+    else:
+        assert len(msgs) == 1 and warned in msgs[0] and "outside what it was trained for" in msgs[0], msgs
