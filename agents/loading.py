@@ -332,6 +332,32 @@ def model_obs_dim(model: Any, residual: "ResidualMixer | None") -> int | None:
     return int(shape[0]) - (ResidualMixer.N_FEATURES if residual is not None and residual.features else 0)
 
 
+def _check_obs_dim(files: RunFiles, cfg: dict[str, Any], model: Any, residual: "ResidualMixer | None") -> int | None:
+    """The env observation entries of a loaded model: its config's ``obs_dim``, which must be a
+    positive integer that fits the model's input (less the action map's features); ValueError naming
+    the file otherwise, and for a model without its config.yaml whose input is not the env's observation."""
+    from tether_env.envs.core import OBS_DIM
+
+    fits = model_obs_dim(model, residual)
+    if files.config is None:
+        if fits is not None and fits != OBS_DIM:
+            raise ValueError(
+                f"{files.model.parent} has no config.yaml: the model takes {fits} observation entries and the env "
+                f"gives {OBS_DIM}; the run's config.yaml would say how it reads them (its action map: obs_features "
+                f"adds {ResidualMixer.N_FEATURES} entries, residual_scale/equilibrium_scale; and obs_dim): copy it beside the model")
+        return fits
+    obs_dim = cfg.get("obs_dim")
+    if obs_dim is None:
+        return fits
+    if isinstance(obs_dim, bool) or not isinstance(obs_dim, int) or obs_dim < 1:
+        raise ValueError(f"{files.config}: obs_dim must be a positive integer (the env observation entries), got {obs_dim!r}")
+    if fits is not None and obs_dim != fits:
+        n_in = fits + (ResidualMixer.N_FEATURES if residual is not None and residual.features else 0)
+        raise ValueError(f"{files.config}: obs_dim {obs_dim} does not fit the model {files.model}, which takes {n_in} "
+                         f"entries" + (f" ({fits} of the env and {n_in - fits} features)" if n_in != fits else ""))
+    return obs_dim
+
+
 def load_policy(
     path: str | os.PathLike,
     algo: str | None = None,
@@ -352,6 +378,8 @@ def load_policy(
     files = find_run_files(path)
     refuse_legacy_pickle(files)
     cfg = read_config(files.config)
+    if env_id is not None and isinstance(cfg.get("env_id"), str) and cfg["env_id"] != env_id:
+        raise ValueError(f"{files.model} was trained on {cfg['env_id']}, not on {env_id}")
     algo = algo or cfg.get("algo") or detect_algo(files.model)
     if algo == SELECTOR_ALGO or files.model.name == SELECTOR_MODEL_FILE:
         if not isinstance(read_json_limited(files.model, MAX_SELECTOR_BYTES), dict):  # size and depth first
@@ -379,7 +407,7 @@ def load_policy(
         kw = env_kwargs if env_kwargs is not None else (cfg.get("eval_env_kwargs") or {})
         params = make_params(env_scenario(eid), **{k: v for k, v in kw.items() if k != "render_mode"})
         residual = ResidualMixer.from_config(params, cfg)
-    obs_dim = cfg.get("obs_dim") or model_obs_dim(model, residual)
+    obs_dim = _check_obs_dim(files, cfg, model, residual)
     return LearnedPolicy(model, norm, name=name or policy_label(cfg, algo), residual=residual, obs_dim=obs_dim)
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 from typing import Any, Callable
 
+from agents.harness.config import ENV_IDS, int_ge
 from agents.length_rate import LengthRatePolicy
 from agents.mission_function import MissionFunctionPolicy
 
@@ -95,12 +96,12 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
         prog=prog or "python -m agents.render_cli",
         description="Save a GIF of one episode of a policy: the mission-function baseline by default, "
                     "a named law-based policy (--policy) or a learned SB3 model (--model).")
-    ap.add_argument("--env", default=None,
+    ap.add_argument("--env", default=None, choices=ENV_IDS,
                     help="env id (default: the --model's training env, else TetherDeploy-v0)")
     ap.add_argument("--out", default="episode.gif", help="GIF path (default: %(default)s)")
     ap.add_argument("--every", type=int, default=20,
                     help="keep a frame every N control steps (default: %(default)s)")
-    ap.add_argument("--seed", type=int, default=0,
+    ap.add_argument("--seed", type=int_ge(0), default=0,
                     help="seed of the episode's reset; the default env starts from the paper's exact "
                          "case whatever the seed (default: %(default)s)")
     ap.add_argument("--track", default=None, help="also write the host's and the subsatellite's ground tracks to this PNG")
@@ -116,11 +117,15 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     """Parse ``argv``, record the episode, print the GIF's path and then the episode's outcome
     (:func:`outcome_line`); returns the exit code."""
+    from agents.harness.rundir import check_out_file
     from tether_env.render import record_episode
 
     ap = build_parser(prog)
     args = ap.parse_args(argv)
     try:
+        check_out_file(args.out)
+        if args.track is not None:
+            check_out_file(args.track, "--track")
         if args.env is None:
             args.env = model_env_id(args.model) if args.model is not None else "TetherDeploy-v0"
         factory = policy_factory(args.policy, args.model, env_id=args.env)

@@ -36,6 +36,7 @@ from agents.evaluation.rollout import check_deadline
 from agents.evaluation.scores import score
 from agents.evaluation.seeds import TUNING_SEED
 from agents.evaluation.sets import run_training_set
+from agents.harness.rundir import check_out_dir
 from agents.harness.tuning import (
     StorageUnreachable,
     _safe_url,
@@ -47,6 +48,7 @@ from agents.harness.tuning import (
     study_config,
     write_trials_csv,
 )
+from agents.loading import parse_json_limited
 from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region, in_region
 from tether_env.atomic import write_text_atomic
 from tether_env.envs.core import MISSION_RANGES_KM, make_params
@@ -157,6 +159,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m agents.tune_class
         ap.error(f"--deadline-min: {e}")
     if args.popsize is not None and args.popsize < 2:
         ap.error(f"--popsize must be >= 2, got {args.popsize}")
+    for name in ("seed", "sampler_seed"):
+        if getattr(args, name) is not None and getattr(args, name) < 0:
+            ap.error(f"--{name.replace('_', '-')} must be an integer >= 0, got {getattr(args, name)}")
     r0 = MISSION_RANGES_KM[args.scenario]["l0_km"]
     if not (args.l0_min_km == 0.0 or r0[0] < args.l0_min_km < r0[1]):
         ap.error(f"--l0-min-km must be 0 or inside the l0 range {r0}, got {args.l0_min_km}")
@@ -182,7 +187,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m agents.tune_class
     x0 = asdict(DEFAULT_X0[args.scenario])
     if args.x0:
         try:
-            x0 = asdict(RateTrackingGains(**{**x0, **json.loads(args.x0)}))
+            given = parse_json_limited(args.x0, "--x0")
+            if not isinstance(given, dict):
+                raise TypeError(f"got {type(given).__name__}")
+            x0 = asdict(RateTrackingGains(**{**x0, **given}))
             if not all(lo <= x0[k] <= hi for k, (lo, hi, _) in space.items()):
                 raise ValueError(f"a gain is outside its search box {space}")
         except (ValueError, TypeError) as e:  # bad JSON, an unknown gain or a bad value
@@ -192,6 +200,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m agents.tune_class
             + (f"_deadline_{args.deadline_min:g}min" if args.deadline_min is not None else ""))
     out = args.out or Path("runs") / (args.study_name or name).replace(":", "-").replace(",", "_")
     try:
+        check_out_dir(out)
         out.mkdir(parents=True, exist_ok=True)
         tcfg = study_config(args, out, name, n_trials=max(args.trials, 1), sampler="cmaes", pruner="none",
                             n_evaluations=1, seed=args.seed if args.sampler_seed is None else args.sampler_seed,

@@ -108,9 +108,12 @@ class Plan:
 
 def _check_out_dir(path: Path, force: bool) -> None:
     from agents.harness.config import UsageError
+    from agents.harness.rundir import check_out_dir
 
-    if path.exists() and not path.is_dir():
-        raise UsageError(f"--out {path} exists and is not a directory")
+    try:
+        check_out_dir(path)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if path.is_dir() and any(path.iterdir()) and not force:
         raise UsageError(f"--out {path} exists and is not empty; pick another dir or pass --force to write into it")
 
@@ -126,6 +129,32 @@ def _check_env_kwargs(env_id: str, kw: dict[str, Any], what: str) -> None:
         env.close()
     except (TypeError, ValueError) as e:
         raise UsageError(f"{what} for {env_id}: {e}") from None
+
+
+def _check_eval_sets(cfg) -> None:
+    """Build what the comparison builds before it flies: its sets, each set's env (reset on the set's
+    first start) and the policy's action map there, so that eval env kwargs it cannot fly fail now,
+    not after training."""
+    from agents.evaluation.rollout import make_eval_env
+    from agents.evaluation.sets import eval_sets
+    from agents.harness.config import UsageError
+    from tether_env import env_scenario
+
+    try:
+        built = eval_sets(cfg.env_id, cfg.eval_env_kwargs, cfg.eval_sets, n_episodes=cfg.eval_episodes,
+                          n_missions=cfg.eval_missions, seed=cfg.eval_seed, mission_seed=cfg.eval_mission_seed)
+        for es in built.values():
+            env = make_eval_env(cfg.env_id, es.env_kwargs)
+            env.reset(seed=es.scenarios[0]["seed"], options=es.scenarios[0]["options"])
+            env.close()
+            if cfg.action_map.active:
+                from agents.action_map import ResidualMixer
+                from tether_env.envs.core import make_params
+
+                kw = {k: v for k, v in es.env_kwargs.items() if k != "render_mode"}
+                ResidualMixer.from_config(make_params(env_scenario(cfg.env_id), **kw), cfg.action_map.as_flat())
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"--eval-env-kwargs / config eval_env_kwargs for {cfg.env_id}: {e}") from None
 
 
 def resolve(args: argparse.Namespace) -> Plan:
@@ -167,7 +196,7 @@ def resolve(args: argparse.Namespace) -> Plan:
     cli_env_kw = C.parse_kv(args.env_kwargs, "--env-kwargs")
     cli_eval_kw = C.parse_kv(args.eval_env_kwargs, "--eval-env-kwargs") if args.eval_env_kwargs is not None else None
     overrides = C.parse_kv(args.hyperparams, "--hyperparams")
-    runtime = dict(device=args.device, torch_threads=args.torch_threads, verbose=args.verbose,
+    runtime = dict(device=C.check_device(args.device), torch_threads=args.torch_threads, verbose=args.verbose,
                    progress=not args.no_progress, plots=not args.no_plots,
                    tensorboard_log=str(args.tensorboard) if args.tensorboard else None)
 
@@ -205,6 +234,7 @@ def resolve(args: argparse.Namespace) -> Plan:
     if mode != "evaluate":
         _check_env_kwargs(env_id, env_kwargs, "--env-kwargs / config env_kwargs")
     _check_env_kwargs(env_id, eval_kwargs, "--eval-env-kwargs / config eval_env_kwargs")
+    _check_eval_sets(cfg)
     if mode == "resume" and saved is not None:
         C.resume_changes(saved, cfg)  # refuse early what cannot be honoured
 

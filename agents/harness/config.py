@@ -283,6 +283,48 @@ _RULES: dict[str, dict[str, Any]] = {
 }
 
 
+#: The widest layer and the most weights of one network ``policy_kwargs`` may ask for (the shipped
+#: policies: 64 wide, 5k weights; a 2048 x 2048 network has 4.2M).
+MAX_LAYER_WIDTH = 65536
+MAX_NET_PARAMS = 20_000_000
+#: Observation entries and bytes per stored transition of a replay buffer, for its size estimate:
+#: the env's observation plus the action map's features, twice (obs, next_obs), action, reward, done, timeout.
+_BUFFER_OBS = 13
+_BUFFER_BYTES = 4 * (2 * _BUFFER_OBS + 1 + 3)
+
+
+def _memory_bytes() -> int | None:
+    """This machine's physical memory [bytes] (None if unknown)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_net_arch(net_arch: Any, n_in: int = _BUFFER_OBS) -> None:
+    """UsageError unless ``net_arch`` is SB3's: a list of layer widths, or a dict of such lists (``pi``,
+    ``vf``, ``qf``), each width an integer in 1..:data:`MAX_LAYER_WIDTH`, and each network at most
+    :data:`MAX_NET_PARAMS` weights."""
+    where = "policy_kwargs net_arch"
+    nets = net_arch if isinstance(net_arch, dict) else {"": net_arch}
+    bad_keys = sorted(set(nets) - {"", "pi", "vf", "qf"})
+    if bad_keys:
+        raise UsageError(f"{where}: unknown key(s) {bad_keys}; a dict net_arch has pi, vf and/or qf")
+    for key, widths in nets.items():
+        name = f"{where}{f'[{key!r}]' if key else ''}"
+        if not isinstance(widths, (list, tuple)):
+            raise UsageError(f"{name} must be a list of layer widths (e.g. [64, 64]) or a dict of them, got {widths!r}")
+        for w in widths:
+            if isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= MAX_LAYER_WIDTH:
+                raise UsageError(f"{name}: layer width {w!r} must be an integer in 1..{MAX_LAYER_WIDTH}")
+        sizes = [n_in, *widths, 1]
+        n = sum((a + 1) * b for a, b in zip(sizes, sizes[1:]))
+        if n > MAX_NET_PARAMS:
+            raise UsageError(f"{name} {list(widths)} has {n:,} weights, more than the {MAX_NET_PARAMS:,} a network may have")
+
+
 def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
     """Validated SB3 kwargs: known keys only, numbers in range; UsageError naming the value."""
     import inspect
@@ -329,6 +371,14 @@ def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str
             raise UsageError(f"hyperparameter batch_size must be > 1 for PPO, got {out['batch_size']}")
     if "policy_kwargs" in out:
         out["policy_kwargs"] = parse_policy_kwargs(out["policy_kwargs"])
+        if out["policy_kwargs"].get("net_arch") is not None:
+            check_net_arch(out["policy_kwargs"]["net_arch"])
+    if algo in OFF_POLICY:
+        n = int(out.get("buffer_size") or 1_000_000)
+        need, mem = n * _BUFFER_BYTES, _memory_bytes()
+        if mem is not None and need > mem:
+            raise UsageError(f"hyperparameter buffer_size {n}: the replay buffer would take about {need / 2**30:,.1f} GiB "
+                             f"({_BUFFER_BYTES} bytes a transition), more than this machine's {mem / 2**30:.1f} GiB of memory")
     return out
 
 
@@ -721,6 +771,29 @@ def resume_changes(saved: RunConfig, new: RunConfig) -> dict[str, Any]:
             + f". A resumed {new.algo} model can take new values of {', '.join(ok)}; start a new run for the rest."
         )
     return changed
+
+
+def check_device(name: str) -> str:
+    """A torch device for ``--device``: ``auto``, ``cpu``, ``cuda[:N]`` or ``mps``, present on this
+    machine (SB3 would fall back to the CPU silently); UsageError naming it otherwise."""
+    import torch
+
+    if name == "auto":
+        return name
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise UsageError(f"--device {name!r} is not a torch device; use cpu, cuda, cuda:N, mps or auto") from None
+    if dev.type == "cpu":
+        return name
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0 or (dev.index is not None and dev.index >= n):
+            raise UsageError(f"--device {name}: this machine has {n} CUDA device(s); use cpu" + (f" or cuda:0..{n - 1}" if n else ""))
+        return name
+    if dev.type == "mps" and torch.backends.mps.is_available():
+        return name
+    raise UsageError(f"--device {name!r} is not available here; use cpu, cuda, cuda:N, mps or auto")
 
 
 def int_ge(lo: int):

@@ -61,7 +61,7 @@ import numpy as np
 from agents.action_map import ResidualMixer
 from agents.evaluation.seeds import VALIDATION_MISSIONS, check_clear, es_train_seed, es_used_seeds
 from agents.evaluation.sets import check_validation_missions, policy_score, validation_score
-from agents.harness.rundir import sigterm_as_ctrl_c, write_command
+from agents.harness.rundir import check_out_dir, sigterm_as_ctrl_c, write_command
 from agents.harness.tuning import (
     StorageUnreachable,
     TuneConfig,
@@ -74,7 +74,15 @@ from agents.harness.tuning import (
     run_worker,
 )
 from agents.learned import LearnedPolicy
-from agents.loading import ES_RECORD_KEY, find_run_files, load_policy, policy_label, read_config
+from agents.loading import (
+    ES_RECORD_KEY,
+    SELECTOR_ALGO,
+    SELECTOR_MODEL_FILE,
+    find_run_files,
+    load_policy,
+    policy_label,
+    read_config,
+)
 from tether_env import env_scenario
 from tether_env.atomic import atomic_write, write_csv_atomic, write_text_atomic
 
@@ -126,6 +134,9 @@ class _Candidate:
     def __init__(self, model_dir: Path, residual_finish: float | None = None):
         self.files = find_run_files(model_dir)
         self.cfg = read_config(self.files.config)
+        if self.files.model.name == SELECTOR_MODEL_FILE or self.cfg.get("algo") == SELECTOR_ALGO:
+            raise ValueError(f"{model_dir} is a gain selector ({SELECTOR_MODEL_FILE}): it has no output layer to "
+                             "fine-tune; the ES fine-tunes a PPO, A2C or SAC run")
         if "env_id" not in self.cfg:
             raise ValueError(f"{model_dir}: no config.yaml with an env_id beside the model")
         self.env_id = self.cfg["env_id"]
@@ -459,6 +470,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
         ap.error(f"--seed: distinct integers >= 0, got {args.seed}")
     if args.storage is not None and args.study_name is not None and len(args.seed) > 1:
         ap.error("--study-name names one study; with several --seed the names are es_seed<s>")
+    try:
+        for o in [args.out] + ([args.out / f"seed{s}" for s in args.seed] if len(args.seed) > 1 else []):
+            check_out_dir(o)
+    except ValueError as e:
+        ap.error(str(e))
     import optuna
     import torch
 

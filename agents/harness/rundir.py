@@ -38,6 +38,8 @@ from tether_env.atomic import atomic_write, write_text_atomic
 __all__ = [
     "CHECKPOINT",
     "RunFiles",
+    "check_out_dir",
+    "check_out_file",
     "checkpoint_dir",
     "default_out",
     "find_run_files",
@@ -111,6 +113,35 @@ def write_command(out: Path, argv: list[str] | None = None) -> None:
 
     args = [sys.executable, *(sys.argv if argv is None else argv)]
     write_text(out / "command.txt", " ".join(shlex.quote(redact_url(a)) for a in args) + "\n")
+
+
+def check_out_dir(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` as an output directory, checked before any work: ValueError naming it if it exists
+    and is not a directory, or if no directory can be made there (a parent that is a file, read-only
+    or a pseudo file system such as /proc). Nothing is left behind."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {path} exists and is not a directory")
+    anc = p
+    while not anc.exists() and anc != anc.parent:  # the nearest existing ancestor
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ValueError(f"{what} {path}: {anc} is not a directory")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".tether-probe-", dir=anc))
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot create a directory in {anc} ({e.strerror or e})") from None
+    return p
+
+
+def check_out_file(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` as an output file, checked before any work: ValueError naming it if it exists and is
+    not a regular file (a directory, a device), or if its directory cannot be made (:func:`check_out_dir`)."""
+    p = Path(path)
+    if p.exists() and not p.is_file():
+        raise ValueError(f"{what} {path} exists and is not a regular file (a file is written there)")
+    check_out_dir(p.parent, f"{what} {path}: its directory")
+    return p
 
 
 def _remove_stale_temps(d: Path) -> None:

@@ -203,12 +203,17 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
         except (ValueError, FileNotFoundError) as e:
             ap.error(str(e))
         return 0
+    from agents.harness.rundir import check_out_dir, sigterm_as_ctrl_c, write_command
+
+    outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
+    try:
+        for o in {args.out, *outs.values()}:
+            check_out_dir(o)
+    except ValueError as e:
+        ap.error(str(e))
     import torch
 
     torch.set_num_threads(1)
-    from agents.harness.rundir import sigterm_as_ctrl_c, write_command
-
-    outs = {s: (args.out / f"seed{s}" if len(args.seed) > 1 else args.out) for s in args.seed}
     law = None
     for s, o in outs.items():
         if (o / SELECTOR_MODEL_FILE).exists() and not args.resume:
@@ -248,10 +253,6 @@ def write_seed_summary(out: str | Path, seeds: Sequence[int]) -> dict[str, Any]:
     plot_curves(outs, out / "selector_curve_seeds.png", law)
     return write_summary({s: run_result(o, "selector") for s, o in outs.items()}, out,
                          title="Learned gain selector across seeds")
-
-
-if __name__ == "__main__":
-    sys.exit(main())
 
 
 def episode_costs(entries: Sequence[RateTrackingGains], scenario: str, missions: Sequence[tuple[float, float]],
@@ -356,3 +357,7 @@ def fit_selector(scenario: str, entries: Sequence[RateTrackingGains], l0_km: np.
             if check is None or score < best_score:
                 best, best_score = sel, score
     return best, rows
+
+
+if __name__ == "__main__":  # last: main() needs the whole module
+    sys.exit(main())

@@ -55,6 +55,8 @@ DIRECTIONS = ("minimize", "maximize")
 BACKENDS = ("sqlite", "postgresql", "mysql")
 
 Objective = Callable[[Any], float]
+#: The longest study name (Optuna's storages keep it in a VARCHAR(512)).
+MAX_STUDY_NAME = 512
 
 
 class StorageUnreachable(ConnectionError):
@@ -122,6 +124,8 @@ class TuneConfig:
                 raise ValueError(msg)
 
         need(isinstance(self.study_name, str) and self.study_name.strip() != "", f"study_name must be a non-empty string, got {self.study_name!r}")
+        need(len(self.study_name) <= MAX_STUDY_NAME, f"study_name must be at most {MAX_STUDY_NAME} characters (a database "
+             f"column's width), got {len(self.study_name)}: {self.study_name[:40]!r}...")
         need(isinstance(self.n_trials, int) and self.n_trials >= 1, f"n_trials must be an integer >= 1, got {self.n_trials!r}")
         need(self.direction in DIRECTIONS, f"direction {self.direction!r} is not one of {DIRECTIONS}")
         need(self.sampler in SAMPLERS, f"sampler {self.sampler!r} is not one of {SAMPLERS}")
@@ -257,7 +261,12 @@ def make_storage(cfg: TuneConfig) -> Any:
     backend = check_storage_url(cfg.storage_url)
     u = make_url(cfg.storage_url)
     if backend == "sqlite":
-        Path(u.database).expanduser().resolve().parent.mkdir(parents=True, exist_ok=True)
+        db_dir = Path(u.database).expanduser().resolve().parent
+        try:
+            db_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"storage URL {redact_url(cfg.storage_url)!r}: cannot create its directory {db_dir} "
+                             f"({e.strerror or e})") from None
         # Several processes write one file: wait for its lock instead of failing at once.
         engine_kwargs: dict[str, Any] = {"connect_args": {"timeout": 60}}
     elif backend == "postgresql":
@@ -275,7 +284,7 @@ def make_storage(cfg: TuneConfig) -> Any:
     except sqlalchemy.exc.DBAPIError as e:
         raise StorageUnreachable(
             f"cannot reach the database at {_safe_url(cfg.storage_url)} within {cfg.connect_timeout_s} s: "
-            f"{redact_url(str(e.orig).strip() if e.orig is not None else e)}"
+            f"{' '.join(redact_url(e.orig if e.orig is not None else e).split())}"
         ) from None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
@@ -1056,7 +1065,6 @@ def optimize_main(args: Any, plan: Any) -> int:
         raise ValueError(f"--timesteps {cfg0.timesteps} is less than one {cfg0.algo} rollout of the search space "
                          f"(n_steps up to {n_steps} x {cfg0.n_envs} envs), which every such trial would train: "
                          f"give --timesteps >= {need}, or fewer --n-envs")
-    out.mkdir(parents=True, exist_ok=True)
     tc = TuneConfig(
         storage_url=args.storage or default_storage_url(out),
         study_name=args.study_name or f"{cfg0.algo}_{cfg0.env_id}",
@@ -1064,6 +1072,7 @@ def optimize_main(args: Any, plan: Any) -> int:
         n_evaluations=args.n_evaluations, seed=cfg0.seed, workers=args.workers,
         heartbeat_interval_s=args.heartbeat_interval,
     )
+    out.mkdir(parents=True, exist_ok=True)
     print(f"[train.py] optimize {cfg0.algo} on {cfg0.env_id}: study {tc.study_name!r} on {_safe_url(tc.storage_url)}, "
           f"{tc.n_trials} trials in total, {tc.workers} local worker(s), {cfg0.timesteps} timesteps per trial; "
           f"objective: success-weighted mission time [min] on {len(objective.scenarios)} tuning episodes "
