@@ -48,6 +48,8 @@ def algo_class(name: str):
 #: few kB and 6 levels deep; a selector.json 100 kB).
 MAX_TEXT_BYTES = 1 << 20
 MAX_SELECTOR_BYTES = 64 << 20
+#: A run's result files (comparison.json with every episode, train_summary.json).
+MAX_RESULT_BYTES = 256 << 20
 MAX_NESTING = 64
 #: The most the entries of a model zip / an observation-statistics ``.npz`` may inflate to [bytes]
 #: (the shipped ones: 160 kB and 2 kB).

@@ -218,8 +218,10 @@ def run_result(out: str | Path, algo: str) -> dict[str, Any]:
     """A finished run's ``{"metrics", "curve"}``: every ``mean_<metric>`` of the learned policy in
     ``comparison.json`` (plus ``success_rate``), its :data:`SET_METRICS` on each evaluation set
     (``<set>_<metric>``), and the binned training curve of ``episodes.csv``."""
+    from agents.loading import MAX_RESULT_BYTES, read_json_limited
+
     out = Path(out)
-    comp = json.loads((out / "comparison.json").read_text())
+    comp = read_json_limited(out / "comparison.json", MAX_RESULT_BYTES)
     pol = comp["policies"][algo]
     metrics = {k: pol[k] for k in pol if k.startswith("mean_") and (pol[k] is None or isinstance(pol[k], (int, float)))}
     metrics["success_rate"] = pol.get("success_rate", pol.get("mean_success_rate"))

@@ -249,7 +249,9 @@ def write_seed_summary(out: str | Path, seeds: Sequence[int]) -> dict[str, Any]:
         for f in ("comparison.json", "selector_log.csv", "train_summary.json"):
             if not (o / f).is_file():
                 raise FileNotFoundError(f"{o / f} is missing: that seed has not finished")
-    law = json.loads((next(iter(outs.values())) / "train_summary.json").read_text())["law_validation_score"]
+    from agents.loading import MAX_RESULT_BYTES, read_json_limited
+
+    law = read_json_limited(next(iter(outs.values())) / "train_summary.json", MAX_RESULT_BYTES)["law_validation_score"]
     plot_curves(outs, out / "selector_curve_seeds.png", law)
     return write_summary({s: run_result(o, "selector") for s, o in outs.items()}, out,
                          title="Learned gain selector across seeds")

@@ -143,6 +143,19 @@ def test_selector(tmp_path, capsys):
                                     "--steps", "1", "--no-evaluate"], capsys, f"--out {out} exists and is not a directory")
 
 
+def test_selector_summary_of_deep_json(tmp_path, capsys):
+    from agents.harness import selector
+
+    for s in (0, 1):
+        d = tmp_path / f"seed{s}"
+        d.mkdir()
+        for f in ("comparison.json", "selector_log.csv"):
+            (d / f).write_text("{}\n")
+        (d / "train_summary.json").write_text("[" * 100000 + "]" * 100000)
+    refused(selector.main, ["--env", "TetherDeploy-v0", "--out", str(tmp_path), "--seed", "0", "1", "--summary-only"], capsys,
+            f"cannot parse {tmp_path / 'seed0' / 'train_summary.json'}: nested more than 64 levels deep")
+
+
 def test_selector_runs_as_a_module():
     """``python -m agents.harness.selector`` reaches its argument checks (main ran before the module was whole)."""
     import subprocess
