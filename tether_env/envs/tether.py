@@ -179,7 +179,7 @@ class TetherEnv(gym.Env):
 
     | argument | unit | default | meaning |
     |----------|------|---------|---------|
-    | ``l0_km``, ``lm_km`` | km | scenario (1, 100 / 100, 1) | initial and mission length (must differ) |
+    | ``l0_km``, ``lm_km`` | km | scenario (1, 100 / 100, 1) | initial and mission length (must differ; in [0.001, 1e5], which the observation's ln l carries) |
     | ``l0_range_km``, ``lm_range_km`` | km | None | ``(lo, hi)``: draw the mission log-uniformly |
     | ``ldot0_km_per_min`` | km/min | scenario (15.6 / 0) | initial length rate |
     | ``theta0_deg``, ``phi0_deg`` | deg | 0 | initial angles (\|phi0\| < 90) |
