@@ -99,10 +99,11 @@ class UsageError(ValueError):
 # ---------------------------------------------------------------------------------------------
 # Literal parsing
 # ---------------------------------------------------------------------------------------------
-def parse_value(text: str) -> Any:
+def parse_value(text: str, where: str = "the value") -> Any:
     """A ``key=value`` value: a Python literal if it is one, else YAML, else the string itself.
 
-    An empty value is an error (``l0_km=`` must not silently mean the default).
+    An empty value is an error (``l0_km=`` must not silently mean the default), and so is YAML past
+    the safe reader's limits (:func:`agents.loading.load_yaml`: nesting, aliases, size).
     """
     if not text.strip():
         raise UsageError("empty value")
@@ -110,12 +111,14 @@ def parse_value(text: str) -> Any:
         return ast.literal_eval(text)
     except (ValueError, SyntaxError, MemoryError, RecursionError):
         pass
-    import yaml
+    from agents.loading import LimitError, load_yaml
 
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
+        return load_yaml(text, where)
+    except LimitError as e:
+        raise UsageError(str(e)) from None
+    except ValueError:
+        return text  # not YAML either: the string itself
 
 
 def parse_kv(items: list[str] | None, what: str) -> dict[str, Any]:
@@ -128,10 +131,9 @@ def parse_kv(items: list[str] | None, what: str) -> dict[str, Any]:
         k = k.strip()
         if not k.isidentifier():
             raise UsageError(f"{what}: bad key {k!r} in {item!r}")
-        try:
-            out[k] = parse_value(v)
-        except UsageError:
-            raise UsageError(f"{what}: {k} has an empty value in {item!r}; give a value or leave the key out") from None
+        if not v.strip():
+            raise UsageError(f"{what}: {k} has an empty value in {item!r}; give a value or leave the key out")
+        out[k] = parse_value(v, f"the value of {what} {k}")
     return out
 
 
@@ -281,6 +283,48 @@ _RULES: dict[str, dict[str, Any]] = {
 }
 
 
+#: The widest layer and the most weights of one network ``policy_kwargs`` may ask for (the shipped
+#: policies: 64 wide, 5k weights; a 2048 x 2048 network has 4.2M).
+MAX_LAYER_WIDTH = 65536
+MAX_NET_PARAMS = 20_000_000
+#: Observation entries and bytes per stored transition of a replay buffer, for its size estimate:
+#: the env's observation plus the action map's features, twice (obs, next_obs), action, reward, done, timeout.
+_BUFFER_OBS = 13
+_BUFFER_BYTES = 4 * (2 * _BUFFER_OBS + 1 + 3)
+
+
+def _memory_bytes() -> int | None:
+    """This machine's physical memory [bytes] (None if unknown)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_net_arch(net_arch: Any, n_in: int = _BUFFER_OBS) -> None:
+    """UsageError unless ``net_arch`` is SB3's: a list of layer widths, or a dict of such lists (``pi``,
+    ``vf``, ``qf``), each width an integer in 1..:data:`MAX_LAYER_WIDTH`, and each network at most
+    :data:`MAX_NET_PARAMS` weights."""
+    where = "policy_kwargs net_arch"
+    nets = net_arch if isinstance(net_arch, dict) else {"": net_arch}
+    bad_keys = sorted(set(nets) - {"", "pi", "vf", "qf"})
+    if bad_keys:
+        raise UsageError(f"{where}: unknown key(s) {bad_keys}; a dict net_arch has pi, vf and/or qf")
+    for key, widths in nets.items():
+        name = f"{where}{f'[{key!r}]' if key else ''}"
+        if not isinstance(widths, (list, tuple)):
+            raise UsageError(f"{name} must be a list of layer widths (e.g. [64, 64]) or a dict of them, got {widths!r}")
+        for w in widths:
+            if isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= MAX_LAYER_WIDTH:
+                raise UsageError(f"{name}: layer width {w!r} must be an integer in 1..{MAX_LAYER_WIDTH}")
+        sizes = [n_in, *widths, 1]
+        n = sum((a + 1) * b for a, b in zip(sizes, sizes[1:]))
+        if n > MAX_NET_PARAMS:
+            raise UsageError(f"{name} {list(widths)} has {n:,} weights, more than the {MAX_NET_PARAMS:,} a network may have")
+
+
 def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str, Any]:
     """Validated SB3 kwargs: known keys only, numbers in range; UsageError naming the value."""
     import inspect
@@ -327,6 +371,14 @@ def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str
             raise UsageError(f"hyperparameter batch_size must be > 1 for PPO, got {out['batch_size']}")
     if "policy_kwargs" in out:
         out["policy_kwargs"] = parse_policy_kwargs(out["policy_kwargs"])
+        if out["policy_kwargs"].get("net_arch") is not None:
+            check_net_arch(out["policy_kwargs"]["net_arch"])
+    if algo in OFF_POLICY:
+        n = int(out.get("buffer_size") or 1_000_000)
+        need, mem = n * _BUFFER_BYTES, _memory_bytes()
+        if mem is not None and need > mem:
+            raise UsageError(f"hyperparameter buffer_size {n}: the replay buffer would take about {need / 2**30:,.1f} GiB "
+                             f"({_BUFFER_BYTES} bytes a transition), more than this machine's {mem / 2**30:.1f} GiB of memory")
     return out
 
 
@@ -609,19 +661,16 @@ class RunConfig:
     @classmethod
     def from_yaml(cls, source: str | Path, **overrides: Any) -> "RunConfig":
         """From YAML text or a ``config.yaml`` path (a :class:`Path`)."""
-        import yaml
+        from agents.loading import load_yaml, read_text_limited
 
         where = "config"
-        if isinstance(source, Path):
-            where = str(source)
-            try:
-                source = source.read_text()
-            except OSError as e:
-                raise UsageError(f"cannot read {where}: {e}") from None
         try:
-            data = yaml.safe_load(source)
-        except yaml.YAMLError as e:
-            raise UsageError(f"cannot parse {where}: {e}") from None
+            if isinstance(source, Path):
+                where = str(source)
+                source = read_text_limited(source)
+            data = load_yaml(source, where)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
         if not isinstance(data, dict):
             raise UsageError(f"{where} must be a mapping of config keys, got {type(data).__name__}")
         return cls.from_dict(data, **overrides)
@@ -632,15 +681,15 @@ class RunConfig:
 # ---------------------------------------------------------------------------------------------
 def load_zoo_config(algo: str, env_id: str, path: Path | None = None) -> dict[str, Any]:
     """The flat settings for ``env_id`` from an rl-zoo-style YAML (``default`` merged under the env's entry)."""
-    import yaml
+    from agents.loading import read_yaml
 
     cfg_path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
-    if not cfg_path.is_file():
+    if not cfg_path.exists():
         raise UsageError(f"config file not found: {cfg_path}")
     try:
-        data = yaml.safe_load(cfg_path.read_text()) or {}
-    except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise UsageError(f"cannot parse config {cfg_path}: {e}") from None
+        data = read_yaml(cfg_path) or {}
+    except ValueError as e:
+        raise UsageError(f"config: {e}") from None
     if not isinstance(data, dict):
         raise UsageError(f"config {cfg_path} must map env ids to hyperparameter dicts, got {type(data).__name__}")
     unknown_ids = [k for k in data if k not in ENV_IDS and k != "default"]
@@ -722,6 +771,29 @@ def resume_changes(saved: RunConfig, new: RunConfig) -> dict[str, Any]:
             + f". A resumed {new.algo} model can take new values of {', '.join(ok)}; start a new run for the rest."
         )
     return changed
+
+
+def check_device(name: str) -> str:
+    """A torch device for ``--device``: ``auto``, ``cpu``, ``cuda[:N]`` or ``mps``, present on this
+    machine (SB3 would fall back to the CPU silently); UsageError naming it otherwise."""
+    import torch
+
+    if name == "auto":
+        return name
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise UsageError(f"--device {name!r} is not a torch device; use cpu, cuda, cuda:N, mps or auto") from None
+    if dev.type == "cpu":
+        return name
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0 or (dev.index is not None and dev.index >= n):
+            raise UsageError(f"--device {name}: this machine has {n} CUDA device(s); use cpu" + (f" or cuda:0..{n - 1}" if n else ""))
+        return name
+    if dev.type == "mps" and torch.backends.mps.is_available():
+        return name
+    raise UsageError(f"--device {name!r} is not available here; use cpu, cuda, cuda:N, mps or auto")
 
 
 def int_ge(lo: int):
