@@ -3,9 +3,12 @@
 
 Each run is a fresh ES study (``agents.harness.es.finetune``) from the same shipped policy with the
 same settings; the runs alternate 1, 2, 1, 2, ... workers (``--repeats`` pairs), so that a change
-of the machine's load hits both. It prints each run's wall time and generations per hour, and the
-ratio of the medians (2 workers over 1). With several workers a generation can hold a candidate
-more than its popsize (asked while the last ones ran), which the figure includes.
+of the machine's load hits both. Per run it prints the wall time of the whole run (the start, the
+workers' start-up, the generations and the validation) and the generations per hour of the search
+itself, from the study's own trial times (the first generation's first start to the last
+generation's last end); then the ratio of the medians (2 workers over 1) of both. With several
+workers a generation can hold a candidate more than its popsize (asked while the last ones ran),
+which the figures include.
 
     python benchmarks/search_workers.py --generations 3 --popsize 8 --missions 16 --repeats 2
 """
@@ -22,6 +25,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def search_seconds(out: Path, study_name: str) -> float:
+    """Seconds from the first CMA-ES generation's first trial start to the last generation's last end."""
+    import optuna
+    from optuna.trial import TrialState
+
+    study = optuna.load_study(study_name=study_name, storage=f"sqlite:///{out / 'study.db'}")
+    gens = [t for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)) if t.user_attrs.get("generation", -1) >= 0]
+    return (max(t.datetime_complete for t in gens) - min(t.datetime_start for t in gens)).total_seconds()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,13 +67,16 @@ def main(argv: list[str] | None = None) -> int:
                 t0 = time.perf_counter()
                 es.finetune(args.model, out, seed=rep, generations=args.generations, popsize=args.popsize, sigma0=0.01,
                             n_missions=args.missions, n_paper_starts=args.paper_starts, evaluate=False,
-                            validation_missions=1, workers=workers, log=lambda m: None)
+                            validation_missions=1, workers=workers, log=lambda m: None, verbose=False)
                 wall = time.perf_counter() - t0
-                rates[workers].append(args.generations / wall * 3600.0)
-                print(f"  run {rep}, {workers} worker(s): {wall:7.1f} s, {rates[workers][-1]:6.1f} generations/h", flush=True)
-    m1, m2 = statistics.median(rates[1]), statistics.median(rates[2])
-    print(f"median generations/h: 1 worker {m1:.1f}, 2 workers {m2:.1f}; ratio 2/1 = {m2 / m1:.2f}x "
-          f"(load average {os.getloadavg()[0]:.2f} at the end)")
+                search_s = search_seconds(out, f"es_seed{rep}")
+                rates[workers].append((args.generations / wall * 3600.0, args.generations / search_s * 3600.0))
+                print(f"  run {rep}, {workers} worker(s): whole run {wall:7.1f} s = {rates[workers][-1][0]:6.1f} generations/h; "
+                      f"the search {search_s:7.1f} s = {rates[workers][-1][1]:6.1f} generations/h", flush=True)
+    for i, what in ((0, "whole run"), (1, "the search")):
+        m1, m2 = (statistics.median(r[i] for r in rates[w]) for w in (1, 2))
+        print(f"median generations/h, {what}: 1 worker {m1:.1f}, 2 workers {m2:.1f}; ratio 2/1 = {m2 / m1:.2f}x")
+    print(f"(load average {os.getloadavg()[0]:.2f} at the end)")
     return 0
 
 

@@ -251,9 +251,11 @@ class ESObjective:
     ``generations`` generations (:meth:`study_done`)."""
 
     def __init__(self, model_dir: str, x_start: Sequence[float], seed: int, generations: int, n_missions: int,
-                 n_paper_starts: int, residual_finish: float | None = None, n_val: int = VALIDATION_MISSIONS):
+                 n_paper_starts: int, residual_finish: float | None = None, n_val: int = VALIDATION_MISSIONS,
+                 verbose: bool = True):
         self.model_dir, self.x_start, self.seed, self.generations = str(model_dir), [float(v) for v in x_start], seed, generations
         self.n_missions, self.n_paper_starts, self.residual_finish, self.n_val = n_missions, n_paper_starts, residual_finish, n_val
+        self.verbose = verbose
         self._cand: _Candidate | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -286,7 +288,8 @@ class ESObjective:
         f, succ = self.candidate().score(x, es_train_seed(self.seed, max(gen, 0)), self.n_missions, self.n_paper_starts)
         trial.set_user_attr("generation", int(gen))
         trial.set_user_attr("success_rate", succ)
-        print(f"[es] seed {self.seed} gen {gen} trial {trial.number}: train {f:.2f} min ({succ:.3f})", flush=True)
+        if self.verbose:
+            print(f"[es] seed {self.seed} gen {gen} trial {trial.number}: train {f:.2f} min ({succ:.3f})", flush=True)
         return f
 
     def study_done(self, study: Any) -> bool:
@@ -301,7 +304,8 @@ class ESValidation(ESObjective):
         gen = trial.suggest_int("generation", -1, 10**6)
         val, succ = self.candidate().validate(self.params(trial), self.n_val)
         trial.set_user_attr("success_rate", succ)
-        print(f"[es] seed {self.seed} gen {gen}: the mean validates at {val:.2f} min ({succ:.3f})", flush=True)
+        if self.verbose:
+            print(f"[es] seed {self.seed} gen {gen}: the mean validates at {val:.2f} min ({succ:.3f})", flush=True)
         return val
 
     study_done = None  # the enqueued trials end the study
@@ -324,7 +328,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
              sigma0: float = 0.02, n_missions: int = 40, n_paper_starts: int = 8, evaluate: bool = True,
              validation_missions: int | None = None, residual_finish: float | None = None, workers: int = 1,
              storage: str | None = None, study_name: str | None = None, heartbeat_interval_s: int = 30,
-             log=print) -> dict[str, Any]:
+             log=print, verbose: bool = True) -> dict[str, Any]:
     """CMA-ES on the output layer of the policy saved in ``model_dir``; writes the run dir ``out``.
 
     Args:
@@ -341,6 +345,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
             for the whole run and the saved run dir; None keeps the saved config's.
         workers, storage, study_name, heartbeat_interval_s: the study's (:class:`agents.harness.tuning.TuneConfig`;
             default storage: ``study.db`` in ``out``).
+        log: where the run's own lines go; verbose: print a line per trial (from every worker).
 
     Returns ``{"best_generation", "validation_score", "validation_success", "wall_time_s", ...}``.
     Raises KeyboardInterrupt after SIGINT/SIGTERM (the studies keep what finished; the same call resumes).
@@ -374,7 +379,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                         sampler_options={"x0": dict(zip(_names(x_start.size), x_start.tolist())),
                                          "sigma0": sigma0 / (2.0 * BOX_HALF_WIDTH), "popsize": popsize}, **kw)
     objective = ESObjective(str(model_dir), x_start, seed, generations, n_missions, n_paper_starts,
-                            cand.cfg.get("residual_finish"), n_val)
+                            cand.cfg.get("residual_finish"), n_val, verbose)
     t0 = time.perf_counter()
     study = open_study(search)
     check_resume(study, settings)
@@ -394,7 +399,8 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
             enqueue_fixed(val_study, [{"generation": g, **dict(zip(_names(x_start.size), m[0].tolist()))}
                                       for g, m in sorted(means.items())])
             val_study, reports = run_study(val_cfg, ESValidation(str(model_dir), x_start, seed, generations, n_missions,
-                                                                 n_paper_starts, cand.cfg.get("residual_finish"), n_val))
+                                                                 n_paper_starts, cand.cfg.get("residual_finish"), n_val,
+                                                                 verbose))
             interrupted = any(r.interrupted for r in reports)
     finally:
         study.set_user_attr("wall_time_s", float(study.user_attrs.get("wall_time_s", 0.0)) + time.perf_counter() - t0)
