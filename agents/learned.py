@@ -3,17 +3,104 @@ action map, behind the baseline's ``predict``.
 
 The action map is :class:`agents.action_map.ResidualMixer`, the statistics
 :class:`agents.obs_stats.ObsNormalizer`; a saved run is loaded by :func:`agents.loading.load_policy`.
+
+The network runs through :func:`sb3_deterministic_predictor` where it can: SB3's own modules on
+the same float32 batch, without ``model.predict``'s per-call work (its recursive
+``set_training_mode``, the observation checks and copies, PPO's distribution object), which is a
+third of a batched rollout's time. The actions are bit for bit ``model.predict``'s
+(``tests/test_learned_speed.py`` compares both on every shipped model).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from agents.action_map import ResidualMixer
 
-__all__ = ["LearnedPolicy"]
+__all__ = ["LearnedPolicy", "sb3_deterministic_predictor", "sb3_predictor_kind"]
+
+#: ``sb3_deterministic_predictor``'s kinds: PPO/A2C's Gaussian mean straight from the network, or
+#: any other non-recurrent SB3 policy's own ``_predict`` (SAC, TD3, DDPG, gSDE).
+PREDICTOR_KINDS = ("actor_critic_mean", "policy_predict")
+
+
+def sb3_predictor_kind(model: Any) -> str | None:
+    """Which :data:`PREDICTOR_KINDS` path :func:`sb3_deterministic_predictor` takes for ``model``, or
+    None when only ``model.predict`` is known to be right (recurrent or overridden predicts, dict,
+    image or discrete spaces, anything that is not an SB3 algorithm)."""
+    try:
+        from gymnasium import spaces
+        from stable_baselines3.common.base_class import BaseAlgorithm
+        from stable_baselines3.common.distributions import DiagGaussianDistribution
+        from stable_baselines3.common.policies import ActorCriticPolicy, BaseModel, BasePolicy
+        from stable_baselines3.common.preprocessing import is_image_space
+    except ImportError:  # no SB3: whatever the model is, its own predict serves it
+        return None
+    policy = getattr(model, "policy", None)
+    if not isinstance(model, BaseAlgorithm) or not isinstance(policy, BasePolicy):
+        return None
+    cls = type(policy)
+    # Only SB3's own predict (recurrent policies override it and take a hidden state).
+    if type(model).predict is not BaseAlgorithm.predict or cls.predict is not BasePolicy.predict \
+            or cls.obs_to_tensor is not BaseModel.obs_to_tensor:
+        return None
+    obs_space, act_space = policy.observation_space, policy.action_space
+    if not isinstance(obs_space, spaces.Box) or is_image_space(obs_space) or not isinstance(act_space, spaces.Box):
+        return None
+    if (isinstance(policy, ActorCriticPolicy) and type(policy.action_dist) is DiagGaussianDistribution
+            and not policy.squash_output
+            and cls._predict is ActorCriticPolicy._predict and cls.get_distribution is ActorCriticPolicy.get_distribution
+            and cls._get_action_dist_from_latent is ActorCriticPolicy._get_action_dist_from_latent):
+        return "actor_critic_mean"
+    return "policy_predict"
+
+
+def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray] | None:
+    """``f(batch) == model.predict(batch, deterministic=True)[0]`` bit for bit, for a ``(N, n_in)``
+    batch of the model's observation shape, without SB3's per-call overhead; None where
+    :func:`sb3_predictor_kind` is None (then use ``model.predict``).
+
+    It runs what ``BasePolicy.predict`` runs, on the same tensor (a contiguous copy of the batch, as
+    ``obs_to_tensor``'s ``np.array``), under ``torch.no_grad()``: ``preprocess_obs`` and the
+    features extractor, then for ``"actor_critic_mean"`` ``mlp_extractor.forward_actor`` and
+    ``action_net`` (the mean that ``DiagGaussianDistribution.mode`` returns, without building the
+    distribution), for ``"policy_predict"`` the policy's own ``_predict``; then SB3's Box
+    post-processing: ``unscale_action`` for a squashed policy, else the clip to the action bounds.
+    The policy is put in eval mode as ``predict`` does, but only when it is in training mode (a
+    recursive ``set_training_mode`` on every call is most of SB3's overhead).
+    """
+    kind = sb3_predictor_kind(model)
+    if kind is None:
+        return None
+    import torch as th
+    from stable_baselines3.common.policies import BaseModel
+
+    policy = model.policy
+    obs_shape, act_shape = tuple(policy.observation_space.shape), tuple(policy.action_space.shape)
+    low, high = policy.action_space.low, policy.action_space.high
+
+    def predict(batch: np.ndarray) -> np.ndarray:
+        obs = np.array(batch)  # obs_to_tensor's own copy: the same contiguous tensor
+        if obs.shape[1:] != obs_shape:  # not a batch of the model's observations: SB3's own error
+            return model.predict(obs, deterministic=True)[0]
+        if policy.training:
+            policy.set_training_mode(False)
+        with th.no_grad():
+            t = th.as_tensor(obs, device=policy.device)
+            if kind == "actor_critic_mean":
+                features = BaseModel.extract_features(policy, t, policy.pi_features_extractor)
+                actions = policy.action_net(policy.mlp_extractor.forward_actor(features))
+            else:
+                actions = policy._predict(t, deterministic=True)
+        actions = actions.cpu().numpy().reshape((-1, *act_shape))
+        if policy.squash_output:
+            return policy.unscale_action(actions)
+        return np.clip(actions, low, high)
+
+    predict.kind = kind  # type: ignore[attr-defined]
+    return predict
 
 
 class LearnedPolicy:
@@ -29,15 +116,37 @@ class LearnedPolicy:
             gets a longer observation (an env that appends entries) cut to its first ``obs_dim``,
             while the action map (its base law, features and tension range) gets the full one.
             None: use the observation as given.
+        use_model_predict: always call ``model.predict`` (the reference path), never
+            :func:`sb3_deterministic_predictor`, which otherwise serves the deterministic actions of
+            the models it covers (:attr:`net_kind`).
     """
 
     def __init__(self, model: Any, obs_norm: Any = None, name: str = "learned",
-                 residual: "ResidualMixer | None" = None, obs_dim: int | None = None):
+                 residual: "ResidualMixer | None" = None, obs_dim: int | None = None,
+                 use_model_predict: bool = False):
         self.model = model
         self.obs_norm = obs_norm
         self.name = name
         self.residual = residual
         self.obs_dim = obs_dim
+        self.use_model_predict = bool(use_model_predict)
+        #: ``(model.policy, predictor or None)``: rebuilt if the model's policy object is replaced.
+        self._net: tuple[Any, Callable | None] | None = None
+
+    def _predictor(self) -> Callable | None:
+        if self.use_model_predict:
+            return None
+        pol = getattr(self.model, "policy", None)
+        if self._net is None or self._net[0] is not pol:
+            self._net = (pol, sb3_deterministic_predictor(self.model))
+        return self._net[1]
+
+    @property
+    def net_kind(self) -> str | None:
+        """The network path of deterministic ``predict`` calls: one of :data:`PREDICTOR_KINDS`, or
+        None for ``model.predict``."""
+        fn = self._predictor()
+        return None if fn is None else fn.kind  # type: ignore[attr-defined]
 
     def predict(
         self,
@@ -58,7 +167,11 @@ class LearnedPolicy:
             batch = self.residual.augment(full, batch)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
             batch = self.obs_norm.normalize_obs(batch).astype(np.float32)
-        action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
+        net = self._predictor() if deterministic else None  # sampling stays SB3's (its RNG draws)
+        if net is not None and batch.ndim == 2:
+            action = net(batch)  # a stateless policy: SB3 would hand ``state`` back unchanged
+        else:
+            action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
         action = np.asarray(action, dtype=np.float32).reshape(batch.shape[0], -1)
         if self.residual is not None:
             action = self.residual.combine(full, action)
@@ -68,5 +181,3 @@ class LearnedPolicy:
 # ---------------------------------------------------------------------------------------------
 # Algorithms and saved runs
 # ---------------------------------------------------------------------------------------------
-
-

@@ -1,0 +1,176 @@
+"""The fast paths of a learned policy's batched predict give the reference path's actions bit for bit."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tether_env  # noqa: F401  (registers the env ids)
+from agents.learned import LearnedPolicy, sb3_deterministic_predictor, sb3_predictor_kind
+from agents.loading import PRETRAINED_DIR, load_policy
+
+SHIPPED_SB3 = sorted(p.parent.name for p in PRETRAINED_DIR.glob("*/model.zip"))
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    """The float32 bit patterns (so that -0.0 differs from 0.0 and NaN from NaN of another payload)."""
+    a = np.asarray(a)
+    assert a.dtype == np.float32
+    return a.view(np.uint32)
+
+
+def _random_batches(n_in: int, seed: int) -> list[np.ndarray]:
+    """Normalized-observation batches of several sizes: mostly O(1), some at the +-10 clip, some huge."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for n in (1, 2, 17, 380, 1024):
+        x = rng.normal(0.0, 3.0, (n, n_in))
+        x[rng.random((n, n_in)) < 0.1] = 10.0
+        x[rng.random((n, n_in)) < 0.1] = -10.0
+        x[rng.random((n, n_in)) < 0.02] = 1e6
+        out.append(x.astype(np.float32))
+    return out
+
+
+def _assert_same_as_model_predict(model, batches) -> None:
+    fast = sb3_deterministic_predictor(model)
+    assert fast is not None
+    for x in batches:
+        ref, _ = model.predict(x, deterministic=True)
+        got = fast(x)
+        assert got.shape == ref.shape and got.dtype == ref.dtype
+        np.testing.assert_array_equal(_bits(got), _bits(ref))
+
+
+def test_the_shipped_models_are_all_found():
+    assert len(SHIPPED_SB3) >= 4 and "ppo_es_TetherRetrieve-v0" in SHIPPED_SB3
+
+
+@pytest.mark.parametrize("name", SHIPPED_SB3)
+def test_a_shipped_model_takes_the_network_path_and_matches_model_predict_bit_for_bit(name):
+    pol = load_policy(PRETRAINED_DIR / name)
+    assert pol.net_kind == "actor_critic_mean"  # no silent fallback to model.predict for the shipped kind
+    n_in = pol.model.observation_space.shape[0]
+    batches = _random_batches(n_in, seed=len(name))
+    _assert_same_as_model_predict(pol.model, batches)
+
+
+@pytest.mark.parametrize("name", ["ppo_es_TetherRetrieve-v0", "ppo_TetherDeploy-v0"])
+def test_a_shipped_policy_flies_the_same_actions_as_through_model_predict(name):
+    """Every step of a batched rollout: the fast policy's actions are the reference policy's, bit for bit."""
+    from agents.evaluation.rollout import run_policy
+    from agents.tune_classical import training_set
+
+    pol = load_policy(PRETRAINED_DIR / name)
+    ref = LearnedPolicy(pol.model, pol.obs_norm, residual=pol.residual, obs_dim=pol.obs_dim, use_model_predict=True)
+    assert pol.net_kind is not None and ref.net_kind is None
+    scenario = "retrieve" if "Retrieve" in name else "deploy"
+    missions, rand = training_set(scenario, 4, 3)
+    steps = []
+
+    class Both:
+        def predict(self, obs, deterministic=True):
+            a, _ = pol.predict(obs, deterministic=deterministic)
+            b, _ = ref.predict(obs, deterministic=deterministic)
+            np.testing.assert_array_equal(_bits(a), _bits(b))
+            steps.append(len(obs))
+            return a, None
+
+    run_policy(lambda fam: Both(), scenario, missions[:4], 2, 7, rand)
+    assert len(steps) > 50
+
+
+@pytest.mark.parametrize("algo, kwargs, kind", [
+    ("PPO", {}, "actor_critic_mean"),
+    ("A2C", {}, "actor_critic_mean"),
+    ("PPO", {"use_sde": True}, "policy_predict"),
+    ("SAC", {"buffer_size": 100}, "policy_predict"),
+    ("TD3", {"buffer_size": 100}, "policy_predict"),
+    ("DDPG", {"buffer_size": 100}, "policy_predict"),
+])
+def test_other_sb3_kinds_match_model_predict_bit_for_bit(algo, kwargs, kind):
+    import stable_baselines3 as sb3
+    import torch
+
+    model = getattr(sb3, algo)("MlpPolicy", gym.make("TetherRetrieve-v0"), seed=0, device="cpu", **kwargs)
+    assert sb3_predictor_kind(model) == kind
+    # Large output weights, so that the clip (PPO, A2C) and the tanh squash saturate on some rows.
+    head = model.policy.action_net if hasattr(model.policy, "action_net") else model.policy.actor.mu
+    for p in head.parameters():
+        with torch.no_grad():
+            p.mul_(300.0)
+    batches = _random_batches(model.observation_space.shape[0], seed=1)
+    _assert_same_as_model_predict(model, batches)
+    assert any(np.any(np.abs(model.predict(x, deterministic=True)[0]) == 1.0) for x in batches)
+
+
+def test_the_network_path_leaves_the_policy_in_eval_mode_as_predict_does():
+    pol = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+    pol.model.policy.set_training_mode(True)
+    x = _random_batches(pol.model.observation_space.shape[0], 0)[2]
+    fast = sb3_deterministic_predictor(pol.model)
+    fast(x)
+    assert not pol.model.policy.training
+    assert not any(m.training for m in pol.model.policy.modules())
+
+
+def test_a_replaced_policy_object_gets_a_new_network_path():
+    pol = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+    other = load_policy(PRETRAINED_DIR / "ppo_TetherRetrieve-v0")
+    x = _random_batches(pol.model.observation_space.shape[0], 2)[3]
+    first = pol._predictor()
+    pol.model.policy = other.model.policy
+    assert pol._predictor() is not first
+    np.testing.assert_array_equal(_bits(pol._predictor()(x)), _bits(other.model.predict(x, deterministic=True)[0]))
+
+
+class _Recording:
+    """Not an SB3 model: only ``predict``, which records its calls."""
+
+    observation_space = None
+
+    def __init__(self):
+        self.calls = []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.calls.append((np.array(obs), state, deterministic))
+        return np.full((len(obs), 1), 0.25, dtype=np.float32), "state"
+
+
+def test_anything_else_and_sampling_go_through_model_predict():
+    model = _Recording()
+    pol = LearnedPolicy(model)
+    assert sb3_predictor_kind(model) is None and pol.net_kind is None
+    x = np.zeros((3, 11), dtype=np.float32)
+    a, s = pol.predict(x, state="h")
+    assert s == "state" and a.shape == (3, 1) and model.calls[-1][1:] == ("h", True)
+    # Sampling an SB3 model stays SB3's (its RNG draws), even where the network path exists.
+    shipped = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+    calls = []
+    real = shipped.model.predict
+    shipped.model.predict = lambda *a, **k: calls.append(k["deterministic"]) or real(*a, **k)
+    obs = gym.make("TetherRetrieve-v0").reset(seed=0)[0]
+    shipped.predict(obs[None].repeat(4, 0), deterministic=False)
+    assert calls == [False]
+    shipped.predict(obs[None].repeat(4, 0), deterministic=True)
+    assert calls == [False]
+
+
+def test_a_dict_observation_model_has_no_network_path():
+    import stable_baselines3 as sb3
+    from gymnasium import spaces
+
+    class DictEnv(gym.Env):
+        observation_space = spaces.Dict({"x": spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)})
+        action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return {"x": np.zeros(3, dtype=np.float32)}, {}
+
+        def step(self, action):
+            return {"x": np.zeros(3, dtype=np.float32)}, 0.0, True, False, {}
+
+    model = sb3.PPO("MultiInputPolicy", DictEnv(), n_steps=8, batch_size=8, device="cpu")
+    assert sb3_predictor_kind(model) is None and sb3_deterministic_predictor(model) is None
+
