@@ -4,9 +4,27 @@ equilibrium tension. It is part of the policy, not of the env."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class DecodedObs:
+    """One observation batch decoded once for a mixer (:meth:`ResidualMixer.decode`), so that
+    :meth:`~ResidualMixer.augment` and :meth:`~ResidualMixer.combine` of one ``predict`` share it.
+
+    Attributes:
+        obs: the full env observation as float64, ``(..., OBS_DIM)``.
+        mission: each row's mission (``tether_env.envs.core.mission_params_from_obs``).
+        base_state: the base law's nondimensional state ``(6, ...)`` (its
+            ``state_and_mission``), for a residual on a law that has one; else None.
+    """
+
+    obs: np.ndarray
+    mission: Any
+    base_state: np.ndarray | None = None
 
 
 class ResidualMixer:
@@ -83,42 +101,64 @@ class ResidualMixer:
 
         return mission_params_from_obs(obs, self.params)
 
-    def feature_columns(self, raw_obs: np.ndarray) -> np.ndarray:
+    def decode(self, raw_obs: np.ndarray) -> DecodedObs:
+        """``raw_obs`` decoded once (the missions, and the base law's state for a residual), for
+        ``decoded=`` of :meth:`augment` and :meth:`combine` on the same observation: a policy step
+        then decodes its missions once instead of three times."""
+        from tether_env.envs.core import OBS_DIM
+
+        obs = np.asarray(raw_obs, dtype=np.float64)
+        if obs.shape[-1] != OBS_DIM:
+            self._mission(obs)  # raises: the mission decoder names a short observation, as before the law's state
+        if self.mode == "residual" and hasattr(self.base, "state_and_mission"):
+            state, mp = self.base.state_and_mission(obs)
+            return DecodedObs(obs, mp, state)
+        return DecodedObs(obs, self._mission(obs))
+
+    def feature_columns(self, raw_obs: np.ndarray, decoded: DecodedObs | None = None) -> np.ndarray:
         """``(..., N_FEATURES)`` float32: ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)``,
-        each row with its own mission."""
+        each row with its own mission (``decoded``'s, :meth:`decode` of ``raw_obs``, if given)."""
         obs = np.asarray(raw_obs, dtype=np.float32)
-        mp = self._mission(obs)
+        mp = self._mission(obs) if decoded is None else decoded.mission
         lam = np.maximum(obs[..., 0].astype(np.float64) * mp.lam_ref, 1e-9)
         f1 = np.log(lam / mp.lam_m) / np.log(np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
         f2 = np.arcsinh(np.clip(obs[..., 2].astype(np.float64) / lam, -1e6, 1e6))
         return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
 
-    def augment(self, raw_obs: np.ndarray, net_obs: np.ndarray | None = None) -> np.ndarray:
+    def augment(self, raw_obs: np.ndarray, net_obs: np.ndarray | None = None,
+                decoded: DecodedObs | None = None) -> np.ndarray:
         """The network's input: ``net_obs`` (default ``raw_obs``) plus :meth:`feature_columns` of
         ``raw_obs`` when ``features``. ``net_obs`` is the observation cut to what a model was trained
-        on (:class:`LearnedPolicy`); the features always come from the full ``raw_obs``."""
+        on (:class:`LearnedPolicy`); the features always come from the full ``raw_obs``.
+        ``decoded``: :meth:`decode` of ``raw_obs``, if the caller has it."""
         obs = np.asarray(raw_obs, dtype=np.float32)
         net = obs if net_obs is None else np.asarray(net_obs, dtype=np.float32)
         if not self.features:
             return net
-        return np.concatenate([net, self.feature_columns(obs)], axis=-1)
+        return np.concatenate([net, self.feature_columns(obs, decoded)], axis=-1)
 
-    def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray) -> np.ndarray:
-        """The env action ``(..., 1)`` for the learned action at the full env observation ``raw_obs``."""
+    def combine(self, raw_obs: np.ndarray, learned_action: np.ndarray, decoded: DecodedObs | None = None) -> np.ndarray:
+        """The env action ``(..., 1)`` for the learned action at the full env observation ``raw_obs``
+        (``decoded``: its :meth:`decode`, if the caller has it)."""
         from tether_env.envs.core import tension_hat_to_action
 
         obs = np.asarray(raw_obs, dtype=np.float64)
         a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
         if self.mode == "plain":
             return a.astype(np.float32)[..., None]
-        mp = self._mission(raw_obs)
+        if decoded is None:
+            decoded = self.decode(obs)
+        mp = decoded.mission
         t_eq = 3.0 * obs[..., 0] * mp.lam_ref  # 3 Lambda of each row's mission
         if self.finish is not None:
             lam = obs[..., 0] * mp.lam_ref
             finishing = np.where(mp.l0_km > mp.lm_km, lam < self.finish * mp.lam_m, lam > mp.lam_m / self.finish)
             a = np.where(finishing, 0.0, a)
         if self.mode == "residual":
-            t_base = self.base.tension_hat(obs)
+            if decoded.base_state is not None:  # tension_hat(obs) on the state decoded once
+                t_base = self.base.law(decoded.base_state, mp)
+            else:
+                t_base = self.base.tension_hat(obs)
             if self.units == "equilibrium":
                 unit = t_eq
             else:  # the law's tension as the env would apply it, so that the residual can cut it

@@ -163,8 +163,10 @@ class LearnedPolicy:
             if batch.shape[-1] < self.obs_dim:
                 raise ValueError(f"observation has {batch.shape[-1]} entries; this policy needs at least {self.obs_dim}")
             batch = batch[..., : self.obs_dim]
+        decoded = None
         if self.residual is not None:
-            batch = self.residual.augment(full, batch)
+            decoded = self.residual.decode(full)  # once for the features and the action map
+            batch = self.residual.augment(full, batch, decoded)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
             batch = self.obs_norm.normalize_obs(batch).astype(np.float32)
         net = self._predictor() if deterministic else None  # sampling stays SB3's (its RNG draws)
@@ -174,7 +176,7 @@ class LearnedPolicy:
             action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
         action = np.asarray(action, dtype=np.float32).reshape(batch.shape[0], -1)
         if self.residual is not None:
-            action = self.residual.combine(full, action)
+            action = self.residual.combine(full, action, decoded)
         return (action[0] if single else action), state
 
 

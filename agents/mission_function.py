@@ -51,7 +51,10 @@ class TensionLawPolicy:
         """T_hat for nondimensional states ``(6, ...)`` of missions ``mission`` (TaskParams or MissionBatch)."""
         raise NotImplementedError
 
-    def _state(self, obs: np.ndarray):
+    def state_and_mission(self, obs: np.ndarray) -> "tuple[np.ndarray, Any]":
+        """The law's input from ``(OBS_DIM,)`` or ``(N, OBS_DIM)`` observations: the nondimensional
+        state ``(6, ...)`` (Lambda floored at :data:`LAMBDA_FLOOR`) and each row's mission (TaskParams
+        or MissionBatch), decoded once; ``law(*state_and_mission(obs))`` is :meth:`tension_hat`."""
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
             raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
@@ -61,7 +64,7 @@ class TensionLawPolicy:
 
     def tension_hat(self, obs: np.ndarray) -> np.ndarray:
         """Nondimensional law tension, unclipped, for ``(OBS_DIM,)`` or ``(N, OBS_DIM)`` observations."""
-        state, mp = self._state(obs)
+        state, mp = self.state_and_mission(obs)
         return self.law(state, mp)
 
     def predict(
@@ -72,7 +75,7 @@ class TensionLawPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """SB3-style ``predict``: ``(action, state)``; actions are float32, shape ``(1,)`` or ``(N, 1)``."""
-        s, mp = self._state(observation)
+        s, mp = self.state_and_mission(observation)
         with np.errstate(over="ignore"):  # a huge law tension clips to full tension
             a = tension_hat_to_action(self.law(s, mp), mp)
         return a.astype(np.float32)[..., None], state

@@ -174,3 +174,65 @@ def test_a_dict_observation_model_has_no_network_path():
     model = sb3.PPO("MultiInputPolicy", DictEnv(), n_steps=8, batch_size=8, device="cpu")
     assert sb3_predictor_kind(model) is None and sb3_deterministic_predictor(model) is None
 
+
+
+# -- the missions decoded once per predict ----------------------------------------------------
+
+RANGES = {
+    "TetherDeploy-v0": ("deploy", dict(l0_range_km=(0.5, 5.0), lm_range_km=(20.0, 150.0))),
+    "TetherRetrieve-v0": ("retrieve", dict(l0_range_km=(20.0, 150.0), lm_range_km=(0.5, 5.0))),
+}
+
+
+def _mixed_obs(env_id: str, n: int = 40, steps: int = 4) -> tuple[np.ndarray, object]:
+    """Observations of ``n`` envs each flying its own drawn mission, and the family."""
+    _, kw = RANGES[env_id]
+    venv = gym.make_vec(env_id, num_envs=n, **kw)
+    obs, _ = venv.reset(seed=11)
+    for _ in range(steps):
+        obs, *_ = venv.step(np.zeros((n, 1), np.float32))
+    fam = venv.unwrapped.tether_params
+    venv.close()
+    return obs, fam
+
+
+@pytest.mark.parametrize("env_id", sorted(RANGES))
+@pytest.mark.parametrize("mode, base, features, units", [
+    ("residual", "rate_tracking", True, "law"), ("residual", "rate_tracking", True, "equilibrium"),
+    ("residual", "mission_function", False, "equilibrium"), ("residual", "length_rate", True, "law"),
+    ("equilibrium", "mission_function", True, "equilibrium"), ("plain", "mission_function", True, "equilibrium"),
+])
+def test_a_decoded_observation_gives_the_mixer_the_same_numbers(env_id, mode, base, features, units):
+    from agents.action_map import ResidualMixer
+
+    obs, fam = _mixed_obs(env_id)
+    mixer = ResidualMixer(fam, 0.3, mode, features, base, units)
+    a = np.random.default_rng(0).uniform(-1.2, 1.2, (len(obs), 1)).astype(np.float32)
+    for o, act in ((obs, a), (obs[3], a[3])):
+        dec = mixer.decode(o)
+        assert (dec.base_state is not None) == (mode == "residual")
+        np.testing.assert_array_equal(_bits(mixer.augment(o, decoded=dec)), _bits(mixer.augment(o)))
+        np.testing.assert_array_equal(_bits(mixer.combine(o, act, dec)), _bits(mixer.combine(o, act)))
+
+
+@pytest.mark.parametrize("name", ["ppo_es_TetherRetrieve-v0", "ppo_es_TetherDeploy-v0"])
+def test_one_predict_decodes_the_missions_once(name, monkeypatch):
+    from agents.action_map import ResidualMixer
+    from agents.loading import read_config
+    from tether_env.envs import core
+
+    shipped = load_policy(PRETRAINED_DIR / name)
+    cfg = read_config(PRETRAINED_DIR / name / "config.yaml")
+    obs, fam = _mixed_obs(cfg["env_id"])
+    pol = LearnedPolicy(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg),
+                        obs_dim=shipped.obs_dim)
+    ref = LearnedPolicy(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg),
+                        obs_dim=shipped.obs_dim, use_model_predict=True)
+    expected = ref.predict(obs)[0]
+    calls = []
+    decode = core.mission_params_from_obs
+    monkeypatch.setattr(core, "mission_params_from_obs", lambda o, p: calls.append(np.shape(o)) or decode(o, p))
+    for _ in range(3):
+        a, _ = pol.predict(obs)
+        np.testing.assert_array_equal(_bits(a), _bits(expected))
+    assert calls == [obs.shape] * 3  # features, action map and base law: one decode per step
