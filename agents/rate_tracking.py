@@ -65,6 +65,7 @@ import numpy as np
 
 from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.dynamics import radial_accel_free
+from tether_env.envs.core import MISSION_FIELDS, MissionBatch, TaskParams
 
 __all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains",
            "load_tuned_schedule", "load_tuned_regions", "tuned_law_record", "law_from_record", "check_schedule", "check_region", "in_region", "GAINS_FILE"]
@@ -312,6 +313,9 @@ class RateTrackingPolicy(TensionLawPolicy):
             raise ValueError(f"gains must be a RateTrackingGains or a schedule list, got {gains!r}")
         self.schedule = check_schedule(gains)
         self.gains = self.schedule[0][1]
+        #: ``(mission, state shape, plan)`` of the last :meth:`law` call on a read-only mission
+        #: (:meth:`_plan`): a rollout's decoded missions stay the same object between resets.
+        self._plan_cache: tuple[Any, tuple, tuple] | None = None
 
     @classmethod
     def from_record(cls, env: Any, record: Any) -> "RateTrackingPolicy":
@@ -338,22 +342,56 @@ class RateTrackingPolicy(TensionLawPolicy):
         """The gains a mission from ``l0_km`` to ``lm_km`` flies."""
         return self.entries()[int(self.entry_index(l0_km, lm_km))]
 
-    def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
+    def _plan(self, mission: Any, shape: tuple) -> tuple:
+        """How :meth:`law` splits a batch of states of ``shape`` flying ``mission`` by gain set:
+        ``(gains, None)`` when every row flies one set, else ``(None, groups)`` with one
+        ``(gains, rows mask, lam_m[rows], tension_max_hat[rows] or None)`` per set, in index order.
+
+        Kept for the last mission object while it cannot change: a TaskParams (frozen) or a
+        read-only MissionBatch (``mission_params_from_obs`` returns the same one while a rollout's
+        missions stay), so that the law does not recompute the entries and masks on every step.
+        The cache holds the mission itself, so its identity cannot be reused by another object.
+        """
+        last = self._plan_cache
+        if last is not None and last[0] is mission and last[1] == shape:
+            return last[2]
         idx = self.entry_index(mission.l0_km, mission.lm_km)
         entries = self.entries()
         first = int(idx.flat[0])
         if np.all(idx == first):  # one gain set for every row (a fixed mission, or one entry's missions)
-            return rate_tracking_tension_hat(state, mission.lam_m, entries[first], mission.tension_max_hat)
-        # Each gain set only on its own rows: the law runs on every policy step.
+            plan: tuple = (entries[first], None)
+        else:
+            lam_m = np.broadcast_to(np.asarray(mission.lam_m, dtype=float), shape)
+            t_max = None if mission.tension_max_hat is None else np.broadcast_to(np.asarray(mission.tension_max_hat, dtype=float), shape)
+            groups = []
+            for k in np.unique(idx):
+                rows = idx == k
+                groups.append((entries[k], rows, lam_m[rows], None if t_max is None else t_max[rows]))
+            plan = (None, groups)
+        if _frozen_mission(mission):
+            self._plan_cache = (mission, shape, plan)
+        return plan
+
+    def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
         shape = state[0].shape
-        lam_m = np.broadcast_to(np.asarray(mission.lam_m, dtype=float), shape)
-        t_max = None if mission.tension_max_hat is None else np.broadcast_to(np.asarray(mission.tension_max_hat, dtype=float), shape)
+        gains, groups = self._plan(mission, shape)
+        if groups is None:
+            return rate_tracking_tension_hat(state, mission.lam_m, gains, mission.tension_max_hat)
+        # Each gain set only on its own rows: the law runs on every policy step.
         t_hat = np.empty(shape)
-        for k in np.unique(idx):
-            rows = idx == k
-            t_hat[rows] = rate_tracking_tension_hat(state[:, rows], lam_m[rows], entries[k],
-                                                    None if t_max is None else t_max[rows])
+        for g, rows, lam_m, t_max in groups:
+            t_hat[rows] = rate_tracking_tension_hat(state[:, rows], lam_m, g, t_max)
         return t_hat
 
     def gains_dict(self) -> dict[str, float]:
         return asdict(self.gains)
+
+
+def _frozen_mission(mission: Any) -> bool:
+    """Whether ``mission`` cannot change in place: a TaskParams (a frozen dataclass) or a
+    MissionBatch whose field arrays are read-only (``MissionBatch.freeze``, as decoded batches are)."""
+    if isinstance(mission, TaskParams):
+        return True
+    if isinstance(mission, MissionBatch):
+        return not any(getattr(mission, k).flags.writeable for k in MISSION_FIELDS)
+    return False

@@ -236,3 +236,86 @@ def test_one_predict_decodes_the_missions_once(name, monkeypatch):
         a, _ = pol.predict(obs)
         np.testing.assert_array_equal(_bits(a), _bits(expected))
     assert calls == [obs.shape] * 3  # features, action map and base law: one decode per step
+
+
+# -- the law's split of a batch by gain set, kept while the missions stay ----------------------
+
+
+def _reference_law(pol, state: np.ndarray, mission) -> np.ndarray:
+    """RateTrackingPolicy.law as it was: the entries and masks recomputed on every call."""
+    from agents.rate_tracking import rate_tracking_tension_hat
+
+    idx = pol.entry_index(mission.l0_km, mission.lm_km)
+    entries = pol.entries()
+    shape = state[0].shape
+    lam_m = np.broadcast_to(np.asarray(mission.lam_m, dtype=float), shape)
+    t_max = np.broadcast_to(np.asarray(mission.tension_max_hat, dtype=float), shape)
+    t_hat = np.empty(shape)
+    for k in np.unique(idx):
+        rows = idx == k
+        t_hat[rows] = rate_tracking_tension_hat(state[:, rows], lam_m[rows], entries[k], t_max[rows])
+    return t_hat
+
+
+def _counting(obj, name: str, monkeypatch) -> list:
+    calls: list = []
+    real = getattr(obj, name)
+    monkeypatch.setattr(obj, name, lambda *a, **k: calls.append(1) or real(*a, **k))
+    return calls
+
+
+def _shipped_selector(fam):
+    from agents.gain_selector import GainSelectorPolicy
+
+    return GainSelectorPolicy(fam, PRETRAINED_DIR / "selector_TetherDeploy-v0" / "selector.json")
+
+
+@pytest.mark.parametrize("env_id, make", [
+    ("TetherRetrieve-v0", lambda fam: __import__("agents.rate_tracking").rate_tracking.RateTrackingPolicy(fam)),
+    ("TetherDeploy-v0", lambda fam: __import__("agents.rate_tracking").rate_tracking.RateTrackingPolicy(fam)),
+    ("TetherDeploy-v0", _shipped_selector),
+])
+def test_the_law_splits_a_decoded_batch_once_while_its_missions_stay(env_id, make, monkeypatch):
+    from tether_env.envs import core
+
+    obs, fam = _mixed_obs(env_id, n=60)
+    pol = make(fam)
+    state, mp = pol.state_and_mission(obs)
+    assert isinstance(mp, core.MissionBatch) and not mp.l0_km.flags.writeable
+    assert len(np.unique(pol.entry_index(mp.l0_km, mp.lm_km))) > 1  # several gain sets: the masked path
+    expected = _reference_law(pol, state, mp)
+    calls = _counting(pol, "entry_index", monkeypatch)
+    for _ in range(4):
+        np.testing.assert_array_equal(pol.law(state, mp).view(np.uint64), expected.view(np.uint64))
+        again = pol.state_and_mission(obs)[1]
+        assert again is mp  # the decoder keeps its batch while the rows' missions stay
+    assert len(calls) == 1
+    # Another mission on one row: a new batch, a new split.
+    other = obs.copy()
+    other[0, 9:] = obs[1, 9:]
+    state2, mp2 = pol.state_and_mission(other)
+    assert mp2 is not mp
+    got = pol.law(state2, mp2)
+    assert len(calls) == 2
+    np.testing.assert_array_equal(got.view(np.uint64), _reference_law(pol, state2, mp2).view(np.uint64))
+
+
+def test_a_writeable_mission_batch_is_not_kept():
+    """A batch that may change in place (a TetherBatch's own) is split again on every call."""
+    from agents.rate_tracking import RateTrackingPolicy
+    from tether_env.envs import core
+
+    obs, fam = _mixed_obs("TetherRetrieve-v0", n=60)
+    pol = RateTrackingPolicy(fam)
+    state, frozen = pol.state_and_mission(obs)
+    mp = core.MissionBatch.from_fields(fam, {k: np.array(getattr(frozen, k)) for k in core.MISSION_FIELDS})
+    first = pol.law(state, mp)
+    np.testing.assert_array_equal(first, _reference_law(pol, state, mp))
+    # Move every mission into the first row's gain set, with its target near each tether's length
+    # (the far-off taper saturates), in place: the law must follow.
+    for k in core.MISSION_FIELDS:
+        getattr(mp, k)[:] = getattr(mp, k)[0]
+    mp.lam_m[:] = 1.01 * state[0]
+    moved = pol.law(state, mp)
+    np.testing.assert_array_equal(moved.view(np.uint64), _reference_law(pol, state, mp).view(np.uint64))
+    assert not np.array_equal(moved, first)
