@@ -345,7 +345,8 @@ class RateTrackingPolicy(TensionLawPolicy):
     def _plan(self, mission: Any, shape: tuple) -> tuple:
         """How :meth:`law` splits a batch of states of ``shape`` flying ``mission`` by gain set:
         ``(gains, None)`` when every row flies one set, else ``(None, groups)`` with one
-        ``(gains, rows mask, lam_m[rows], tension_max_hat[rows] or None)`` per set, in index order.
+        ``(gains, rows mask, lam_m[rows], tension_max_hat[rows] or None)`` per distinct set (entries
+        of equal gains share a group), in index order of each set's first entry.
 
         Kept for the last mission object while it cannot change: a TaskParams (frozen) or a
         read-only MissionBatch (``mission_params_from_obs`` returns the same one while a rollout's
@@ -355,8 +356,11 @@ class RateTrackingPolicy(TensionLawPolicy):
         last = self._plan_cache
         if last is not None and last[0] is mission and last[1] == shape:
             return last[2]
-        idx = self.entry_index(mission.l0_km, mission.lm_km)
         entries = self.entries()
+        # Entries with equal gains (e.g. several regions that fly one set) run as one group: the
+        # law is elementwise, so a row's tension does not depend on which rows share its call.
+        same = np.array([next(j for j, h in enumerate(entries) if h == g) for g in entries], dtype=np.int64)
+        idx = same[self.entry_index(mission.l0_km, mission.lm_km)]
         first = int(idx.flat[0])
         if np.all(idx == first):  # one gain set for every row (a fixed mission, or one entry's missions)
             plan: tuple = (entries[first], None)

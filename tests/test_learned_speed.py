@@ -319,3 +319,47 @@ def test_a_writeable_mission_batch_is_not_kept():
     moved = pol.law(state, mp)
     np.testing.assert_array_equal(moved.view(np.uint64), _reference_law(pol, state, mp).view(np.uint64))
     assert not np.array_equal(moved, first)
+
+
+def test_entries_of_equal_gains_run_as_one_group_with_the_same_numbers():
+    """The shipped retrieval regions fly one gain set: one call of the law for the whole batch, the
+    bits of the law split by entry; a set that differs keeps its own group."""
+    import dataclasses
+
+    from agents.rate_tracking import RateTrackingPolicy, load_tuned_regions, load_tuned_schedule
+
+    obs, fam = _mixed_obs("TetherRetrieve-v0", n=80)
+    shipped = RateTrackingPolicy(fam)
+    state, mp = shipped.state_and_mission(obs)
+    assert len(np.unique(shipped.entry_index(mp.l0_km, mp.lm_km))) > 1
+    assert shipped._plan(mp, state[0].shape)[1] is None  # one group
+    np.testing.assert_array_equal(shipped.law(state, mp).view(np.uint64), _reference_law(shipped, state, mp).view(np.uint64))
+    # The same regions, the first with other gains: two groups, still the split law's bits.
+    regions = load_tuned_regions("retrieve")
+    (l0, lm, g0), rest = regions[-1], regions[:-1]
+    pol = RateTrackingPolicy(fam, load_tuned_schedule("retrieve"), rest + [(l0, lm, dataclasses.replace(g0, c=0.4))])
+    _, groups = pol._plan(mp, state[0].shape)
+    assert groups is not None and len(groups) == 2
+    np.testing.assert_array_equal(pol.law(state, mp).view(np.uint64), _reference_law(pol, state, mp).view(np.uint64))
+
+
+def test_the_law_is_elementwise_to_the_bit():
+    """The premise of running entries of equal gains as one group (and of every batched rollout): a
+    row's tension is the same bits whichever rows share its call."""
+    from agents.rate_tracking import load_tuned_regions, load_tuned_schedule, rate_tracking_tension_hat
+
+    rng = np.random.default_rng(5)
+    n = 4099
+    state = np.stack([rng.uniform(0.01, 50.0, n), rng.normal(0, 0.5, n), rng.normal(0, 0.5, n),
+                      rng.normal(0, 0.5, n), rng.normal(0, 0.3, n), rng.normal(0, 0.5, n)])
+    lam_m, t_max = rng.uniform(0.5, 40.0, n), rng.uniform(1.0, 100.0, n)
+    sets = [g for *_, g in load_tuned_regions("retrieve")[:1]] + [g for _, g in load_tuned_schedule("deploy")]
+    for g in sets:
+        whole = rate_tracking_tension_hat(state, lam_m, g, t_max).view(np.uint64)
+        for frac in (0.003, 0.3, 0.9):
+            m = rng.random(n) < frac
+            part = rate_tracking_tension_hat(state[:, m], lam_m[m], g, t_max[m]).view(np.uint64)
+            np.testing.assert_array_equal(part, whole[m])
+        for i in range(0, n, 409):
+            one = rate_tracking_tension_hat(state[:, i:i + 1].copy(), lam_m[i:i + 1].copy(), g, t_max[i:i + 1].copy())
+            assert one.view(np.uint64)[0] == whole[i]
