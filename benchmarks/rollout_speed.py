@@ -2,8 +2,8 @@
 
 Run:  python benchmarks/rollout_speed.py [--missions 38] [--starts 10] [--repeats 3] [--profile N]
 
-The episode set is :func:`agents.tune_classical.run_policy`'s over the retrieval family: ``--missions``
-missions drawn from the issue's ranges (the paper's case first; :func:`agents.tune_classical.training_set`,
+The episode set is :func:`agents.evaluation.rollout.run_policy`'s over the retrieval family: ``--missions``
+missions drawn from the issue's ranges (the paper's case first; :func:`agents.evaluation.missions.training_set`,
 with its start half-widths) x ``--starts`` seeded starts each, all in one :class:`TetherBatch`
 (38 x 10 = 380 episodes by default). Rows:
 
@@ -40,8 +40,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from agents import tune_classical as tc  # noqa: E402
-from agents.learned import load_learned_policy  # noqa: E402
+from agents.evaluation.missions import family_params, training_set  # noqa: E402
+from agents.evaluation.rollout import run_policy  # noqa: E402
+from agents.evaluation.scores import box_distance  # noqa: E402
+from agents.loading import load_policy  # noqa: E402
 from agents.rate_tracking import RateTrackingPolicy  # noqa: E402
 from tether_env.envs.tether_vector import TetherBatch  # noqa: E402
 
@@ -72,7 +74,7 @@ class Recorder:
 def episode_set(n_missions: int, n_starts: int) -> tuple[list[tuple[float, float]], dict]:
     if n_missions < 1 or n_starts < 1:
         raise ValueError(f"need --missions >= 1 and --starts >= 1, got {n_missions} and {n_starts}")
-    return tc.training_set(SCENARIO, n_missions, SEED)
+    return training_set(SCENARIO, n_missions, SEED)
 
 
 def run(make_policy: Callable, missions, rand, n_starts: int) -> tuple[float, Recorder, list]:
@@ -84,14 +86,14 @@ def run(make_policy: Callable, missions, rand, n_starts: int) -> tuple[float, Re
         return box["rec"]
 
     t0 = time.perf_counter()
-    res = tc.run_policy(make, SCENARIO, missions, n_starts, SEED, rand)
+    res = run_policy(make, SCENARIO, missions, n_starts, SEED, rand)
     return time.perf_counter() - t0, box["rec"], res
 
 
 def replay(actions: list[np.ndarray], missions, rand, n_starts: int) -> tuple[float, int, list]:
     """run_policy's loop with the recorded actions instead of a policy: wall time (s), env steps, results."""
     t0 = time.perf_counter()
-    fam = tc.family_params(SCENARIO, rand)
+    fam = family_params(SCENARIO, rand)
     ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
     n = len(ms)
     b = TetherBatch(fam, n)
@@ -107,7 +109,7 @@ def replay(actions: list[np.ndarray], missions, rand, n_starts: int) -> tuple[fl
             _, term, trunc = b.step(actions[k], idx)
             k += 1
             steps += idx.size
-            d = tc.box_distance(b.state[:, idx], b._params(idx))
+            d = box_distance(b.state[:, idx], b._params(idx))
             closest[idx] = np.minimum(closest[idx], d)
             end = idx[term | trunc]
             t_end[end] = b.steps[end] * fam.control_interval_min
@@ -136,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.torch_threads)
     missions, rand = episode_set(args.missions, args.starts)
     n_ep = len(missions) * args.starts
-    shipped = load_learned_policy(POLICY_DIR)
+    shipped = load_policy(POLICY_DIR)
     rows = {
         "law": lambda fam: RateTrackingPolicy(fam),
         "policy": lambda fam: shipped,
