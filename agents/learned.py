@@ -70,6 +70,13 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
     post-processing: ``unscale_action`` for a squashed policy, else the clip to the action bounds.
     The policy is put in eval mode as ``predict`` does, but only when it is in training mode (a
     recursive ``set_training_mode`` on every call is most of SB3's overhead).
+
+    SB3's default PPO/A2C actor (a flatten extractor on a 1-D Box, an MLP of ``Linear``, ``Tanh``
+    and ``ReLU`` modules, a ``Linear`` action net) runs as the modules' own functional calls
+    (``F.linear``, ``torch.tanh``, ``torch.relu``) on their current parameters: the same kernels
+    without the module and extractor dispatch (``preprocess_obs`` is ``.float()``, a no-op on float32,
+    and the flatten of a 2-D batch is the batch). A module with a hook on it goes through the module
+    calls instead.
     """
     kind = sb3_predictor_kind(model)
     if kind is None:
@@ -80,6 +87,9 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
     policy = model.policy
     obs_shape, act_shape = tuple(policy.observation_space.shape), tuple(policy.action_space.shape)
     low, high = policy.action_space.low, policy.action_space.high
+    plain = _plain_actor_layers(policy) if kind == "actor_critic_mean" else None
+    # policy.device walks the parameters on every call; a parameter's device follows .to() too.
+    first_param = next(iter(policy.parameters()), None)
 
     def predict(batch: np.ndarray) -> np.ndarray:
         obs = np.array(batch)  # obs_to_tensor's own copy: the same contiguous tensor
@@ -88,8 +98,13 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
         if policy.training:
             policy.set_training_mode(False)
         with th.no_grad():
-            t = th.as_tensor(obs, device=policy.device)
-            if kind == "actor_critic_mean":
+            t = th.as_tensor(obs, device=policy.device if first_param is None else first_param.device)
+            if plain is not None and not _hooked(plain[1]):
+                x = t.float()  # preprocess_obs of a Box; the flatten of (N, n) is x itself
+                for op, m, linear in plain[0]:
+                    x = op(x, m.weight, m.bias) if linear else op(x)
+                actions = x
+            elif kind == "actor_critic_mean":
                 features = BaseModel.extract_features(policy, t, policy.pi_features_extractor)
                 actions = policy.action_net(policy.mlp_extractor.forward_actor(features))
             else:
@@ -100,7 +115,43 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
         return np.clip(actions, low, high)
 
     predict.kind = kind  # type: ignore[attr-defined]
+    predict.functional = plain is not None  # type: ignore[attr-defined]  (the layers as functional calls)
     return predict
+
+
+def _plain_actor_layers(policy: Any) -> tuple[list[tuple[Callable, Any, bool]], list[Any]] | None:
+    """SB3's default actor (see :func:`sb3_deterministic_predictor`) as ``(layers, called)``: the
+    layers ``(op, module, is_linear)``, run as ``op(x, m.weight, m.bias)`` for a Linear and ``op(x)``
+    for an activation, and every module whose ``__call__`` SB3's path makes (for the hook check);
+    None for anything else (another extractor, module type or activation)."""
+    import torch as th
+    from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
+
+    ext = policy.pi_features_extractor
+    if (type(ext) is not FlattenExtractor or type(ext.flatten) is not th.nn.Flatten or ext.flatten.start_dim != 1
+            or len(policy.observation_space.shape) != 1 or type(policy.mlp_extractor) is not MlpExtractor
+            or type(policy.mlp_extractor.policy_net) is not th.nn.Sequential or type(policy.action_net) is not th.nn.Linear):
+        return None
+    layers: list[tuple[Callable, Any, bool]] = []
+    for m in [*policy.mlp_extractor.policy_net, policy.action_net]:
+        if type(m) is th.nn.Linear:
+            layers.append((th.nn.functional.linear, m, True))  # nn.Linear.forward
+        elif type(m) is th.nn.Tanh:
+            layers.append((th.tanh, m, False))  # nn.Tanh.forward
+        elif type(m) is th.nn.ReLU and not m.inplace:
+            layers.append((th.relu, m, False))  # nn.ReLU.forward (F.relu, not in place)
+        else:
+            return None
+    return layers, [ext, ext.flatten, policy.mlp_extractor.policy_net, *(m for _, m, _ in layers)]
+
+
+def _hooked(called: list[Any]) -> bool:
+    """Whether SB3's module calls would run a forward hook (global, or on one of ``called``)."""
+    from torch.nn.modules import module as tm
+
+    if tm._global_forward_hooks or tm._global_forward_pre_hooks:
+        return True
+    return any(m._forward_hooks or m._forward_pre_hooks for m in called)
 
 
 class LearnedPolicy:

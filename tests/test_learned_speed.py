@@ -51,6 +51,7 @@ def test_the_shipped_models_are_all_found():
 def test_a_shipped_model_takes_the_network_path_and_matches_model_predict_bit_for_bit(name):
     pol = load_policy(PRETRAINED_DIR / name)
     assert pol.net_kind == "actor_critic_mean"  # no silent fallback to model.predict for the shipped kind
+    assert pol._predictor().functional  # SB3's default actor: its layers as functional calls
     n_in = pol.model.observation_space.shape[0]
     batches = _random_batches(n_in, seed=len(name))
     _assert_same_as_model_predict(pol.model, batches)
@@ -363,3 +364,32 @@ def test_the_law_is_elementwise_to_the_bit():
         for i in range(0, n, 409):
             one = rate_tracking_tension_hat(state[:, i:i + 1].copy(), lam_m[i:i + 1].copy(), g, t_max[i:i + 1].copy())
             assert one.view(np.uint64)[0] == whole[i]
+
+
+def test_a_hooked_module_is_called_as_sb3_calls_it():
+    """Forward hooks (on a layer, a pre-hook on an activation, or global) change what model.predict
+    gives; the network path then calls the modules, and stays bit for bit model.predict's."""
+    import torch
+
+    pol = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+    p = pol.model.policy
+    x = _random_batches(pol.model.observation_space.shape[0], 4)[3]
+    fast = sb3_deterministic_predictor(pol.model)
+    plain = fast(x)
+    hooks = [p.action_net.register_forward_hook(lambda m, i, o: o * 0.5),
+             p.mlp_extractor.policy_net[1].register_forward_pre_hook(lambda m, i: (i[0] * 2.0,))]
+    try:
+        ref = pol.model.predict(x, deterministic=True)[0]
+        assert not np.array_equal(ref, plain)
+        np.testing.assert_array_equal(_bits(fast(x)), _bits(ref))
+    finally:
+        for h in hooks:
+            h.remove()
+    g = torch.nn.modules.module.register_module_forward_hook(lambda m, i, o: o + 0.01 if isinstance(m, torch.nn.Linear) else o)
+    try:
+        ref = pol.model.predict(x, deterministic=True)[0]
+        assert not np.array_equal(ref, plain)
+        np.testing.assert_array_equal(_bits(fast(x)), _bits(ref))
+    finally:
+        g.remove()
+    np.testing.assert_array_equal(_bits(fast(x)), _bits(plain))
