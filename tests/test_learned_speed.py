@@ -13,6 +13,17 @@ from agents.loading import PRETRAINED_DIR, load_policy
 SHIPPED_SB3 = sorted(p.parent.name for p in PRETRAINED_DIR.glob("*/model.zip"))
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """One intra-op thread, as the CLIs run: torch's default spins against the other tests' load."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _bits(a: np.ndarray) -> np.ndarray:
     """The float32 bit patterns (so that -0.0 differs from 0.0 and NaN from NaN of another payload)."""
     a = np.asarray(a)
@@ -393,3 +404,70 @@ def test_a_hooked_module_is_called_as_sb3_calls_it():
     finally:
         g.remove()
     np.testing.assert_array_equal(_bits(fast(x)), _bits(plain))
+
+
+# -- the evaluation runner's loop --------------------------------------------------------------
+
+
+def _reference_run_policy(make_policy, scenario, missions, n_starts, seed, randomize=None, deadline_min=None):
+    """agents.evaluation.rollout.run_policy's loop as it was: every array indexed by the alive rows."""
+    from agents.evaluation.missions import family_params
+    from agents.evaluation.scores import box_distance
+    from tether_env.envs.tether_vector import TetherBatch
+
+    fam = family_params(scenario, randomize, deadline_min)
+    ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
+    n = len(ms)
+    b = TetherBatch(fam, n)
+    b.seed_envs(list(range(n)), [seed + i for i in range(n)])
+    b.reset_envs(np.arange(n), missions=ms)
+    pol = make_policy(fam)
+    alive = np.ones(n, dtype=bool)
+    t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
+    closest = np.full(n, np.inf)
+    if deadline_min is not None:
+        hold = np.full((fam.hold_steps, n), np.inf)
+    with np.errstate(all="ignore"):
+        while alive.any():
+            idx = np.flatnonzero(alive)
+            a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
+            _, term, trunc = b.step(a, idx)
+            d = box_distance(b.state[:, idx], b._params(idx))
+            if deadline_min is None:
+                closest[idx] = np.minimum(closest[idx], d)
+            else:
+                hold[b.steps[idx] % fam.hold_steps, idx] = d
+                closest[idx] = np.minimum(closest[idx], hold[:, idx].max(axis=0))
+            end = idx[term | trunc]
+            t_end[end] = b.steps[end] * fam.control_interval_min
+            ok[end] = b.success[end]
+            reason[end] = b.reason[end]
+            alive[end] = False
+    return [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
+
+
+@pytest.mark.parametrize("scenario, deadline_min, learned", [
+    ("retrieve", None, True), ("deploy", None, False), ("deploy", 60.0, False), ("retrieve", 150.0, False),
+])
+def test_run_policy_gives_the_results_of_its_loop_indexed_by_the_alive_rows(scenario, deadline_min, learned):
+    from agents.evaluation.rollout import run_policy
+    from agents.rate_tracking import RateTrackingPolicy
+    from agents.tune_classical import training_set
+
+    missions, rand = training_set(scenario, 3, 2)
+    if learned:
+        shipped = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+
+        def make(fam):
+            from agents.action_map import ResidualMixer
+            from agents.loading import read_config
+
+            cfg = read_config(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0" / "config.yaml")
+            return LearnedPolicy(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg),
+                                 obs_dim=shipped.obs_dim)
+    else:
+        make = RateTrackingPolicy
+    got = run_policy(make, scenario, missions, 2, 40, rand, deadline_min=deadline_min)
+    want = _reference_run_policy(make, scenario, missions, 2, 40, rand, deadline_min=deadline_min)
+    assert got == want
+    assert len({r[1] for r in got}) > 1  # episodes end at different steps: the whole and the indexed step

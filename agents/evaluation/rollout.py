@@ -60,21 +60,26 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     with np.errstate(all="ignore"):
         while alive.any():
             idx = np.flatnonzero(alive)
+            # While every episode runs, the batch steps whole (slices, not index copies of every
+            # array: the same numbers, the env's step is elementwise per row).
+            rows = None if idx.size == n else idx
             if hasattr(pol, "set_rows"):
                 pol.set_rows(idx)
             a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
-            _, term, trunc = b.step(a, idx)
-            d = box_distance(b.state[:, idx], b._params(idx))
+            _, term, trunc = b.step(a, rows)
+            d = box_distance(b.state if rows is None else b.state[:, idx], b._params(rows))
             if deadline_min is None:
                 closest[idx] = np.minimum(closest[idx], d)
             else:
                 hold[b.steps[idx] % fam.hold_steps, idx] = d
                 closest[idx] = np.minimum(closest[idx], hold[:, idx].max(axis=0))
-            end = idx[term | trunc]
-            t_end[end] = b.steps[end] * fam.control_interval_min
-            ok[end] = b.success[end]
-            reason[end] = b.reason[end]
-            alive[end] = False
+            done = term | trunc
+            if done.any():
+                end = idx[done]
+                t_end[end] = b.steps[end] * fam.control_interval_min
+                ok[end] = b.success[end]
+                reason[end] = b.reason[end]
+                alive[end] = False
     return [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
 
 
