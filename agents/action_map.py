@@ -142,7 +142,8 @@ class ResidualMixer:
         (``decoded``: its :meth:`decode`, if the caller has it)."""
         from tether_env.envs.core import tension_hat_to_action
 
-        obs = np.asarray(raw_obs, dtype=np.float64)
+        # The decoded float64 observation, if given: the same numbers without another copy.
+        obs = np.asarray(raw_obs, dtype=np.float64) if decoded is None else decoded.obs
         a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
         if self.mode == "plain":
             return a.astype(np.float32)[..., None]

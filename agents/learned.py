@@ -219,7 +219,7 @@ class LearnedPolicy:
             decoded = self.residual.decode(full)  # once for the features and the action map
             batch = self.residual.augment(full, batch, decoded)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
-            batch = self.obs_norm.normalize_obs(batch).astype(np.float32)
+            batch = self.obs_norm.normalize_obs(batch).astype(np.float32, copy=False)
         net = self._predictor() if deterministic else None  # sampling stays SB3's (its RNG draws)
         if net is not None and batch.ndim == 2:
             action = net(batch)  # a stateless policy: SB3 would hand ``state`` back unchanged
