@@ -6,10 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from tether_env.envs.core import OBS_DIM, TaskParams, state_and_mission_from_obs, tension_hat_to_action
+from tether_env.envs.core import OBS_DIM, MissionBatch, TaskParams, state_and_mission_from_obs, tension_hat_to_action
 from tether_env.mission import tension_law_batch
 
-__all__ = ["MissionFunctionPolicy", "TensionLawPolicy", "find_task_params"]
+__all__ = ["MissionFunctionPolicy", "RowMissions", "TensionLawPolicy", "find_task_params", "state_from_obs_rows"]
 
 
 def find_task_params(env: Any) -> TaskParams:
@@ -36,6 +36,57 @@ def find_task_params(env: Any) -> TaskParams:
 LAMBDA_FLOOR = 1e-12
 
 
+def _row_keys(obs: np.ndarray) -> np.ndarray:
+    """One uint64 a row: the bits of its float32 ``ln l0, ln lm`` entries, which the decoder reads."""
+    return obs[:, OBS_DIM - 2:].astype(np.float32).view(np.uint64)[:, 0]
+
+
+class RowMissions:
+    """A batch of decoded missions by row, so that a batch of some of its rows takes them.
+
+    A rollout's batch loses the rows of the episodes that end; each such step decodes its missions
+    again (``mission_params_from_obs`` keeps only its last batch, by the whole batch's entries),
+    about half a millisecond of array arithmetic for a few hundred rows. A row's decoded mission is
+    a function of its two float32 entries alone (``MissionBatch.from_lengths`` is elementwise), so
+    the rows of an earlier decode serve it: ``lookup`` gives this batch itself for the same entries
+    (the same object, which the laws' caches key on), a frozen ``take`` of its rows when every row's
+    entries are among its rows', and None (decode) otherwise, or when all rows fly one mission (the
+    decoder then gives a TaskParams).
+    """
+
+    def __init__(self, obs: np.ndarray, mission: MissionBatch):
+        self._set(_row_keys(obs), mission)
+
+    def _set(self, keys: np.ndarray, mission: MissionBatch) -> None:
+        self.keys, self.mission = keys, mission
+        self.order = np.argsort(keys, kind="stable")
+        self.sorted_keys = keys[self.order]
+
+    def lookup(self, obs: np.ndarray) -> MissionBatch | None:
+        """The missions of ``(N, OBS_DIM)`` (finite) observations from the kept rows, or None."""
+        keys = _row_keys(obs)
+        if keys.shape == self.keys.shape and np.array_equal(keys, self.keys):
+            return self.mission
+        if keys.size == 0 or (keys == keys[0]).all():
+            return None
+        pos = np.minimum(np.searchsorted(self.sorted_keys, keys), self.sorted_keys.size - 1)
+        if not np.array_equal(self.sorted_keys[pos], keys):
+            return None
+        sub = self.mission.take(self.order[pos]).freeze()
+        self._set(keys, sub)
+        return sub
+
+
+def state_from_obs_rows(obs: np.ndarray, mission: MissionBatch) -> np.ndarray:
+    """``tether_env.envs.core.state_and_mission_from_obs``'s state of finite ``(N, OBS_DIM)`` float64
+    observations whose missions are ``mission`` (decoded already): the same operations on the same
+    strided rows (``obs.T`` is its ``moveaxis``), so the same bits (tests/test_learned_speed.py)."""
+    o = obs.T
+    if (o[0] < 0).any():
+        raise ValueError(f"observation[0] = l / max(l0, lm) must be >= 0 (a tether length), got {o[0].min()}")
+    return np.stack([o[0] * mission.lam_ref, o[2], np.arctan2(o[3], o[4]), np.sinh(o[5]), o[6], np.sinh(o[7])])
+
+
 class TensionLawPolicy:
     """A policy from a tension law: subclasses give ``law(state, mission)``; this maps it to actions.
 
@@ -58,7 +109,18 @@ class TensionLawPolicy:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape[-1] != OBS_DIM or obs.ndim not in (1, 2):
             raise ValueError(f"observation must have shape ({OBS_DIM},) or (N, {OBS_DIM}), got {obs.shape}")
+        memo: RowMissions | None = getattr(self, "_row_missions", None)
+        if memo is not None and obs.ndim == 2:
+            if not np.isfinite(obs).all():
+                raise ValueError("observation must be finite")  # state_and_mission_from_obs's check
+            mp = memo.lookup(obs)
+            if mp is not None:
+                state = state_from_obs_rows(obs, mp)
+                state[0] = np.maximum(state[0], LAMBDA_FLOOR)
+                return state, mp
         state, mp = state_and_mission_from_obs(obs, self.params)
+        if obs.ndim == 2 and isinstance(mp, MissionBatch):
+            self._row_missions = RowMissions(obs, mp)
         state[0] = np.maximum(state[0], LAMBDA_FLOOR)
         return state, mp
 

@@ -247,7 +247,9 @@ def test_one_predict_decodes_the_missions_once(name, monkeypatch):
     for _ in range(3):
         a, _ = pol.predict(obs)
         np.testing.assert_array_equal(_bits(a), _bits(expected))
-    assert calls == [obs.shape] * 3  # features, action map and base law: one decode per step
+    # Features, action map and base law share one decode (three before); the same rows again come
+    # from the base law's kept rows, without a decode.
+    assert calls == [obs.shape]
 
 
 # -- the law's split of a batch by gain set, kept while the missions stay ----------------------
@@ -471,3 +473,82 @@ def test_run_policy_gives_the_results_of_its_loop_indexed_by_the_alive_rows(scen
     want = _reference_run_policy(make, scenario, missions, 2, 40, rand, deadline_min=deadline_min)
     assert got == want
     assert len({r[1] for r in got}) > 1  # episodes end at different steps: the whole and the indexed step
+
+
+# -- the rows of an earlier decode serve a batch of some of its rows ----------------------------
+
+
+def _core_state_and_mission(pol, obs):
+    from agents.mission_function import LAMBDA_FLOOR
+    from tether_env.envs import core
+
+    state, mp = core.state_and_mission_from_obs(np.asarray(obs, dtype=np.float64), pol.params)
+    state[0] = np.maximum(state[0], LAMBDA_FLOOR)
+    return state, mp
+
+
+def _assert_same_missions(a, b) -> None:
+    from tether_env.envs import core
+
+    assert type(a) is type(b)
+    for k in core.MISSION_FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(a, k)).view(np.uint64), np.asarray(getattr(b, k)).view(np.uint64))
+
+
+@pytest.mark.parametrize("env_id", sorted(RANGES))
+def test_a_batch_of_some_rows_takes_their_decoded_missions_with_the_decoders_bits(env_id, monkeypatch):
+    """As episodes leave a rollout's batch, the law serves the remaining rows from its last decode:
+    the same state and mission bits as decoding them, and no decode; a new mission decodes again."""
+    from agents.rate_tracking import RateTrackingPolicy
+    from tether_env.envs import core
+
+    obs, fam = _mixed_obs(env_id, n=60)
+    obs = np.concatenate([obs, obs[:20]])  # rows that share a mission, as the starts of one mission do
+    pol = RateTrackingPolicy(fam)
+    first = pol.state_and_mission(obs)[1]
+    assert isinstance(first, core.MissionBatch)
+    decodes = []
+    real = core.mission_params_from_obs
+    monkeypatch.setattr(core, "mission_params_from_obs", lambda o, p: decodes.append(len(o)) or real(o, p))
+    rng = np.random.default_rng(3)
+    rows = np.arange(len(obs))
+    while rows.size > 2:
+        rows = np.sort(rng.choice(rows, rows.size - int(rng.integers(1, 6)), replace=False))
+        o = obs[rows] + np.float32(0.0)
+        state, mp = pol.state_and_mission(o)
+        if len(np.unique(o[:, 9:], axis=0)) == 1:  # one mission: the decoder's TaskParams
+            decodes.clear()
+            continue
+        assert pol.state_and_mission(o)[1] is mp  # the same rows again: the same object
+        n = len(decodes)
+        want_state, want_mp = _core_state_and_mission(pol, o)
+        decodes[n:] = []
+        np.testing.assert_array_equal(state.view(np.uint64), want_state.view(np.uint64))
+        _assert_same_missions(mp, want_mp)
+        np.testing.assert_array_equal(pol.law(state, mp).view(np.uint64), _reference_law(pol, want_state, want_mp).view(np.uint64))
+    assert decodes == []
+    # One mission left: the decoder's TaskParams, as before.
+    one = obs[[0, 60]]
+    assert isinstance(pol.state_and_mission(one)[1], core.TaskParams) and decodes == [2]
+    # A row flying a mission the kept rows do not: decoded.
+    other = obs[:5].copy()
+    other[0, 10] = np.float32(np.log(3.3 if env_id == "TetherRetrieve-v0" else 33.0))
+    _, mp = pol.state_and_mission(other)
+    assert decodes[-1] == 5
+    _assert_same_missions(mp, _core_state_and_mission(pol, other)[1])
+
+
+def test_the_kept_rows_path_refuses_what_the_decoder_refuses():
+    from agents.rate_tracking import RateTrackingPolicy
+
+    obs, fam = _mixed_obs("TetherRetrieve-v0", n=10)
+    pol = RateTrackingPolicy(fam)
+    pol.state_and_mission(obs)
+    bad = obs[:6].copy()
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="observation must be finite"):
+        pol.state_and_mission(bad)
+    bad = obs[:6].copy()
+    bad[2, 0] = -0.5
+    with pytest.raises(ValueError, match=r"observation\[0\] = l / max\(l0, lm\) must be >= 0"):
+        pol.state_and_mission(bad)
