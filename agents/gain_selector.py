@@ -17,7 +17,7 @@ feedback (every arm's outcome is measured), solved by regression.
 
 The inputs are the mission alone, so the choice is a function of the observation's entries 9-10
 (``ln l0``, ``ln lm``) and stays fixed for the whole episode: the policy is stateless, like the
-law (it only keeps its last answer, to skip the network while the batch's missions stay the same). Where a mission lies outside the training ranges the network extrapolates; the comparison's
+law (it only keeps its last answers, to skip the network while a batch flies missions it has answered for). Where a mission lies outside the training ranges the network extrapolates; the comparison's
 missions lie inside them.
 """
 
@@ -171,14 +171,31 @@ class GainSelectorPolicy(RateTrackingPolicy):
         return list(self.selector.entries)
 
     def entry_index(self, l0_km: Any, lm_km: Any) -> np.ndarray:
-        # The law asks on every step, and the missions change only when rows join or leave the batch.
+        # The law asks when the batch's missions change: when rows join or leave it.
         l0, lm = np.asarray(l0_km, dtype=np.float64), np.asarray(lm_km, dtype=np.float64)
         last = self._last
         if last is not None and np.array_equal(last[0], l0) and np.array_equal(last[1], lm):
             return last[2]
-        idx = self.selector.choose(l0, lm)
+        idx = self._kept_choices(l0, lm)
+        if idx is None:
+            idx = self.selector.choose(l0, lm)
         self._last = (l0.copy(), lm.copy(), idx)
         return idx
+
+    def _kept_choices(self, l0: np.ndarray, lm: np.ndarray) -> np.ndarray | None:
+        """The last answer's choices for a batch whose every mission it answered for (rows that
+        left a rollout's batch), or None. A mission's choice then stays fixed for its episode: the
+        network on another batch gives costs that can differ in the last bits (BLAS), never near a
+        tie (the shipped selector's two best costs differ by at least 1e-5 relative), but the
+        choice is the mission's and is not asked again."""
+        last = self._last
+        if last is None or l0.ndim != 1 or l0.shape != lm.shape or last[0].ndim != 1:
+            return None
+        answered = dict(zip(zip(last[0].tolist(), last[1].tolist()), last[2].tolist()))
+        try:
+            return np.array([answered[k] for k in zip(l0.tolist(), lm.tolist())], dtype=last[2].dtype)
+        except KeyError:  # a mission it has not answered for: ask the network on the whole batch
+            return None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -552,3 +552,26 @@ def test_the_kept_rows_path_refuses_what_the_decoder_refuses():
     bad[2, 0] = -0.5
     with pytest.raises(ValueError, match=r"observation\[0\] = l / max\(l0, lm\) must be >= 0"):
         pol.state_and_mission(bad)
+
+
+def test_the_selector_keeps_its_choices_for_the_missions_it_answered_for(monkeypatch):
+    """Rows leaving the batch do not ask the selector's network again; the kept choices are the
+    ones it gives on the smaller batch; an unseen mission asks it on the whole batch."""
+    obs, fam = _mixed_obs("TetherDeploy-v0", n=80)
+    pol = _shipped_selector(fam)
+    _, mp = pol.state_and_mission(obs)
+    first = pol.entry_index(mp.l0_km, mp.lm_km)
+    assert len(np.unique(first)) > 1
+    calls = _counting(pol.selector, "choose", monkeypatch)
+    rng = np.random.default_rng(8)
+    rows = np.arange(len(obs))
+    for _ in range(6):
+        rows = np.sort(rng.choice(rows, rows.size - 9, replace=False))
+        got = pol.entry_index(mp.l0_km[rows], mp.lm_km[rows])
+        np.testing.assert_array_equal(got, first[rows])
+    assert len(calls) == 0
+    np.testing.assert_array_equal(pol.selector.choose(mp.l0_km[rows], mp.lm_km[rows]), first[rows])
+    l0, lm = mp.l0_km[rows].copy(), mp.lm_km[rows].copy()
+    lm[0] *= 1.01
+    pol.entry_index(l0, lm)
+    assert len(calls) == 2
