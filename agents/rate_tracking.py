@@ -67,7 +67,8 @@ from agents.mission_function import TensionLawPolicy, find_task_params
 from tether_env.dynamics import radial_accel_free
 from tether_env.envs.core import MISSION_FIELDS, MissionBatch, TaskParams
 
-__all__ = ["RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "load_tuned_gains",
+__all__ = ["GainRows", "RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "rate_tracking_tension_hat_rows",
+           "load_tuned_gains",
            "load_tuned_schedule", "load_tuned_regions", "tuned_law_record", "law_from_record", "check_schedule", "check_region", "in_region", "GAINS_FILE"]
 
 GAINS_FILE = Path(__file__).with_name("rate_tracking_gains.json")
@@ -185,6 +186,64 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
         coast = (dlam > 0.0) & (dlam > lam * u) & (dlam < v_brake)  # coasting only brakes a payout
         if g.hold_frac > 0.0:
             coast &= lam < g.hold_frac * lam_m  # only the initial burst coasts, not the hold
+        t_hat = np.where(coast, 0.0, t_hat)
+    return t_hat
+
+
+class GainRows:
+    """Per-row gains for :func:`rate_tracking_tension_hat_rows`: each :class:`RateTrackingGains`
+    field as an array (the row's gain set's value), with the scalars the law derives from a set
+    (``log_taper = math.log(taper)``, ``a0_sq = phi_a0**2``) computed per set as the law computes them.
+
+    Args:
+        entries: the gain sets.
+        idx: each row's index in ``entries`` (any shape: the rows' shape).
+    """
+
+    def __init__(self, entries: list[RateTrackingGains], idx: np.ndarray):
+        idx = np.asarray(idx, dtype=np.int64)
+        self.shape = idx.shape
+        for f in fields(RateTrackingGains):
+            setattr(self, f.name, np.array([getattr(g, f.name) for g in entries], dtype=np.float64)[idx])
+        self.log_taper = np.array([math.log(g.taper) for g in entries])[idx]
+        self.a0_sq = np.array([g.phi_a0**2 for g in entries])[idx]
+        # Which rows take each branch of the scalar law (a branch no row takes is skipped).
+        self.off, self.slowed = self.phi_off > 0.0, self.phi_a0 != 0.0
+        self.gated, self.held, self.braked = self.kp != 0.0, self.hold_frac > 0.0, self.brake_frac > 0.0
+
+
+def rate_tracking_tension_hat_rows(state: np.ndarray, lam_m: Any, g: GainRows, tension_max_hat: Any = None) -> np.ndarray:
+    """:func:`rate_tracking_tension_hat` with each row's own gains (``g``), in one pass over the
+    batch: row ``i`` gets the bits the scalar law gives it with its gain set (the same operations
+    in the same order, each branch on the rows whose set takes it), so a batch of several gain sets
+    costs one call instead of one per set. ``lam_m`` and ``tension_max_hat`` broadcast to the rows."""
+    lam, dlam, th, dth, ph, dph = state
+    f = np.clip(np.log(lam / lam_m) / g.log_taper, -1.0, 1.0)
+    a, b = dph * dph, 4.0 * ph * ph
+    amp2 = ph * ph + 0.25 * a
+    depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
+    if g.off.any():  # the modulation shuts off as A falls to phi_off (rows with phi_off > 0)
+        off = np.where(g.off, g.phi_off, 1.0)  # a divisor for every row; the others keep depth
+        depth = np.where(g.off, depth * np.clip(5.0 * (np.sqrt(amp2) / off - 1.0), 0.0, 1.0), depth)
+    c = g.c
+    if g.slowed.any():
+        c = np.where(g.slowed, g.c / (1.0 + amp2 / np.where(g.slowed, g.a0_sq, 1.0)), g.c)
+    u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
+    u = np.clip(u, -g.u_max, g.u_max)
+    free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
+    ref = lam * u
+    if g.gated.any():
+        gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
+        ref = np.where(g.gated, ref + g.kp * gate * (lam_m - lam), ref)
+    if g.held.any() and tension_max_hat is not None:
+        gap = g.hold_frac * lam_m - lam
+        floor = np.sqrt(2.0 * g.a_hold * tension_max_hat * np.maximum(gap, 0.0))
+        ref = np.where(g.held & (gap > 0.0), np.maximum(ref, floor), ref)
+    t_hat = free + g.k_d * (dlam - ref)
+    if g.braked.any() and tension_max_hat is not None:
+        v_brake = np.sqrt(2.0 * g.brake_frac * tension_max_hat * np.maximum(lam_m - lam, 0.0))
+        coast = (dlam > 0.0) & (dlam > lam * u) & (dlam < v_brake) & g.braked
+        coast &= np.where(g.held, lam < g.hold_frac * lam_m, True)
         t_hat = np.where(coast, 0.0, t_hat)
     return t_hat
 
@@ -343,10 +402,9 @@ class RateTrackingPolicy(TensionLawPolicy):
         return self.entries()[int(self.entry_index(l0_km, lm_km))]
 
     def _plan(self, mission: Any, shape: tuple) -> tuple:
-        """How :meth:`law` splits a batch of states of ``shape`` flying ``mission`` by gain set:
-        ``(gains, None)`` when every row flies one set, else ``(None, groups)`` with one
-        ``(gains, rows mask, lam_m[rows], tension_max_hat[rows] or None)`` per distinct set (entries
-        of equal gains share a group), in index order of each set's first entry.
+        """How :meth:`law` runs a batch of states of ``shape`` flying ``mission``: ``(gains, None)``
+        when every row flies one gain set (entries of equal gains count as one), else
+        ``(None, rows)`` with each row's gains as a :class:`GainRows`.
 
         Kept for the last mission object while it cannot change: a TaskParams (frozen) or a
         read-only MissionBatch (``mission_params_from_obs`` returns the same one while a rollout's
@@ -364,28 +422,18 @@ class RateTrackingPolicy(TensionLawPolicy):
         first = int(idx.flat[0])
         if np.all(idx == first):  # one gain set for every row (a fixed mission, or one entry's missions)
             plan: tuple = (entries[first], None)
-        else:
-            lam_m = np.broadcast_to(np.asarray(mission.lam_m, dtype=float), shape)
-            t_max = None if mission.tension_max_hat is None else np.broadcast_to(np.asarray(mission.tension_max_hat, dtype=float), shape)
-            groups = []
-            for k in np.unique(idx):
-                rows = idx == k
-                groups.append((entries[k], rows, lam_m[rows], None if t_max is None else t_max[rows]))
-            plan = (None, groups)
+        else:  # each row its own set's gains, in one call
+            plan = (None, GainRows(entries, np.broadcast_to(idx, shape)))
         if _frozen_mission(mission):
             self._plan_cache = (mission, shape, plan)
         return plan
 
     def law(self, state: np.ndarray, mission: Any) -> np.ndarray:
         shape = state[0].shape
-        gains, groups = self._plan(mission, shape)
-        if groups is None:
+        gains, rows = self._plan(mission, shape)
+        if rows is None:
             return rate_tracking_tension_hat(state, mission.lam_m, gains, mission.tension_max_hat)
-        # Each gain set only on its own rows: the law runs on every policy step.
-        t_hat = np.empty(shape)
-        for g, rows, lam_m, t_max in groups:
-            t_hat[rows] = rate_tracking_tension_hat(state[:, rows], lam_m, g, t_max)
-        return t_hat
+        return rate_tracking_tension_hat_rows(state, mission.lam_m, rows, mission.tension_max_hat)
 
     def gains_dict(self) -> dict[str, float]:
         return asdict(self.gains)

@@ -352,8 +352,8 @@ def test_entries_of_equal_gains_run_as_one_group_with_the_same_numbers():
     regions = load_tuned_regions("retrieve")
     (l0, lm, g0), rest = regions[-1], regions[:-1]
     pol = RateTrackingPolicy(fam, load_tuned_schedule("retrieve"), rest + [(l0, lm, dataclasses.replace(g0, c=0.4))])
-    _, groups = pol._plan(mp, state[0].shape)
-    assert groups is not None and len(groups) == 2
+    _, rows = pol._plan(mp, state[0].shape)
+    assert rows is not None and len(np.unique(rows.c)) == 2
     np.testing.assert_array_equal(pol.law(state, mp).view(np.uint64), _reference_law(pol, state, mp).view(np.uint64))
 
 
@@ -575,3 +575,42 @@ def test_the_selector_keeps_its_choices_for_the_missions_it_answered_for(monkeyp
     lm[0] *= 1.01
     pol.entry_index(l0, lm)
     assert len(calls) == 2
+
+
+def _all_shipped_gain_sets():
+    from agents.gain_selector import GainSelector
+    from agents.rate_tracking import load_tuned_regions, load_tuned_schedule
+
+    sets = []
+    for sc in ("deploy", "retrieve"):
+        sets += [g for _, g in load_tuned_schedule(sc)] + [g for *_, g in load_tuned_regions(sc)]
+    sets += GainSelector.load(PRETRAINED_DIR / "selector_TetherDeploy-v0" / "selector.json").entries
+    return sets
+
+
+@pytest.mark.parametrize("with_t_max", [True, False])
+def test_the_per_row_law_gives_each_row_its_sets_bits(with_t_max):
+    """rate_tracking_tension_hat_rows on rows of every shipped gain set (every branch of the law:
+    phi_off, phi_a0, the gate, the hold and the braking curve) gives each row the bits of the scalar
+    law with its own set."""
+    from agents.rate_tracking import GainRows, rate_tracking_tension_hat, rate_tracking_tension_hat_rows
+
+    sets = _all_shipped_gain_sets()
+    assert {"phi_off", "phi_a0", "kp", "hold_frac", "brake_frac"} <= {
+        k for g in sets for k in ("phi_off", "phi_a0", "kp", "hold_frac", "brake_frac") if getattr(g, k) > 0}
+    rng = np.random.default_rng(11)
+    n = 6000
+    lam_m = np.exp(rng.uniform(np.log(0.5), np.log(60.0), n))
+    state = np.stack([lam_m * np.exp(rng.uniform(-3.0, 3.0, n)), rng.normal(0, 0.3, n) * lam_m, rng.normal(0, 0.6, n),
+                      rng.normal(0, 0.6, n), rng.normal(0, 0.3, n), rng.normal(0, 0.6, n)])
+    t_max = rng.uniform(1.0, 3000.0, n) if with_t_max else None
+    idx = rng.integers(0, len(sets), n)
+    got = rate_tracking_tension_hat_rows(state, lam_m, GainRows(sets, idx), t_max)
+    want = np.empty(n)
+    for k in range(len(sets)):
+        m = idx == k
+        want[m] = rate_tracking_tension_hat(state[:, m], lam_m[m], sets[k], None if t_max is None else t_max[m])
+    np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))
+    assert np.isfinite(got).all()
+    if with_t_max:
+        assert np.any(got == 0.0)  # some rows coast along the braking curve
