@@ -17,7 +17,8 @@ class DecodedObs:
 
     Attributes:
         obs: the full env observation as float64, ``(..., OBS_DIM)``.
-        mission: each row's mission (``tether_env.envs.core.mission_params_from_obs``).
+        mission: each row's mission (``tether_env.envs.core.mission_params_from_obs``); None for a
+            plain mixer without features, which reads none.
         base_state: the base law's nondimensional state ``(6, ...)`` (its
             ``state_and_mission``), for a residual on a law that has one; else None.
     """
@@ -108,6 +109,8 @@ class ResidualMixer:
         from tether_env.envs.core import OBS_DIM
 
         obs = np.asarray(raw_obs, dtype=np.float64)
+        if self.mode == "plain" and not self.features:  # neither reads a mission
+            return DecodedObs(obs, None)
         if obs.shape[-1] != OBS_DIM:
             self._mission(obs)  # raises: the mission decoder names a short observation, as before the law's state
         if self.mode == "residual" and hasattr(self.base, "state_and_mission"):

@@ -614,3 +614,20 @@ def test_the_per_row_law_gives_each_row_its_sets_bits(with_t_max):
     assert np.isfinite(got).all()
     if with_t_max:
         assert np.any(got == 0.0)  # some rows coast along the braking curve
+
+
+def test_a_plain_mixer_without_features_decodes_nothing(monkeypatch):
+    """Neither its features nor its action map read a mission, so its predict decodes none (and does
+    not refuse mission entries it never reads), as before the shared decode."""
+    from agents.action_map import ResidualMixer
+    from tether_env.envs import core
+
+    obs, fam = _mixed_obs("TetherRetrieve-v0", n=4)
+    mixer = ResidualMixer(fam, 0.0, "plain", features=False)
+    calls = []
+    monkeypatch.setattr(core, "mission_params_from_obs", lambda o, p: calls.append(1))
+    obs[:, 10] = np.float32(40.0)  # not a mission length at all
+    pol = LearnedPolicy(_Recording(), residual=mixer)
+    a, _ = pol.predict(obs)
+    np.testing.assert_array_equal(a, np.full((4, 1), 0.25, dtype=np.float32))
+    assert calls == []
