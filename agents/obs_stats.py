@@ -84,8 +84,8 @@ class ObsNormalizer:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ObsNormalizer":
         """Read a file written by :meth:`save`; ValueError naming the file if it is not one (or if it
-        is not a regular file, or its entries inflate to more than ``agents.loading.MAX_NORMALIZER_BYTES``)."""
-        from agents.loading import MAX_NORMALIZER_BYTES, check_zip_size
+        is not a regular file, or its entries inflate to more than ``agents.safe_io.MAX_NORMALIZER_BYTES``)."""
+        from agents.safe_io import MAX_NORMALIZER_BYTES, check_zip_size
 
         if not os.path.isfile(path):
             raise ValueError(f"{path} is not a regular file")

@@ -48,8 +48,8 @@ from agents.harness.tuning import (
     study_config,
     write_trials_csv,
 )
-from agents.loading import parse_json_limited
 from agents.rate_tracking import GAINS_FILE, RateTrackingGains, RateTrackingPolicy, check_region, in_region
+from agents.safe_io import parse_json_limited
 from tether_env.atomic import write_text_atomic
 from tether_env.envs.core import MISSION_RANGES_KM, make_params
 

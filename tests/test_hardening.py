@@ -361,8 +361,9 @@ def test_statistics_of_the_wrong_length_are_refused(tmp_path):
 def test_zip_bombs_are_refused_before_they_inflate(tmp_path):
     import zipfile
 
-    from agents.loading import MAX_MODEL_BYTES, detect_algo, load_model
+    from agents.loading import detect_algo, load_model
     from agents.obs_stats import ObsNormalizer
+    from agents.safe_io import MAX_MODEL_BYTES
 
     d = _run_copy(tmp_path)
     with zipfile.ZipFile(d / "model.zip") as zf:
@@ -437,7 +438,8 @@ def test_deep_yaml_config_is_a_one_line_error(tmp_path, depth):
 
 
 def test_oversized_config_is_refused(tmp_path):
-    from agents.loading import MAX_TEXT_BYTES, read_config
+    from agents.loading import read_config
+    from agents.safe_io import MAX_TEXT_BYTES
 
     cfg = tmp_path / "config.yaml"
     cfg.write_text("a: 1\n" + "#" * MAX_TEXT_BYTES + "\n")
@@ -456,7 +458,7 @@ def test_deep_selector_json_is_a_one_line_error(tmp_path, depth):
 
 
 def test_json_depth_skips_strings():
-    from agents.loading import parse_json_limited
+    from agents.safe_io import parse_json_limited
 
     assert parse_json_limited('{"a": "[[[[[[[[[[", "b": ["\\"[[["]}', "x", max_depth=2) == {"a": "[" * 10, "b": ['"[[[']}
     with pytest.raises(ValueError, match="x: nested more than 2 levels"):

@@ -15,7 +15,7 @@ PACKAGES = ("tether_env", "agents")
 #: The policies (the laws, the gain selector, learned-policy loading), then evaluation, then the
 #: training engines and the command lines.
 AGENT_LAYERS = (
-    ("policies", ("agents.mission_function", "agents.length_rate", "agents.rate_tracking", "agents.gain_selector",
+    ("policies", ("agents.safe_io", "agents.mission_function", "agents.length_rate", "agents.rate_tracking", "agents.gain_selector",
                   "agents.action_map", "agents.obs_stats", "agents.learned", "agents.loading", "agents")),
     ("evaluation", ("agents.evaluation",)),
     ("engines", ("agents.harness", "agents.tune_classical", "agents.render_cli")),

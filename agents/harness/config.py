@@ -103,7 +103,7 @@ def parse_value(text: str, where: str = "the value") -> Any:
     """A ``key=value`` value: a Python literal if it is one, else YAML, else the string itself.
 
     An empty value is an error (``l0_km=`` must not silently mean the default), and so is YAML past
-    the safe reader's limits (:func:`agents.loading.load_yaml`: nesting, aliases, size).
+    the safe reader's limits (:func:`agents.safe_io.load_yaml`: nesting, aliases, size).
     """
     if not text.strip():
         raise UsageError("empty value")
@@ -111,7 +111,7 @@ def parse_value(text: str, where: str = "the value") -> Any:
         return ast.literal_eval(text)
     except (ValueError, SyntaxError, MemoryError, RecursionError):
         pass
-    from agents.loading import LimitError, load_yaml
+    from agents.safe_io import LimitError, load_yaml
 
     try:
         return load_yaml(text, where)
@@ -661,7 +661,7 @@ class RunConfig:
     @classmethod
     def from_yaml(cls, source: str | Path, **overrides: Any) -> "RunConfig":
         """From YAML text or a ``config.yaml`` path (a :class:`Path`)."""
-        from agents.loading import load_yaml, read_text_limited
+        from agents.safe_io import load_yaml, read_text_limited
 
         where = "config"
         try:
@@ -681,7 +681,7 @@ class RunConfig:
 # ---------------------------------------------------------------------------------------------
 def load_zoo_config(algo: str, env_id: str, path: Path | None = None) -> dict[str, Any]:
     """The flat settings for ``env_id`` from an rl-zoo-style YAML (``default`` merged under the env's entry)."""
-    from agents.loading import read_yaml
+    from agents.safe_io import read_yaml
 
     cfg_path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
     if not cfg_path.exists():

@@ -218,7 +218,7 @@ def run_result(out: str | Path, algo: str) -> dict[str, Any]:
     """A finished run's ``{"metrics", "curve"}``: every ``mean_<metric>`` of the learned policy in
     ``comparison.json`` (plus ``success_rate``), its :data:`SET_METRICS` on each evaluation set
     (``<set>_<metric>``), and the binned training curve of ``episodes.csv``."""
-    from agents.loading import MAX_RESULT_BYTES, read_json_limited
+    from agents.safe_io import MAX_RESULT_BYTES, read_json_limited
 
     out = Path(out)
     comp = read_json_limited(out / "comparison.json", MAX_RESULT_BYTES)

@@ -33,6 +33,7 @@ from typing import Any, Iterator
 
 from agents.loading import RunFiles, find_run_files
 from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
+from agents.safe_io import redact_url
 from tether_env.atomic import atomic_write, write_text_atomic
 
 __all__ = [
@@ -108,8 +109,7 @@ def write_text(path: Path, text: str) -> None:
 
 def write_command(out: Path, argv: list[str] | None = None) -> None:
     """``command.txt``: the command line that made the run, with the password of any URL in it
-    masked (:func:`agents.harness.tuning.redact_url`)."""
-    from agents.harness.tuning import redact_url
+    masked (:func:`agents.safe_io.redact_url`)."""
 
     args = [sys.executable, *(sys.argv if argv is None else argv)]
     write_text(out / "command.txt", " ".join(shlex.quote(redact_url(a)) for a in args) + "\n")

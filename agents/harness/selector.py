@@ -249,7 +249,7 @@ def write_seed_summary(out: str | Path, seeds: Sequence[int]) -> dict[str, Any]:
         for f in ("comparison.json", "selector_log.csv", "train_summary.json"):
             if not (o / f).is_file():
                 raise FileNotFoundError(f"{o / f} is missing: that seed has not finished")
-    from agents.loading import MAX_RESULT_BYTES, read_json_limited
+    from agents.safe_io import MAX_RESULT_BYTES, read_json_limited
 
     law = read_json_limited(next(iter(outs.values())) / "train_summary.json", MAX_RESULT_BYTES)["law_validation_score"]
     plot_curves(outs, out / "selector_curve_seeds.png", law)

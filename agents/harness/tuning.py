@@ -29,7 +29,6 @@ import json
 import logging
 import math
 import multiprocessing as mp
-import re
 import signal
 import threading
 import time
@@ -45,6 +44,7 @@ import numpy as np
 from agents.evaluation.scores import FAIL_EXTRA_MIN, tuning_score
 from agents.evaluation.seeds import HPO_SEED_OFFSET
 from agents.harness.config import int_ge
+from agents.safe_io import redact_url
 
 log = logging.getLogger(__name__)
 
@@ -169,42 +169,6 @@ class TuneConfig:
 def default_storage_url(out_dir: str | Path) -> str:
     """The default storage: an SQLite file ``study.db`` in ``out_dir`` (embedded, nothing to start)."""
     return f"sqlite:///{(Path(out_dir).resolve() / 'study.db')}"
-
-
-def _redact_token(tok: str) -> str:
-    """One whitespace-free token with the password of a URL in it masked (see :func:`redact_url`)."""
-    if tok.lower().startswith("password="):  # a libpq key=value connection string
-        return "password=***"
-    at = tok.rfind("@")
-    if at < 0:
-        return tok
-    head = tok[:at]
-    # The user info starts after the scheme's "//" (or, in a malformed URL, its first "/").
-    start = head.find("//")
-    start = start + 2 if start >= 0 else head.find("/") + 1
-    colon = head.find(":", start)
-    if colon < 0:
-        return tok  # no password (user@host, or a path with an "@")
-    return tok[: colon + 1] + "***" + tok[at:]
-
-
-def redact_url(text: Any) -> str:
-    """``text`` (a URL, a command-line argument, a message) with the password of every URL in it
-    masked: ``postgresql+psycopg://user:***@host/db``, also in a malformed URL
-    (``postgresql+psycopg//user:***@host/db``) or a ``--storage=URL`` argument. The one redaction
-    of everything the project writes or prints: command files, logs, messages, trials.csv."""
-    text = str(text)
-    flag, _, value = text.partition("=") if text.startswith("--") else ("", "", text)
-    try:  # a whole URL (an argument, a setting), whatever its password holds
-        from sqlalchemy.engine import make_url
-
-        u = make_url(value)
-        if u.password is not None:
-            text = flag + _ + u.render_as_string(hide_password=True)
-    except Exception:  # noqa: BLE001 - not one URL
-        pass
-    # Then each word: a malformed URL, a URL in a message, an "@" in a password.
-    return re.sub(r"\S+", lambda m: _redact_token(m.group()), text)
 
 
 #: The old name of :func:`redact_url`.
