@@ -122,11 +122,32 @@ class ResidualMixer:
         """``(..., N_FEATURES)`` float32: ``ln(l/lm)/ln(max/min length)`` and ``asinh(Lambda'/Lambda)``,
         each row with its own mission (``decoded``'s, :meth:`decode` of ``raw_obs``, if given)."""
         obs = np.asarray(raw_obs, dtype=np.float32)
-        mp = self._mission(obs) if decoded is None else decoded.mission
-        lam = np.maximum(obs[..., 0].astype(np.float64) * mp.lam_ref, 1e-9)
-        f1 = np.log(lam / mp.lam_m) / np.log(np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
-        f2 = np.arcsinh(np.clip(obs[..., 2].astype(np.float64) / lam, -1e6, 1e6))
-        return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
+        if decoded is None:
+            mp, o64 = self._mission(obs), obs.astype(np.float64)
+        else:  # its float64 observation holds the same numbers: no other copy
+            mp, o64 = decoded.mission, decoded.obs
+        lam = np.maximum(o64[..., 0] * mp.lam_ref, 1e-9)
+        f1 = np.log(lam / mp.lam_m) / self._log_length_ratio(mp)
+        f2 = np.arcsinh(np.clip(o64[..., 2] / lam, -1e6, 1e6))
+        if f1.shape != f2.shape:
+            return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
+        out = np.empty(f1.shape + (2,), dtype=np.float32)
+        out[..., 0], out[..., 1] = f1, f2  # float64 -> float32 as astype rounds
+        return out
+
+    def _log_length_ratio(self, mp: Any) -> Any:
+        """``ln(max(l0, lm) / min(l0, lm))`` of each row's mission, kept for the last mission object
+        while it cannot change (``agents.mission_function.frozen_mission``): a rollout's decoded
+        missions stay the same object between resets."""
+        from agents.mission_function import frozen_mission
+
+        last = getattr(self, "_ratio_cache", None)
+        if last is not None and last[0] is mp:
+            return last[1]
+        ratio = np.log(np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
+        if frozen_mission(mp):
+            self._ratio_cache = (mp, ratio)
+        return ratio
 
     def augment(self, raw_obs: np.ndarray, net_obs: np.ndarray | None = None,
                 decoded: DecodedObs | None = None) -> np.ndarray:

@@ -6,10 +6,18 @@ from typing import Any
 
 import numpy as np
 
-from tether_env.envs.core import OBS_DIM, MissionBatch, TaskParams, state_and_mission_from_obs, tension_hat_to_action
+from tether_env.envs.core import (
+    MISSION_FIELDS,
+    OBS_DIM,
+    MissionBatch,
+    TaskParams,
+    state_and_mission_from_obs,
+    tension_hat_to_action,
+)
 from tether_env.mission import tension_law_batch
 
-__all__ = ["MissionFunctionPolicy", "RowMissions", "TensionLawPolicy", "find_task_params", "state_from_obs_rows"]
+__all__ = ["MissionFunctionPolicy", "RowMissions", "TensionLawPolicy", "find_task_params", "frozen_mission",
+           "state_from_obs_rows"]
 
 
 def find_task_params(env: Any) -> TaskParams:
@@ -34,6 +42,18 @@ def find_task_params(env: Any) -> TaskParams:
 #: Floor of Lambda for the laws: the clipped observation of a collapse has Lambda = 0, where the
 #: laws divide by Lambda; any positive floor keeps the action finite (it is then full or zero tension).
 LAMBDA_FLOOR = 1e-12
+
+
+def frozen_mission(mission: Any) -> bool:
+    """Whether ``mission`` cannot change in place, so that a cache may key on its identity: a
+    TaskParams (a frozen dataclass) or a MissionBatch whose field arrays are read-only
+    (``MissionBatch.freeze``, as decoded batches are). A cache must hold the mission itself, so that
+    its identity cannot pass to another object."""
+    if isinstance(mission, TaskParams):
+        return True
+    if isinstance(mission, MissionBatch):
+        return not any(getattr(mission, k).flags.writeable for k in MISSION_FIELDS)
+    return False
 
 
 def _row_keys(obs: np.ndarray) -> np.ndarray:

@@ -63,9 +63,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.mission_function import TensionLawPolicy, find_task_params
+from agents.mission_function import TensionLawPolicy, find_task_params, frozen_mission
 from tether_env.dynamics import radial_accel_free
-from tether_env.envs.core import MISSION_FIELDS, MissionBatch, TaskParams
 
 __all__ = ["GainRows", "RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "rate_tracking_tension_hat_rows",
            "load_tuned_gains",
@@ -424,7 +423,7 @@ class RateTrackingPolicy(TensionLawPolicy):
             plan: tuple = (entries[first], None)
         else:  # each row its own set's gains, in one call
             plan = (None, GainRows(entries, np.broadcast_to(idx, shape)))
-        if _frozen_mission(mission):
+        if frozen_mission(mission):
             self._plan_cache = (mission, shape, plan)
         return plan
 
@@ -437,13 +436,3 @@ class RateTrackingPolicy(TensionLawPolicy):
 
     def gains_dict(self) -> dict[str, float]:
         return asdict(self.gains)
-
-
-def _frozen_mission(mission: Any) -> bool:
-    """Whether ``mission`` cannot change in place: a TaskParams (a frozen dataclass) or a
-    MissionBatch whose field arrays are read-only (``MissionBatch.freeze``, as decoded batches are)."""
-    if isinstance(mission, TaskParams):
-        return True
-    if isinstance(mission, MissionBatch):
-        return not any(getattr(mission, k).flags.writeable for k in MISSION_FIELDS)
-    return False

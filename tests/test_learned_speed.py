@@ -631,3 +631,36 @@ def test_a_plain_mixer_without_features_decodes_nothing(monkeypatch):
     a, _ = pol.predict(obs)
     np.testing.assert_array_equal(a, np.full((4, 1), 0.25, dtype=np.float32))
     assert calls == []
+
+
+def _reference_features(mixer, raw_obs):
+    """ResidualMixer.feature_columns as it was: every mission quantity recomputed, np.stack."""
+    obs = np.asarray(raw_obs, dtype=np.float32)
+    mp = mixer._mission(obs)
+    lam = np.maximum(obs[..., 0].astype(np.float64) * mp.lam_ref, 1e-9)
+    f1 = np.log(lam / mp.lam_m) / np.log(np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
+    f2 = np.arcsinh(np.clip(obs[..., 2].astype(np.float64) / lam, -1e6, 1e6))
+    return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
+
+
+@pytest.mark.parametrize("env_id", sorted(RANGES))
+def test_the_features_keep_their_bits_and_follow_a_mission_changed_in_place(env_id):
+    from agents.action_map import DecodedObs, ResidualMixer
+    from tether_env.envs import core
+
+    obs, fam = _mixed_obs(env_id, n=50)
+    mixer = ResidualMixer(fam, 0.3, "residual", True, "rate_tracking", "law")
+    dec = mixer.decode(obs)
+    for _ in range(2):  # the second call reads the kept length ratios
+        np.testing.assert_array_equal(_bits(mixer.feature_columns(obs, dec)), _bits(_reference_features(mixer, obs)))
+    for row in (obs[7], obs[:1]):
+        np.testing.assert_array_equal(_bits(mixer.feature_columns(row)), _bits(_reference_features(mixer, row)))
+    # A writeable batch is never kept: changed in place, the features follow it.
+    mp = core.MissionBatch.from_fields(fam, {k: np.array(getattr(dec.mission, k)) for k in core.MISSION_FIELDS})
+    first = mixer.feature_columns(obs, DecodedObs(dec.obs, mp))
+    mp.lm_km[:] = mp.lm_km * 1.5
+    moved = mixer.feature_columns(obs, DecodedObs(dec.obs, mp))
+    assert not np.array_equal(first[:, 0], moved[:, 0])
+    want = np.log(np.maximum(dec.obs[:, 0] * mp.lam_ref, 1e-9) / mp.lam_m) / np.log(
+        np.maximum(mp.l0_km, mp.lm_km) / np.minimum(mp.l0_km, mp.lm_km))
+    np.testing.assert_array_equal(_bits(moved[:, 0]), _bits(want.astype(np.float32)))
