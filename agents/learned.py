@@ -99,10 +99,10 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
             policy.set_training_mode(False)
         with th.no_grad():
             t = th.as_tensor(obs, device=policy.device if first_param is None else first_param.device)
-            if plain is not None and not _hooked(plain[1]):
+            if plain is not None and not any(plain[1]):  # no hook SB3's module calls would run
                 x = t.float()  # preprocess_obs of a Box; the flatten of (N, n) is x itself
-                for op, m, linear in plain[0]:
-                    x = op(x, m.weight, m.bias) if linear else op(x)
+                for op, params in plain[0]:  # a Linear's current parameters (ES copies into them)
+                    x = op(x) if params is None else op(x, params["weight"], params["bias"])
                 actions = x
             elif kind == "actor_critic_mean":
                 features = BaseModel.extract_features(policy, t, policy.pi_features_extractor)
@@ -119,39 +119,37 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
     return predict
 
 
-def _plain_actor_layers(policy: Any) -> tuple[list[tuple[Callable, Any, bool]], list[Any]] | None:
-    """SB3's default actor (see :func:`sb3_deterministic_predictor`) as ``(layers, called)``: the
-    layers ``(op, module, is_linear)``, run as ``op(x, m.weight, m.bias)`` for a Linear and ``op(x)``
-    for an activation, and every module whose ``__call__`` SB3's path makes (for the hook check);
-    None for anything else (another extractor, module type or activation)."""
+def _plain_actor_layers(policy: Any) -> tuple[list[tuple[Callable, Any]], list[dict]] | None:
+    """SB3's default actor (see :func:`sb3_deterministic_predictor`) as ``(layers, hooks)``: the
+    layers ``(op, params)``, run as ``op(x, params["weight"], params["bias"])`` for a Linear (its
+    ``_parameters``, the dict ``m.weight`` reads) and ``op(x)`` for an activation (``params`` None),
+    and the forward-hook dicts (global, and of every module whose ``__call__`` SB3's path makes),
+    which must all be empty for the direct calls; None for anything else (another extractor, module
+    type or activation)."""
     import torch as th
     from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
+    from torch.nn.modules import module as tm
 
     ext = policy.pi_features_extractor
     if (type(ext) is not FlattenExtractor or type(ext.flatten) is not th.nn.Flatten or ext.flatten.start_dim != 1
             or len(policy.observation_space.shape) != 1 or type(policy.mlp_extractor) is not MlpExtractor
             or type(policy.mlp_extractor.policy_net) is not th.nn.Sequential or type(policy.action_net) is not th.nn.Linear):
         return None
-    layers: list[tuple[Callable, Any, bool]] = []
-    for m in [*policy.mlp_extractor.policy_net, policy.action_net]:
+    layers: list[tuple[Callable, Any]] = []
+    modules = [*policy.mlp_extractor.policy_net, policy.action_net]
+    for m in modules:
         if type(m) is th.nn.Linear:
-            layers.append((th.nn.functional.linear, m, True))  # nn.Linear.forward
+            layers.append((th.nn.functional.linear, m._parameters))  # nn.Linear.forward
         elif type(m) is th.nn.Tanh:
-            layers.append((th.tanh, m, False))  # nn.Tanh.forward
+            layers.append((th.tanh, None))  # nn.Tanh.forward
         elif type(m) is th.nn.ReLU and not m.inplace:
-            layers.append((th.relu, m, False))  # nn.ReLU.forward (F.relu, not in place)
+            layers.append((th.relu, None))  # nn.ReLU.forward (F.relu, not in place)
         else:
             return None
-    return layers, [ext, ext.flatten, policy.mlp_extractor.policy_net, *(m for _, m, _ in layers)]
-
-
-def _hooked(called: list[Any]) -> bool:
-    """Whether SB3's module calls would run a forward hook (global, or on one of ``called``)."""
-    from torch.nn.modules import module as tm
-
-    if tm._global_forward_hooks or tm._global_forward_pre_hooks:
-        return True
-    return any(m._forward_hooks or m._forward_pre_hooks for m in called)
+    called = [ext, ext.flatten, policy.mlp_extractor.policy_net, *modules]
+    hooks = [tm._global_forward_hooks, tm._global_forward_pre_hooks]
+    hooks += [d for m in called for d in (m._forward_hooks, m._forward_pre_hooks)]
+    return layers, hooks
 
 
 class LearnedPolicy:
