@@ -21,10 +21,12 @@ BEGIN, END = "<!-- results: begin -->", "<!-- results: end -->"
 
 
 def doc_files() -> list[Path]:
-    """Every Markdown file of the project's own text (README, changelog, docs, model cards)."""
+    """Every Markdown file of the project's own text (README, changelog, docs, model cards), and the
+    hyperparameter files, whose comments document the configs."""
     files = [README, ROOT / "CHANGELOG.md", PRETRAINED / "README.md"]
     files += sorted((ROOT / "docs").rglob("*.md"))
     files += sorted(PRETRAINED.glob("*/README.md"))
+    files += sorted((ROOT / "tether_env" / "hyperparams").glob("*.yml"))  # the configs' comments are docs too
     return files
 
 

@@ -17,14 +17,14 @@
 #   equilibrium_scale  the policy acts in units of the local equilibrium tension:
 #                    T_hat = 3 Lambda (1 + equilibrium_scale * a)
 #   checkpoint_freq, eval_episodes, action_noise_std (off-policy only)
-# residual_scale / equilibrium_scale are part of the policy (agents.learned.ResidualMixer), not of
+# residual_scale / equilibrium_scale are part of the policy (agents.action_map.ResidualMixer), not of
 # the env: the comparison env is the plain TetherDeploy-v0 / TetherRetrieve-v0.
 
-# Both envs train on the issue's mission distribution (l0, lm drawn log-uniformly at each reset)
+# Both envs train on the mission distribution (l0, lm drawn log-uniformly at each reset)
 # with randomized starts, as a small residual on the tuned rate-tracking law
 # (agents/rate_tracking.py): T_hat = T_rate_tracking + residual_scale * 3 Lambda * a. The
 # comparison runs every policy in the same envs (0.1-min hold; paper case, randomized set,
-# mission set: agents/harness/evaluation.py).
+# mission set: agents/evaluation/sets.py).
 TetherDeploy-v0:
   n_timesteps: 300000
   n_envs: 16
