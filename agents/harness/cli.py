@@ -84,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--evaluate", type=Path, default=None, help="evaluate a saved model (run dir or .zip) without training and write the comparison")
     ap.add_argument("--checkpoint-freq", type=int_ge(1), default=None, help="timesteps between atomic checkpoints (default: config checkpoint_freq or 50000)")
     ap.add_argument("--val-freq", type=int_ge(0), default=None, help="timesteps between validations on training-seed missions (seeds 2000..); the best-validated weights are saved (default: config val_freq or 0 = off)")
+    ap.add_argument("--es-generations", type=int_ge(0), default=None,
+                    help="after training, fine-tune the output layer by CMA-ES for this many generations into "
+                         "--out/es (config es_finetune's other settings; default: config es_finetune, 0 = off)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar (on by default, via tqdm)")
     ap.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
     ap.add_argument("--torch-threads", type=int_ge(1), default=1, help="torch.set_num_threads, in training and in --evaluate (default 1: results do not depend on the machine's cores)")
@@ -225,6 +228,8 @@ def resolve(args: argparse.Namespace) -> Plan:
                       ("val_freq", "val_freq")):
         if getattr(args, flag) is not None:
             changes[fld] = getattr(args, flag)
+    if args.es_generations is not None:
+        changes["es_finetune"] = {**cfg.es_finetune, "generations": args.es_generations}
     if mode != "train" or args.seed != [0] or saved is None:
         changes["seed"] = args.seed[0]
     cfg = cfg.replace(**changes)
@@ -303,10 +308,39 @@ def _train(plan: Plan, cfg, out: Path) -> None:
 
     exp = Experiment(cfg, out, resume_from=plan.files if plan.mode == "resume" else None, saved_cfg=plan.saved)
     try:
-        exp.train()
+        summary = exp.train()
         exp.evaluate()
     finally:
         exp.close()
+    if cfg.es_finetune["generations"]:
+        if summary.get("interrupted"):
+            print(f"[train.py] training was interrupted: no ES stage; run it with: python train.py es "
+                  f"{' '.join(es_stage_argv(cfg, out))}", flush=True)
+        else:
+            _es_stage(cfg, out)
+
+
+def es_stage_argv(cfg, out: Path) -> list[str]:
+    """The ES engine's command line (``train.py es``) of a run's ES stage (config ``es_finetune``)."""
+    es = cfg.es_finetune
+    return ["--model", str(out), "--out", str(out / "es"), "--seed", str(cfg.seed), "--generations", str(es["generations"]),
+            "--popsize", str(es["popsize"]), "--sigma0", repr(es["sigma0"]), "--missions", str(es["missions"]),
+            "--paper-starts", str(es["paper_starts"]), "--validation-missions", str(es["validation_missions"])]
+
+
+def _es_stage(cfg, out: Path) -> None:
+    """The ES stage on the run just trained, in ``out/es``: the ES engine's own run (and comparison, whose
+    verdict ends the job); an interrupted stage resumes with the printed ``train.py es`` command."""
+    from agents.harness.es import main as es_main
+
+    argv = es_stage_argv(cfg, out)
+    print(f"[train.py] ES stage: python train.py es {' '.join(argv)}", flush=True)
+    code = es_main(argv, prog="train.py es")
+    if code == 130:
+        print(f"[train.py] the ES stage was interrupted; resume it with: python train.py es {' '.join(argv)}", flush=True)
+        raise KeyboardInterrupt
+    if code:
+        raise SystemExit(code)
 
 
 #: ``train.py <command> ...``: every engine's command line behind the one entry point (each is also

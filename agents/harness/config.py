@@ -70,7 +70,33 @@ SPECIAL_KEYS = {
     "obs_features": "append ln(l/lm)/ln(l_max/l_min) and asinh(Lambda'/Lambda) to the policy's observation",
     "residual_finish": "a length ratio g >= 1: the residual is off once l is within g of lm or past it (the base law flies the finish; absent: off)",
     "action_noise_std": "off-policy exploration: std of Gaussian action noise (NormalActionNoise)",
+    "es_finetune": "after training, fine-tune the output layer by CMA-ES into <out>/es: a dict of the ES engine's "
+                   "settings (generations, popsize, sigma0, missions, paper_starts, validation_missions); "
+                   "generations 0 or absent: off",
 }
+
+#: The ES stage's settings (``es_finetune``) and their defaults (:func:`agents.harness.es.finetune`'s).
+ES_STAGE_DEFAULTS = {"generations": 0, "popsize": 10, "sigma0": 0.02, "missions": 200, "paper_starts": 8,
+                     "validation_missions": 200}
+
+
+def check_es_stage(v: Any) -> dict[str, Any]:
+    """``es_finetune`` with every key of :data:`ES_STAGE_DEFAULTS` (UsageError for unknown keys or bad values)."""
+    if v is None:
+        v = {}
+    if not isinstance(v, Mapping):
+        raise UsageError(f"es_finetune must be a mapping of {sorted(ES_STAGE_DEFAULTS)}, got {v!r}")
+    bad = sorted(set(v) - set(ES_STAGE_DEFAULTS))
+    if bad:
+        raise UsageError(f"unknown es_finetune key(s) {bad}; allowed: {sorted(ES_STAGE_DEFAULTS)}")
+    out = {**ES_STAGE_DEFAULTS, **v}
+    for k, lo in (("generations", 0), ("popsize", 4), ("missions", 0), ("paper_starts", 0), ("validation_missions", 1)):
+        out[k] = _pos_int(f"es_finetune.{k}", out[k], lo)
+    sg = out["sigma0"]
+    if isinstance(sg, bool) or not isinstance(sg, (int, float)) or not (math.isfinite(sg) and 0 < sg < 1):
+        raise UsageError(f"es_finetune.sigma0 must be a number in (0, 1), got {sg!r}")
+    out["sigma0"] = float(sg)
+    return out
 
 #: torch.nn activations a ``policy_kwargs`` may name (``activation_fn``), by class name.
 ACTIVATIONS = (
@@ -516,6 +542,7 @@ class RunConfig:
         eval_sets: the evaluation sets of the comparison (``agents.evaluation.sets.EVAL_SET_NAMES``).
         eval_missions: missions in the mission set.
         eval_mission_seed: base reset seed of the mission set (54321).
+        es_finetune: the ES stage after training (:data:`ES_STAGE_DEFAULTS`; ``generations`` 0: none).
         device, torch_threads, verbose, progress, plots, tensorboard_log: how to run (not what).
     """
 
@@ -538,6 +565,7 @@ class RunConfig:
     eval_sets: tuple[str, ...] = ("paper", "randomized", "missions")
     eval_missions: int = 40
     eval_mission_seed: int = 54321
+    es_finetune: dict[str, Any] = field(default_factory=dict)
     device: str = "cpu"
     torch_threads: int = 1
     verbose: int = 0
@@ -568,6 +596,7 @@ class RunConfig:
         s("eval_seed", _pos_int("eval_seed", self.eval_seed, 0))
         s("eval_missions", _pos_int("eval_missions", self.eval_missions))
         s("eval_mission_seed", _pos_int("eval_mission_seed", self.eval_mission_seed, 0))
+        s("es_finetune", check_es_stage(self.es_finetune))
         from agents.evaluation.sets import parse_eval_sets
 
         try:
@@ -628,6 +657,8 @@ class RunConfig:
             d["action_noise_std"] = self.action_noise_std
         if self.val_freq:
             d["val_freq"] = self.val_freq
+        if self.es_finetune["generations"]:
+            d["es_finetune"] = dict(self.es_finetune)
         d.update(device=self.device, torch_threads=self.torch_threads, verbose=self.verbose,
                  progress=self.progress, plots=self.plots, tensorboard_log=self.tensorboard_log)
         return _plain(d)
@@ -710,7 +741,7 @@ _SPECIAL_TO_FIELD = {
     "n_timesteps": "timesteps", "n_envs": "n_envs", "policy": "policy", "normalize": "normalize",
     "env_kwargs": "env_kwargs", "eval_env_kwargs": "eval_env_kwargs", "checkpoint_freq": "checkpoint_freq",
     "eval_episodes": "eval_episodes", "action_noise_std": "action_noise_std", "eval_sets": "eval_sets",
-    "eval_missions": "eval_missions", "val_freq": "val_freq",
+    "eval_missions": "eval_missions", "val_freq": "val_freq", "es_finetune": "es_finetune",
 }
 
 

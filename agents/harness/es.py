@@ -177,6 +177,7 @@ def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any
     if cand.files.vecnormalize is not None:
         atomic_write(out / cand.files.vecnormalize.name, lambda tmp: shutil.copyfile(cand.files.vecnormalize, tmp))
     cfg = dict(cand.cfg)
+    cfg.pop("es_finetune", None)  # the stage that made this run, not one for it to run
     cfg[RECORD_KEY] = record
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
 

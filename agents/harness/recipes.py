@@ -44,7 +44,7 @@ class Stage:
 RECIPES: dict[str, tuple[Stage, ...]] = {
     "TetherRetrieve-v0": (
         Stage("ppo", "train", ("--algo", "ppo", "--env", "TetherRetrieve-v0", "--timesteps", "800000", "--seed", "2",
-                               "--no-progress")),
+                               "--es-generations", "0", "--no-progress")),
         Stage("es1", "es", ("--seed", "2", "--generations", "48", "--popsize", "10", "--sigma0", "0.02",
                             "--missions", "360", "--validation-missions", "400", "--no-evaluate")),
         Stage("es2", "es", ("--seed", "5", "--generations", "16", "--popsize", "10", "--sigma0", "0.01",

@@ -73,3 +73,8 @@ TetherRetrieve-v0:
     lm_range_km: [0.5, 5.0]
     randomize: {l_km: 2.0, ldot_km_per_min: 0.05, theta_deg: 5, thetadot_deg_per_min: 0.5, phi_deg: 5, phidot_deg_per_min: 0.5}
   eval_env_kwargs: {}
+  # The comparison's mission set: 200 missions, so that the verdict's paired CI resolves a few minutes.
+  eval_missions: 200
+  # Second stage (the main job's): CMA-ES on the output layer of the kept weights, into <out>/es
+  # (agents/harness/es.py); PPO alone does not beat the tuned law here, the ES stage does.
+  es_finetune: {generations: 15, popsize: 10, sigma0: 0.02, missions: 200, paper_starts: 8, validation_missions: 200}
