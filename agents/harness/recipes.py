@@ -9,7 +9,8 @@ shipped policy's lineage with the shipped settings, each in ``DIR/<stage>``; the
 is the policy, a run dir that ``train.py --evaluate`` and :func:`agents.load_policy` read, and
 ``DIR/recipe.json`` names it. The same command again skips the finished stages and resumes an
 interrupted search stage (an interrupted PPO stage starts again). ``--toy`` runs every stage at a
-toy size (seconds), to check the recipe, not to make a policy.
+toy size (seconds), to check the recipe, not to make a policy. ``--seed S`` runs the same recipe
+on other seeds (every stage's seed moves by ``S`` minus the shipped one), for an interval over seeds.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Sequence
 from agents.harness.config import int_ge
 from tether_env.atomic import write_text_atomic
 
-__all__ = ["RECIPES", "Stage", "TOY", "main", "stage_argv"]
+__all__ = ["RECIPES", "SHIPPED_SEED", "Stage", "TOY", "main", "stage_argv"]
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class Stage:
 RECIPES: dict[str, tuple[Stage, ...]] = {
     "TetherRetrieve-v0": (
         Stage("ppo", "train", ("--algo", "ppo", "--env", "TetherRetrieve-v0", "--timesteps", "800000", "--seed", "2",
-                               "--es-generations", "0", "--no-progress")),
+                               "--es-generations", "0", "--eval-missions", "40", "--no-progress")),
         Stage("es1", "es", ("--seed", "2", "--generations", "48", "--popsize", "10", "--sigma0", "0.02",
                             "--missions", "360", "--validation-missions", "400", "--no-evaluate")),
         Stage("es2", "es", ("--seed", "5", "--generations", "16", "--popsize", "10", "--sigma0", "0.01",
@@ -56,18 +57,26 @@ RECIPES: dict[str, tuple[Stage, ...]] = {
     ),
 }
 
+#: The recipe seed of each shipped policy: a stage's ``--seed`` is its own value above plus
+#: (``--seed`` - this), so ``--seed`` moves every stage's seed together and the default is the shipped run.
+SHIPPED_SEED = {"TetherRetrieve-v0": 2, "TetherDeploy-v0": 0}
+
 #: The toy size: flag -> value (flags a stage does not have are left out), plus flags added to a stage.
 #: An ES stage at toy size scores and validates its start only (the engine's own tests run generations).
 TOY = {"--timesteps": "4096", "--generations": "0", "--popsize": "4", "--missions": "2", "--paper-starts": "1",
-       "--validation-missions": "1", "--episodes": "6", "--steps": "20", "--check-every": "20"}
+       "--validation-missions": "1", "--eval-missions": "2", "--episodes": "6", "--steps": "20", "--check-every": "20"}
 TOY_EXTRA = {"train": (("--val-freq", "0"), ("--eval-missions", "2"), ("--eval-episodes", "2")),
              "selector": (("--no-evaluate",),), "es": (("--no-evaluate",),)}
 
 
-def stage_argv(stage: Stage, out: Path, prev: Path | None, toy: bool = False, workers: int = 1) -> list[str]:
+def stage_argv(stage: Stage, out: Path, prev: Path | None, toy: bool = False, workers: int = 1,
+               seed_shift: int = 0) -> list[str]:
     """The stage's engine command line, writing ``out`` (and starting from ``prev``); an ES stage
-    runs on ``workers`` local worker processes."""
+    runs on ``workers`` local worker processes; ``seed_shift`` is added to the stage's ``--seed``."""
     argv = list(stage.argv)
+    if seed_shift and "--seed" in argv:
+        i = argv.index("--seed") + 1
+        argv[i] = str(int(argv[i]) + seed_shift)
     if toy:
         argv = [TOY.get(argv[i - 1], a) if i and argv[i - 1] in TOY else a for i, a in enumerate(argv)]
         if stage.engine == "es" and "--paper-starts" not in argv:
@@ -101,14 +110,18 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
     ap.add_argument("--out", type=Path, required=True, help="the recipe's dir: one dir per stage, and recipe.json")
     ap.add_argument("--toy", action="store_true", help="every stage at a toy size (checks the recipe in seconds)")
     ap.add_argument("--workers", type=int_ge(1), default=1, help="worker processes of each ES stage (default 1)")
+    ap.add_argument("--seed", type=int_ge(0), default=None,
+                    help="the recipe seed: every stage's seed moves with it (default: the shipped run's, "
+                         f"{', '.join(f'{k} {v}' for k, v in SHIPPED_SEED.items())})")
     ap.add_argument("--dry-run", action="store_true", help="print the stages' commands and run nothing")
     args = ap.parse_args(argv)
     stages = RECIPES[args.env]
+    shift = 0 if args.seed is None else args.seed - SHIPPED_SEED[args.env]
     prev: Path | None = None
-    record = {"env_id": args.env, "toy": args.toy, "stages": []}
+    record = {"env_id": args.env, "toy": args.toy, "seed": SHIPPED_SEED[args.env] + shift, "stages": []}
     for st in stages:
         out = args.out / st.name
-        cmd = stage_argv(st, out, prev, args.toy, args.workers)
+        cmd = stage_argv(st, out, prev, args.toy, args.workers, shift)
         shown = {"train": "python train.py", "es": "python -m agents.harness.es",
                  "selector": "python -m agents.harness.selector"}[st.engine]
         record["stages"].append({"name": st.name, "command": f"{shown} {' '.join(cmd)}", "dir": str(out)})

@@ -36,6 +36,15 @@ def test_the_retrieval_recipe_repeats_the_shipped_lineage():
     assert (int(ppo["--seed"]), int(ppo["--timesteps"]), ppo["--algo"]) == (cfg["seed"], cfg["n_timesteps"], cfg["algo"])
 
 
+def test_the_recipe_seed_moves_every_stage_seed_together(tmp_path):
+    for env_id, stages in recipes.RECIPES.items():
+        base = [_flags(s).get("--seed") for s in stages]
+        moved = [recipes.stage_argv(s, tmp_path, tmp_path, seed_shift=5) for s in stages]
+        got = [a[a.index("--seed") + 1] if "--seed" in a else None for a in moved]
+        assert got == [None if b is None else str(int(b) + 5) for b in base], env_id
+        assert _flags(stages[0]).get("--seed") == str(recipes.SHIPPED_SEED[env_id])
+
+
 def test_the_deployment_recipe_repeats_the_shipped_fit():
     (sel,) = (_flags(s) for s in recipes.RECIPES["TetherDeploy-v0"])
     rec = read_config(PRETRAINED_DIR / RECOMMENDED["TetherDeploy-v0"] / "config.yaml")["selector_fit"]
