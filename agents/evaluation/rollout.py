@@ -27,7 +27,7 @@ def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[fl
 def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
                seed: int, randomize: dict | None = None,
                seeds: Sequence[int] | None = None,
-               deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
+               deadline_min: float | None = None, replicas: int = 1) -> list[tuple[bool, float, int, float]]:
     """Run ``n_starts`` seeded episodes of each mission under a policy, all in one env batch.
 
     ``make_policy(family_params)`` returns a policy whose ``predict(obs (N, OBS_DIM))`` gives
@@ -39,19 +39,30 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     ``deadline_min``: cut the episodes at this time (min), and give as the closest distance the
     least, over the episode, of the largest :func:`box_distance` over a hold window (0 only for a
     success), instead of the least of the step's own.
+    ``replicas``: fly every episode this many times, replica-major (row ``r * n + i`` is replica
+    ``r`` of episode ``i``), in the same batch; a policy with ``set_replicas(n)`` is told ``n``
+    first (a policy that flies each replica with other weights, :class:`agents.harness.es`'s).
+    The env's step, the box distance and the results are elementwise per row, so each replica's
+    results are those of its own run.
     """
     check_deadline(scenario, deadline_min)
+    if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
+        raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
     fam = family_params(scenario, randomize, deadline_min)
     ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
+    n1 = len(ms)
+    if seeds is None:
+        seeds = [seed + i for i in range(n1)]
+    elif len(seeds) != n1:
+        raise ValueError(f"seeds must give one reset seed per episode ({n1}), got {len(seeds)}")
+    ms, seeds = ms * replicas, list(seeds) * replicas
     n = len(ms)
     b = TetherBatch(fam, n)
-    if seeds is None:
-        seeds = [seed + i for i in range(n)]
-    elif len(seeds) != n:
-        raise ValueError(f"seeds must give one reset seed per episode ({n}), got {len(seeds)}")
     b.seed_envs(list(range(n)), [int(x) for x in seeds])
     b.reset_envs(np.arange(n), missions=ms)
     pol = make_policy(fam)
+    if hasattr(pol, "set_replicas"):
+        pol.set_replicas(n1)
     alive = np.ones(n, dtype=bool)
     t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
     closest = np.full(n, np.inf)

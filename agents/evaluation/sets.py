@@ -49,8 +49,8 @@ from tether_env.envs.core import RANDOMIZE_KEYS, make_params
 
 __all__ = [
     "DEFAULT_EVAL_MISSIONS", "EVAL_SET_NAMES", "EvalSet", "check_validation_missions", "eval_sets", "evaluate_scenarios",
-    "mission_set", "paper_set", "parse_eval_sets", "policy_score", "randomized_set", "run_set", "run_training_set",
-    "scenario_set", "validation_score",
+    "mission_set", "paper_set", "parse_eval_sets", "policy_score", "policy_scores", "randomized_set", "run_set",
+    "run_training_set", "scenario_set", "validation_score", "validation_scores",
 ]
 
 
@@ -229,6 +229,27 @@ def policy_score(make_policy: Any, env_id: str, seed: int, n_missions: int, n_pa
     return score(res, make_params(sc).max_time_min), float(np.mean([r[0] for r in res]))
 
 
+def policy_scores(make_policy: Any, env_id: str, seed: int, n_missions: int, n_paper_starts: int, replicas: int,
+                  exact: int = 0) -> list[tuple[float, float]]:
+    """:func:`policy_score` of each of ``replicas`` policies flown in one batch (the same episodes;
+    ``make_policy(family_params)`` returns a policy with ``set_replicas``, see
+    :func:`agents.evaluation.rollout.run_policy`), in replica order."""
+    sc = env_scenario(env_id)
+    missions, rand = training_set(sc, n_missions, seed)
+    res = run_training_set(make_policy, sc, missions, rand, 1, seed, n_paper_starts, exact, replicas=replicas)
+    if not res:
+        raise ValueError("n_missions + n_paper_starts + exact must be >= 1")
+    max_t = make_params(sc).max_time_min
+    return [(score(r, max_t), float(np.mean([e[0] for e in r]))) for r in res]
+
+
+def validation_scores(make_policy: Any, env_id: str, replicas: int,
+                      n_missions: int = VALIDATION_MISSIONS) -> list[tuple[float, float]]:
+    """:func:`validation_score` of each of ``replicas`` policies flown in one batch (:func:`policy_scores`)."""
+    check_validation_missions(n_missions)
+    return policy_scores(make_policy, env_id, VALIDATION_SEED, n_missions, VALIDATION_PAPER_STARTS, replicas, exact=1)
+
+
 def validation_score(make_policy: Any, env_id: str, n_missions: int = VALIDATION_MISSIONS) -> tuple[float, float]:
     """(score, success rate) of a policy on the validation set (:func:`policy_score`), lower is better:
     ``n_missions`` missions (default :data:`VALIDATION_MISSIONS`, at most
@@ -246,15 +267,25 @@ def check_validation_missions(n_missions: Any) -> None:
 
 
 def run_training_set(make_policy, scenario: str, missions, rand, n_starts: int, seed: int, paper_starts: int = 0,
-                     exact: int = 0, deadline_min: float | None = None) -> list[tuple[bool, float, int, float]]:
+                     exact: int = 0, deadline_min: float | None = None, replicas: int | None = None) -> list:
     """:func:`run_policy` over a tuning or validation set: the missions x ``n_starts`` (reset seeds
     ``seed..``, half-widths ``rand``), ``paper_starts`` randomized paper-case starts
-    (:data:`PAPER_RANDOMIZE`, seeds ``seed + 500..``) and the exact paper start counted ``exact`` times."""
-    dl = deadline_min
-    res = run_policy(make_policy, scenario, missions, n_starts, seed, rand, deadline_min=dl) if missions else []
+    (:data:`PAPER_RANDOMIZE`, seeds ``seed + 500..``) and the exact paper start counted ``exact`` times.
+    With ``replicas`` R (:func:`run_policy`'s), a list of R such result lists, one per replica."""
+    dl, r = deadline_min, replicas or 1
+    parts = []
+    if missions:
+        parts.append((1, run_policy(make_policy, scenario, missions, n_starts, seed, rand, deadline_min=dl, replicas=r)))
     paper = [paper_case(scenario)]
     if paper_starts:
-        res += run_policy(make_policy, scenario, paper, paper_starts, seed + 500, PAPER_RANDOMIZE[scenario], deadline_min=dl)
+        parts.append((1, run_policy(make_policy, scenario, paper, paper_starts, seed + 500, PAPER_RANDOMIZE[scenario],
+                                    deadline_min=dl, replicas=r)))
     if exact:
-        res += exact * run_policy(make_policy, scenario, paper, 1, seed, {k: 0.0 for k in rand}, deadline_min=dl)
-    return res
+        parts.append((exact, run_policy(make_policy, scenario, paper, 1, seed, {k: 0.0 for k in rand}, deadline_min=dl,
+                                        replicas=r)))
+    out: list[list] = [[] for _ in range(r)]
+    for times, res in parts:
+        n = len(res) // r
+        for k in range(r):
+            out[k] += times * res[k * n:(k + 1) * n]
+    return out if replicas is not None else out[0]

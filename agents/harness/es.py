@@ -60,7 +60,13 @@ import numpy as np
 
 from agents.action_map import ResidualMixer
 from agents.evaluation.seeds import VALIDATION_MISSIONS, check_clear, es_train_seed, es_used_seeds
-from agents.evaluation.sets import check_validation_missions, policy_score, validation_score
+from agents.evaluation.sets import (
+    check_validation_missions,
+    policy_score,
+    policy_scores,
+    validation_score,
+    validation_scores,
+)
 from agents.harness.rundir import check_out_dir, sigterm_as_ctrl_c, write_command
 from agents.harness.tuning import (
     StorageUnreachable,
@@ -94,6 +100,8 @@ RECORD_KEY = ES_RECORD_KEY
 #: Half-width of each parameter's search box around its start, in the layer's weight units: wide
 #: enough that CMA-ES never meets it (steps are ~0.01), so the box only maps the search onto [0, 1].
 BOX_HALF_WIDTH = 1.0
+#: Generation means a worker validates in one batch (each flies the whole validation set).
+VALIDATION_BATCH = 16
 #: Optuna's CmaEsSampler keeps its generation and optimizer in trial system attributes with this prefix.
 _CMA = "cma:"
 
@@ -126,6 +134,55 @@ class OutputLayer:
         with torch.no_grad():
             self.layer.weight.copy_(torch.as_tensor(x[:nw].reshape(self.layer.weight.shape), dtype=self.layer.weight.dtype))
             self.layer.bias.copy_(torch.as_tensor(x[nw:], dtype=self.layer.bias.dtype))
+
+
+class _Heads:
+    """Several candidates' output layers flown in one batch (:func:`agents.evaluation.rollout.run_policy`
+    with ``replicas``): replica ``k``'s rows fly ``xs[k]``.
+
+    Everything but the network is elementwise per row (the action map, the features, the
+    observation statistics), so it runs once on the whole batch. The network runs once per
+    candidate on that candidate's active rows, after its weights are copied into the output layer,
+    exactly as a run of that candidate alone calls it (a matmul's rounding can depend on its row
+    count, so the rows are not pooled): each candidate's episodes are those of its own run, bit for bit.
+    """
+
+    def __init__(self, policy: LearnedPolicy, layer: "OutputLayer", xs: Sequence[np.ndarray]):
+        self.policy, self.layer, self.xs = policy, layer, [np.asarray(x, dtype=np.float64) for x in xs]
+        self.n = None
+        self.rows = None
+
+    def set_replicas(self, n: int) -> None:
+        self.n = int(n)
+
+    def set_rows(self, idx: np.ndarray) -> None:
+        self.rows = np.asarray(idx)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        if self.n is None or self.rows is None or len(self.rows) != len(observation):
+            raise RuntimeError("_Heads flies replicas: run_policy(replicas=...) calls set_replicas and set_rows first")
+        pol = self.policy
+        full = np.asarray(observation, dtype=np.float32)
+        batch = full if pol.obs_dim is None else full[:, : pol.obs_dim]
+        decoded = None
+        if pol.residual is not None:
+            decoded = pol.residual.decode(full)
+            batch = pol.residual.augment(full, batch, decoded)
+        if pol.obs_norm is not None and getattr(pol.obs_norm, "norm_obs", True):
+            batch = pol.obs_norm.normalize_obs(batch).astype(np.float32, copy=False)
+        net = pol._predictor()
+        head = self.rows // self.n
+        action = np.empty((len(full), 1), dtype=np.float32)
+        for k in np.unique(head):  # ascending: the rows of each candidate, in the order its own run has them
+            sel = np.flatnonzero(head == k)
+            self.layer.set(self.xs[int(k)])
+            sub = batch[sel]
+            a = net(sub) if net is not None else pol.model.predict(sub, deterministic=True)[0]
+            action[sel] = np.asarray(a, dtype=np.float32).reshape(len(sel), -1)
+        if pol.residual is not None:
+            action = pol.residual.combine(full, action, decoded)
+        return action, state
 
 
 class _Candidate:
@@ -165,6 +222,18 @@ class _Candidate:
     def validate(self, x: np.ndarray, n_missions: int) -> tuple[float, float]:
         self.layer.set(x)
         return validation_score(self, self.env_id, n_missions)
+
+    def heads(self, xs: Sequence[np.ndarray]):
+        """``make_policy`` of the candidates ``xs`` flown together (:class:`_Heads`)."""
+        return lambda fam: _Heads(self(fam), self.layer, xs)
+
+    def score_batch(self, xs: Sequence[np.ndarray], seed: int, n_missions: int, n_paper: int) -> list[tuple[float, float]]:
+        """:meth:`score` of every candidate of ``xs``, flown in one batch (the same numbers)."""
+        return policy_scores(self.heads(xs), self.env_id, seed, n_missions, n_paper, len(xs))
+
+    def validate_batch(self, xs: Sequence[np.ndarray], n_missions: int) -> list[tuple[float, float]]:
+        """:meth:`validate` of every candidate of ``xs``, flown in one batch (the same numbers)."""
+        return validation_scores(self.heads(xs), self.env_id, len(xs), n_missions)
 
 
 def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any]) -> None:
@@ -293,6 +362,46 @@ class ESObjective:
             print(f"[es] seed {self.seed} gen {gen} trial {trial.number}: train {f:.2f} min ({succ:.3f})", flush=True)
         return f
 
+    #: Candidates a worker flies in one batch (:meth:`evaluate_batch`; set by :func:`finetune`:
+    #: popsize / workers, so that the workers together ask one generation).
+    batch_size = 1
+
+    def _generation(self, trial: Any) -> int | None:
+        self.params(trial)  # Optuna samples a trial's relative parameters (and its generation) at the first suggest
+        attrs = trial.storage.get_trial_system_attrs(trial._trial_id)
+        gen = attrs.get(_CMA + "generation")
+        if gen is None and "fixed_params" not in attrs:
+            raise ValueError(f"trial {trial.number} was not sampled by CMA-ES (the start must finish first)")
+        return gen
+
+    def batch_ends(self, trial: Any) -> bool:
+        """No more asks in this batch after the start (trial 0: CMA-ES reads its search space from it)."""
+        return self._generation(trial) is None
+
+    def evaluate_batch(self, trials: Sequence[Any]) -> list[float | None]:
+        """The values of ``trials`` (None: past the run, pruned), each scored as :meth:`__call__`
+        scores it, the candidates of one generation flown in one batch (:meth:`_Candidate.score_batch`)."""
+        gens = [self._generation(t) for t in trials]
+        xs = [self.params(t) for t in trials]
+        values: list[float | None] = [None] * len(trials)
+        todo: dict[int, list[int]] = {}
+        for i, g in enumerate(gens):
+            g = -1 if g is None else int(g)
+            if g < self.generations:
+                todo.setdefault(max(g, 0), []).append(i)  # the start flies generation 0's episodes
+        for g, idx in todo.items():
+            res = self.candidate().score_batch([xs[i] for i in idx], es_train_seed(self.seed, g), self.n_missions,
+                                               self.n_paper_starts)
+            for i, (f, succ) in zip(idx, res):
+                gen = -1 if gens[i] is None else int(gens[i])
+                trials[i].set_user_attr("generation", gen)
+                trials[i].set_user_attr("success_rate", succ)
+                values[i] = f
+                if self.verbose:
+                    print(f"[es] seed {self.seed} gen {gen} trial {trials[i].number}: train {f:.2f} min ({succ:.3f})",
+                          flush=True)
+        return values
+
     def study_done(self, study: Any) -> bool:
         """True once CMA-ES has made its last generation's update (the next ask is past the run)."""
         return any(t.system_attrs.get(_CMA + "generation", -1) >= self.generations for t in study.get_trials(deepcopy=False))
@@ -310,6 +419,17 @@ class ESValidation(ESObjective):
         return val
 
     study_done = None  # the enqueued trials end the study
+    batch_ends = None
+
+    def evaluate_batch(self, trials: Sequence[Any]) -> list[float | None]:
+        """The validation scores of ``trials``' means, flown in one batch (:meth:`_Candidate.validate_batch`)."""
+        gens = [t.suggest_int("generation", -1, 10**6) for t in trials]
+        res = self.candidate().validate_batch([self.params(t) for t in trials], self.n_val)
+        for t, g, (val, succ) in zip(trials, gens, res):
+            t.set_user_attr("success_rate", succ)
+            if self.verbose:
+                print(f"[es] seed {self.seed} gen {g}: the mean validates at {val:.2f} min ({succ:.3f})", flush=True)
+        return [v for v, _ in res]
 
 
 def generation_means(study: Any, x_start: np.ndarray) -> dict[int, tuple[np.ndarray, float]]:
@@ -381,6 +501,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                                          "sigma0": sigma0 / (2.0 * BOX_HALF_WIDTH), "popsize": popsize}, **kw)
     objective = ESObjective(str(model_dir), x_start, seed, generations, n_missions, n_paper_starts,
                             cand.cfg.get("residual_finish"), n_val, verbose)
+    objective.batch_size = -(-popsize // workers)  # the workers together ask one generation
     t0 = time.perf_counter()
     study = open_study(search)
     check_resume(study, settings)
@@ -399,9 +520,10 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
         if not interrupted:
             enqueue_fixed(val_study, [{"generation": g, **dict(zip(_names(x_start.size), m[0].tolist()))}
                                       for g, m in sorted(means.items())])
-            val_study, reports = run_study(val_cfg, ESValidation(str(model_dir), x_start, seed, generations, n_missions,
-                                                                 n_paper_starts, cand.cfg.get("residual_finish"), n_val,
-                                                                 verbose))
+            validation = ESValidation(str(model_dir), x_start, seed, generations, n_missions, n_paper_starts,
+                                      cand.cfg.get("residual_finish"), n_val, verbose)
+            validation.batch_size = min(VALIDATION_BATCH, -(-len(means) // workers))
+            val_study, reports = run_study(val_cfg, validation)
             interrupted = any(r.interrupted for r in reports)
     finally:
         study.set_user_attr("wall_time_s", float(study.user_attrs.get("wall_time_s", 0.0)) + time.perf_counter() - t0)

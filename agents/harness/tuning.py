@@ -523,7 +523,15 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         # This loop runs the heartbeat thread itself, as Study.optimize does.
         warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used with Study.optimize")
+        batch = int(getattr(objective, "batch_size", 1) or 1) if hasattr(objective, "evaluate_batch") else 1
         while not sig.stop:
+            if batch > 1:
+                stop = _run_batch(cfg, study, storage, lock, objective, batch, sig, finished)
+                if stop == "done":
+                    break
+                if stop == "wait":
+                    time.sleep(cfg.poll_interval_s)
+                continue
             with lock:
                 trial, done = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
             if done:
@@ -570,6 +578,74 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
     lock.close()
     storage.remove_session()
     return WorkerReport(worker_index, finished, sig.stop)
+
+
+def _run_batch(cfg: TuneConfig, study: Any, storage: Any, lock: "StudyLock", objective: Objective, batch: int,
+               sig: "_Signals", finished: list[int]) -> str:
+    """Ask up to ``batch`` trials, run them in one ``objective.evaluate_batch(trials)`` call (a
+    value per trial, None for a pruned one) under one heartbeat each, and tell them all. Returns
+    ``"done"`` (the study is done), ``"wait"`` (nothing to run here now) or ``"ran"``.
+
+    An objective that flies several candidates at once (the ES's population) defines
+    ``batch_size`` and ``evaluate_batch``; an error or a signal fails the whole batch (its
+    trials are asked again), as one trial's would."""
+    import contextlib
+
+    import optuna
+    from optuna.storages._heartbeat import get_heartbeat_thread
+    from optuna.trial import TrialState
+
+    trials = []
+    done = False
+    with lock:
+        while len(trials) < batch:
+            trial, done = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
+            if trial is None:
+                break
+            trials.append(trial)
+            if getattr(objective, "batch_ends", None) is not None and objective.batch_ends(trial):
+                break  # e.g. the last candidate of a generation: the next ask would update CMA-ES
+    if not trials:
+        return "done" if done else "wait"
+    notes: dict[str, str] = {}
+    values: list[float | None] = []
+    with contextlib.ExitStack() as stack:
+        for t in trials:
+            stack.enter_context(get_heartbeat_thread(t._trial_id, storage))
+        try:
+            sig.in_objective = True
+            values = list(objective.evaluate_batch(trials))
+        except TrialInterrupted as e:
+            notes["interrupted"] = str(e)
+            sig.stop = True
+        except Exception as e:  # noqa: BLE001 - recorded in the study, then re-raised
+            notes["error"] = redact_url(repr(e))[:2000]
+            log.error("trials %s failed:\n%s", [t.number for t in trials], redact_url(traceback.format_exc()))
+            for t in trials:
+                _tell(study, t, TrialState.FAIL, None, notes)
+            raise
+        finally:
+            sig.in_objective = False
+    if notes:  # interrupted: every trial of the batch runs again
+        for t in trials:
+            if _tell(study, t, TrialState.FAIL, None, notes) and t.params:
+                study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
+        return "ran"
+    if len(values) != len(trials):
+        raise RuntimeError(f"evaluate_batch returned {len(values)} values for {len(trials)} trials")
+    for t, v in zip(trials, values):
+        if v is None:
+            state, val, extra = TrialState.PRUNED, None, {}
+        elif math.isfinite(v):
+            state, val, extra = TrialState.COMPLETE, float(v), {}
+        else:
+            state, val, extra = TrialState.FAIL, None, {"error": f"objective returned {v}"}
+        try:
+            if _tell(study, t, state, val, extra) and state in (TrialState.COMPLETE, TrialState.PRUNED):
+                finished.append(t.number)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            pass
+    return "ran"
 
 
 def _next_trial(cfg: TuneConfig, study: Any, storage: Any,

@@ -128,21 +128,21 @@ def test_the_kept_mean_is_cma_es_s_own_weighted_recombination(tmp_path):
 
 def test_ctrl_c_ends_the_run_cleanly_and_the_same_call_resumes(tmp_path, monkeypatch):
     calls = {"n": 0}
-    real = es._Candidate.score
+    real = es._Candidate.score_batch
 
     def score(self, *a):
         calls["n"] += 1
-        if calls["n"] == 3:
-            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C inside a candidate's episodes
+        if calls["n"] == 2:  # the start, then generation 0's candidates
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C inside the candidates' episodes
         return real(self, *a)
 
-    monkeypatch.setattr(es._Candidate, "score", score)
+    monkeypatch.setattr(es._Candidate, "score_batch", score)
     out = tmp_path / "es"
     kw = dict(popsize=4, n_missions=0, n_paper_starts=1, evaluate=False, validation_missions=1, log=lambda m: None)
     with pytest.raises(KeyboardInterrupt):
         es.finetune(MODEL, out, generations=1, **kw)
     assert not (out / "model.zip").exists()  # nothing half-made to load as a policy
-    monkeypatch.setattr(es._Candidate, "score", real)
+    monkeypatch.setattr(es._Candidate, "score_batch", real)
     s = es.finetune(MODEL, out, generations=1, **kw)
     assert [int(r["generation"]) for r in _rows(out)] == [-1, 0] and s["generations"] == 1
     load_policy(out)
@@ -271,3 +271,31 @@ def test_signals_held_delivers_a_signal_after_the_block_not_inside_it():
                 seen.append("inside")  # the signal waits
             seen.append("after")  # not reached: delivered as the block ends
     assert seen == ["inside"]
+
+
+@pytest.mark.parametrize("model", [MODEL, ROOT / "agents" / "pretrained" / "ppo_es_TetherRetrieve-v0"],
+                         ids=["deploy", "retrieve"])
+def test_candidates_flown_in_one_batch_score_as_they_do_alone(model):
+    # A generation flies in one batch (each candidate its own output layer on its own rows); each
+    # candidate's score and success rate are those of its own run, bit for bit.
+    cand = es._Candidate(model)
+    x0 = cand.layer.get()
+    rng = np.random.default_rng(3)
+    xs = [x0] + [x0 + 0.005 * rng.standard_normal(x0.size) for _ in range(3)]
+    alone = [cand.score(x, es_train_seed(1, 0), 4, 1) for x in xs]
+    assert cand.score_batch(xs, es_train_seed(1, 0), 4, 1) == alone
+    assert len(set(alone)) > 1  # the candidates differ, so a mixed-up row would show
+    assert cand.validate_batch(xs[:2], 1) == [cand.validate(x, 1) for x in xs[:2]]
+
+
+def test_the_batched_search_is_deterministic_and_asks_a_generation_at_once(tmp_path):
+    kw = dict(popsize=4, n_missions=1, n_paper_starts=1, evaluate=False, validation_missions=1, log=lambda m: None,
+              verbose=False)
+    for run in ("a", "b"):
+        es.finetune(MODEL, tmp_path / run, generations=2, **kw)
+    assert (tmp_path / "a" / "es_log.csv").read_text() == (tmp_path / "b" / "es_log.csv").read_text()
+    import optuna
+
+    study = optuna.load_study(study_name="es_seed0", storage=f"sqlite:///{tmp_path / 'a' / 'study.db'}")
+    gens = [t.system_attrs.get("cma:generation") for t in study.trials if t.state.name == "COMPLETE"]
+    assert gens == [None] + [0] * 4 + [1] * 4  # the start, then popsize candidates a generation, no surplus
