@@ -16,7 +16,10 @@ How it runs: each candidate is one trial of an Optuna study whose sampler is CMA
 ``CmaEsSampler``; popsize trials a generation, the state restored from the stored trials), so the
 study's storage, workers, heartbeat, retry and signals are the engine's: ``--workers N`` evaluates N
 candidates of a generation at once, and ``--storage postgresql+psycopg://...`` spreads one run over
-processes and machines. The start is trial 0. Then the mean of each generation (CMA-ES's own, after
+processes and machines. A worker asks a generation's candidates together (popsize / workers of
+them) and flies them in one batch of episodes, each candidate's network on its own rows, so each
+score is the one that candidate gets alone, bit for bit (:class:`_Heads`). The start is trial 0.
+Then the mean of each generation (CMA-ES's own, after
 the generation's update) is scored on the validation set in a second study of enqueued trials, run
 by the same workers, and the best-validated weights are kept, the start included, so the result
 is never worse on validation than its start. The same command again resumes both studies; a resume
