@@ -377,9 +377,39 @@ class ESObjective:
             raise ValueError(f"trial {trial.number} was not sampled by CMA-ES (the start must finish first)")
         return gen
 
+    #: Candidates per generation (set by :func:`finetune`); 0: no limit on asks (the sampler's own).
+    popsize = 0
+
+    def _asked(self, study: Any) -> tuple[int | None, int, int]:
+        """(the latest generation, its trials asked, its trials complete) among running and complete trials."""
+        from optuna.trial import TrialState
+
+        rows = [(t.system_attrs.get(_CMA + "generation"), t.state)
+                for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.COMPLETE))]
+        gens = [g for g, _ in rows if g is not None]
+        if not gens:
+            return None, 0, 0
+        g = max(gens)
+        return g, sum(1 for x, _ in rows if x == g), sum(1 for x, st in rows if x == g and st == TrialState.COMPLETE)
+
+    def ready(self, study: Any) -> bool:
+        """False while the latest generation has all its candidates asked but not all finished: a
+        candidate asked now would be a surplus of that generation (the workers wait instead)."""
+        if not self.popsize:
+            return True
+        g, asked, complete = self._asked(study)
+        return g is None or asked < self.popsize or complete >= self.popsize
+
     def batch_ends(self, trial: Any) -> bool:
-        """No more asks in this batch after the start (trial 0: CMA-ES reads its search space from it)."""
-        return self._generation(trial) is None
+        """No more asks in this batch after the start (trial 0: CMA-ES reads its search space from
+        it), nor once the trial's generation has all its candidates."""
+        gen = self._generation(trial)
+        if gen is None:
+            return True
+        if not self.popsize:
+            return False
+        g, asked, _ = self._asked(trial.study)
+        return g == gen and asked >= self.popsize
 
     def evaluate_batch(self, trials: Sequence[Any]) -> list[float | None]:
         """The values of ``trials`` (None: past the run, pruned), each scored as :meth:`__call__`
@@ -423,6 +453,7 @@ class ESValidation(ESObjective):
 
     study_done = None  # the enqueued trials end the study
     batch_ends = None
+    ready = None
 
     def evaluate_batch(self, trials: Sequence[Any]) -> list[float | None]:
         """The validation scores of ``trials``' means, flown in one batch (:meth:`_Candidate.validate_batch`)."""
@@ -505,6 +536,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
     objective = ESObjective(str(model_dir), x_start, seed, generations, n_missions, n_paper_starts,
                             cand.cfg.get("residual_finish"), n_val, verbose)
     objective.batch_size = -(-popsize // workers)  # the workers together ask one generation
+    objective.popsize = popsize
     t0 = time.perf_counter()
     study = open_study(search)
     check_resume(study, settings)

@@ -598,6 +598,12 @@ def _run_batch(cfg: TuneConfig, study: Any, storage: Any, lock: "StudyLock", obj
     trials = []
     done = False
     with lock:
+        ready = getattr(objective, "ready", None)
+        if ready is not None and not ready(study):  # e.g. the rest of a generation runs elsewhere
+            optuna.storages.fail_stale_trials(study)
+            c = study_counts(study)
+            study_done = getattr(objective, "study_done", None)
+            return "done" if c.running == 0 and study_done is not None and study_done(study) else "wait"
         while len(trials) < batch:
             trial, done = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
             if trial is None:
