@@ -27,7 +27,7 @@ one where none of these starts led to a feasible point (IPOPT's status is record
 
 Command line::
 
-    python -m agents.optimal --env TetherDeploy-v0 --out runs/optimal_deploy
+    python -m agents.optimal --env TetherDeploy-v0 --out DIR
     python -m agents.optimal --env TetherRetrieve-v0 --l0-km 100 --lm-km 1 --out DIR [--seed S]
 
 Needs the ``optimal`` extra (``casadi``, IPOPT bundled).
@@ -462,7 +462,7 @@ class OptimalResult:
 
 def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | None = None, seed: int | None = None,
                      n_constant_guesses: int = 0, max_iter: int = 400, log: Callable[[str], None] | None = None,
-                     n_low: int | None = None, **solve_kw: Any) -> OptimalResult:
+                     n_low: int | None = None, env_kwargs: dict | None = None, **solve_kw: Any) -> OptimalResult:
     """The minimum mission time (min) of one start of ``env_id`` (lengths km; ``seed=None``: the exact
     start, see :func:`mission_start`) and its tension schedule.
 
@@ -472,10 +472,12 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
     deadline is tried from the shortest feasible solution so far and from the law's flight, both
     time-compressed, then from ``n_constant_guesses`` constant-tension flights; the first feasible
     one counts. A flown success earlier than the deadline lowers the upper end at once.
+    ``env_kwargs``: more keyword arguments of ``gym.make`` (e.g. ``control_interval_min``);
+    ``solve_kw``: those of :func:`solve_horizon`.
     """
     log = log or (lambda s: None)
     t0 = time.perf_counter()
-    start = mission_start(env_id, l0_km, lm_km, seed)
+    start = mission_start(env_id, l0_km, lm_km, seed, **(env_kwargs or {}))
     p = start.params
     X_law, A_law, info = fly_law(start)
     law = {"success": bool(info["is_success"]), "t_end_min": float(info["t_min"]), "reason": info["termination_reason"]}
