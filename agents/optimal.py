@@ -484,8 +484,9 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
     log(f"law: {law}")
     solves: list[HorizonSolve] = []
 
-    def attempt(N: int, guesses: list[tuple[str, Callable[[], tuple[np.ndarray, np.ndarray]]]]) -> HorizonSolve:
-        last = None
+    def attempt(N: int, guesses: list[tuple[str, Callable[[], tuple[np.ndarray, np.ndarray]]]]) -> tuple[HorizonSolve, str]:
+        # The first feasible solve of the guesses, else the last; and the verdicts of all, joined.
+        verdicts: list[str] = []
         for name, make in guesses:
             Xg, Ag = make()
             r = solve_horizon(start, N, Xg, Ag, guess_name=name, max_iter=max_iter, **solve_kw)
@@ -493,10 +494,12 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
             log(f"N={N} ({N * p.control_interval_min:.1f} min) guess={name}: {r.status}, feasible={r.feasible}, "
                 f"{r.iterations} it, {r.seconds:.1f} s" + ("" if r.flown is None else
                                                            f", flown {r.flown.reason or 'no end'} at {r.flown.t_end_min:.1f} min"))
+            v = r.status if r.flown is None or r.feasible else f"{r.status} but flown {r.flown.reason or 'without success'}"
+            if v not in verdicts:
+                verdicts.append(v)
             if r.feasible:
-                return r
-            last = r
-        return last
+                break
+        return r, "/".join(verdicts)
 
     def guesses_for(N: int) -> list:
         g = []
@@ -514,40 +517,45 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         hi = len(A_law)
     else:
         hi = p.max_steps
-    r = attempt(hi, guesses_for(hi) if law["success"] else [("law_held", lambda: _extend(X_law, A_law, hi))] + guesses_for(hi))
+    r, _ = attempt(hi, guesses_for(hi) if law["success"] else [("law_held", lambda: _extend(X_law, A_law, hi))] + guesses_for(hi))
     if not r.feasible:
         raise RuntimeError(f"no feasible schedule at the upper deadline N = {hi} ({r.status})")
-    best = r
-    hi = best.flown.steps  # a success earlier than the deadline
-    if hi < best.N:
-        best = _truncated(best, hi)
+    best = _cut(r)  # a flown success before the deadline lowers it at once
+    hi = best.N
     lo = p.hold_steps if n_low is None else int(n_low)
     lo_status = "assumed"
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        r = attempt(mid, guesses_for(mid))
-        if r.feasible:
-            best = r if r.flown.steps == r.N else _truncated(r, r.flown.steps)
-            hi = best.N
-        else:
-            lo, lo_status = mid, r.status
-    if lo_status == "assumed" and lo > p.hold_steps:
-        r = attempt(lo, guesses_for(lo))
-        if r.feasible:  # the lower end was wrong: descend
-            best = r if r.flown.steps == r.N else _truncated(r, r.flown.steps)
-            hi = best.N
-            lo, lo_status = hi - 1, "not_solved"
-        else:
-            lo_status = r.status
+    while True:
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            r, verdict = attempt(mid, guesses_for(mid))
+            if r.feasible:
+                best = _cut(r)
+                hi = best.N
+                if hi <= lo:  # a success below a deadline found infeasible: that end is void
+                    lo, lo_status = hi - 1, "assumed"
+            else:
+                lo, lo_status = mid, verdict
+        if lo_status != "assumed" or lo <= p.hold_steps:
+            break
+        # The bracket's lower end was never solved (the initial bound, or a success below it): solve it.
+        r, verdict = attempt(lo, guesses_for(lo))
+        if not r.feasible:
+            lo_status = verdict
+            break
+        best = _cut(r)  # feasible after all: the bisection goes on below it
+        hi = best.N
+        lo, lo_status = (p.hold_steps if n_low is None else min(int(n_low), hi - 1)), "assumed"
     flown = best.flown if best.flown.steps == best.N else fly_schedule(env_id, start, best.A)
     return OptimalResult(env_id, start, best.N, best.N * p.control_interval_min, best.A.copy(), np.array(
         [core.action_to_tension_hat(a, p) * p.newton_per_hat for a in best.A]), best.X, best.status, (lo, hi),
         (lo_status, best.status), flown, law, [s.summary() for s in solves], time.perf_counter() - t0)
 
 
-def _truncated(r: HorizonSolve, steps: int) -> HorizonSolve:
-    # A schedule whose flight succeeded after ``steps`` < N intervals: its first ``steps`` intervals.
-    f = r.flown
+def _cut(r: HorizonSolve) -> HorizonSolve:
+    # A feasible solve whose flight succeeded after ``steps`` < N intervals: its first ``steps`` intervals.
+    f, steps = r.flown, r.flown.steps
+    if steps == r.N:
+        return r
     return HorizonSolve(steps, r.status, True, True, r.X[:, : steps + 1], r.A[:steps], r.n_sub[:steps], r.iterations,
                         r.seconds, r.guess + f"_cut{steps}", f, r.recounts)
 
@@ -637,6 +645,16 @@ def _seed(s: str) -> int:
     return v
 
 
+def _positive_min(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"--control-interval-min must be a time > 0 (min), got {s!r}")
+    return v
+
+
 def _length(name: str):
     lo, hi = core.MISSION_LENGTH_LIMITS_KM
 
@@ -659,6 +677,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lm-km", type=_length("--lm-km"), default=None, help="mission length (km; default: the scenario's)")
     ap.add_argument("--seed", type=_seed, default=None,
                     help="reset seed of the start (default: the exact, unperturbed start of reset(seed=0))")
+    ap.add_argument("--control-interval-min", type=_positive_min, default=None,
+                    help="the env's tension hold time (min; default: the env's, 0.1)")
     ap.add_argument("--out", required=True, help="output directory (created; not an existing file)")
     ap.add_argument("--constant-guesses", type=int, default=0, help="extra constant-tension initial guesses per deadline")
     ap.add_argument("--max-iter", type=int, default=400, help="IPOPT iterations per NLP (default: %(default)s)")
@@ -678,15 +698,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError:
         ap.error("casadi is not installed; pip install 'tether-env[optimal]'")
     scenario = env_scenario(args.env)
+    env_kwargs = {} if args.control_interval_min is None else {"control_interval_min": args.control_interval_min}
     try:
-        p = core.make_params(scenario, **{k: v for k, v in (("l0_km", args.l0_km), ("lm_km", args.lm_km)) if v is not None})
+        p = core.make_params(scenario, **{k: v for k, v in (("l0_km", args.l0_km), ("lm_km", args.lm_km)) if v is not None},
+                             **env_kwargs)
     except ValueError as e:
-        ap.error(f"--l0-km/--lm-km: {e}")
+        ap.error(f"--l0-km/--lm-km/--control-interval-min: {e}")
     if p.deploying != (scenario == "deploy"):
         ap.error(f"{args.env} needs --l0-km {'<' if scenario == 'deploy' else '>'} --lm-km, got {p.l0_km:g} and {p.lm_km:g} km")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     res = optimal_schedule(args.env, args.l0_km, args.lm_km, args.seed, n_constant_guesses=args.constant_guesses,
-                           max_iter=args.max_iter, log=log)
+                           max_iter=args.max_iter, log=log, env_kwargs=env_kwargs)
     paths = write_outputs(res, args.out)
     lo, hi = res.bracket
     print(f"{args.env} {p.l0_km:g} -> {p.lm_km:g} km: minimum time {res.t_opt_min:.1f} min (N = {res.N_opt} intervals; "

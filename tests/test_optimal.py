@@ -107,6 +107,7 @@ def test_outputs(short, tmp_path):
     (["--env", "TetherRetrieve-v0", "--l0-km", "0"], "--l0-km"),
     (["--env", "TetherRetrieve-v0", "--lm-km", "nan"], "--lm-km"),
     (["--env", "TetherRetrieve-v0", "--l0-km", "1", "--lm-km", "100"], "--l0-km > --lm-km"),
+    (["--env", "TetherRetrieve-v0", "--control-interval-min", "-2"], "--control-interval-min"),
 ])
 def test_cli_bad_input(argv, words, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
@@ -114,6 +115,17 @@ def test_cli_bad_input(argv, words, tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert words in err
+
+
+def test_cli_writes_the_optimum(short, tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert optimal.main(["--env", SHORT["env_id"], "--l0-km", "5", "--lm-km", "1", "--control-interval-min", "1",
+                         "--out", str(out), "--quiet"]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert f"minimum time {short.t_opt_min:.1f} min" in line
+    d = json.loads((out / "optimal.json").read_text())
+    assert d["t_opt_min"] == short.t_opt_min and d["env_kwargs"]["control_interval_min"] == 1.0
+    assert (out / "schedule.csv").exists() and (out / "optimal.png").exists()
 
 
 def test_cli_refuses_an_existing_file_as_out(tmp_path, capsys):
