@@ -388,7 +388,7 @@ def solve_horizon(start: MissionStart, N: int, X_guess: np.ndarray, A_guess: np.
 def resample_guess(X: np.ndarray, A: np.ndarray, N_new: int, hold_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Time-compress (or stretch) a trajectory of ``N = len(A)`` intervals to ``N_new``: the approach
     (all but the last ``hold_steps`` intervals) is resampled linearly in time, its rates scaled by the
-    time factor; the hold at the end is kept as it is."""
+    time factor; the hold at the end is kept as it is. ``hold_steps=0`` resamples the whole path."""
     N = len(A)
     pre, pre_new = N - hold_steps, N_new - hold_steps
     if pre < 1 or pre_new < 1:
@@ -440,6 +440,7 @@ class OptimalResult:
     law: dict
     solves: list
     seconds: float
+    constraints: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         p = self.start.params
@@ -455,14 +456,15 @@ class OptimalResult:
                                                                    for n in self.bracket],
             "bracket_status": list(self.bracket_status),
             "flown": self.flown.summary(), "law": self.law,
-            "constraints": {"theta_max_deg": THETA_MAX_DEG, "box_margin": BOX_MARGIN, "limit_margin": LIMIT_MARGIN},
+            "constraints": self.constraints,
             "solves": self.solves, "seconds": round(self.seconds, 2),
         }
 
 
 def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | None = None, seed: int | None = None,
                      n_constant_guesses: int = 0, max_iter: int = 400, log: Callable[[str], None] | None = None,
-                     n_low: int | None = None, env_kwargs: dict | None = None, **solve_kw: Any) -> OptimalResult:
+                     n_low: int | None = None, env_kwargs: dict | None = None, theta_max_deg: float = THETA_MAX_DEG,
+                     box_margin: float = BOX_MARGIN, limit_margin: float = LIMIT_MARGIN, **solve_kw: Any) -> OptimalResult:
     """The minimum mission time (min) of one start of ``env_id`` (lengths km; ``seed=None``: the exact
     start, see :func:`mission_start`) and its tension schedule.
 
@@ -473,7 +475,7 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
     time-compressed, then from ``n_constant_guesses`` constant-tension flights; the first feasible
     one counts. A flown success earlier than the deadline lowers the upper end at once.
     ``env_kwargs``: more keyword arguments of ``gym.make`` (e.g. ``control_interval_min``);
-    ``solve_kw``: those of :func:`solve_horizon`.
+    ``theta_max_deg``, ``box_margin``, ``limit_margin`` and ``solve_kw``: those of :func:`solve_horizon`.
     """
     log = log or (lambda s: None)
     t0 = time.perf_counter()
@@ -489,7 +491,8 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         verdicts: list[str] = []
         for name, make in guesses:
             Xg, Ag = make()
-            r = solve_horizon(start, N, Xg, Ag, guess_name=name, max_iter=max_iter, **solve_kw)
+            r = solve_horizon(start, N, Xg, Ag, guess_name=name, max_iter=max_iter, theta_max_deg=theta_max_deg,
+                              box_margin=box_margin, limit_margin=limit_margin, **solve_kw)
             solves.append(r)
             log(f"N={N} ({N * p.control_interval_min:.1f} min) guess={name}: {r.status}, feasible={r.feasible}, "
                 f"{r.iterations} it, {r.seconds:.1f} s" + ("" if r.flown is None else
@@ -545,10 +548,11 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         best = _cut(r)  # feasible after all: the bisection goes on below it
         hi = best.N
         lo, lo_status = (p.hold_steps if n_low is None else min(int(n_low), hi - 1)), "assumed"
-    flown = best.flown if best.flown.steps == best.N else fly_schedule(env_id, start, best.A)
+    flown = best.flown if best.flown.steps == best.N else fly_schedule(env_id, start, best.A, theta_max_deg)
     return OptimalResult(env_id, start, best.N, best.N * p.control_interval_min, best.A.copy(), np.array(
         [core.action_to_tension_hat(a, p) * p.newton_per_hat for a in best.A]), best.X, best.status, (lo, hi),
-        (lo_status, best.status), flown, law, [s.summary() for s in solves], time.perf_counter() - t0)
+        (lo_status, best.status), flown, law, [s.summary() for s in solves], time.perf_counter() - t0,
+        {"theta_max_deg": theta_max_deg, "box_margin": box_margin, "limit_margin": limit_margin})
 
 
 def _cut(r: HorizonSolve) -> HorizonSolve:
@@ -655,6 +659,16 @@ def _positive_min(s: str) -> float:
     return v
 
 
+def _theta_max(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0 < v <= 180):
+        raise argparse.ArgumentTypeError(f"--theta-max-deg must be an angle in (0, 180] deg, got {s!r}")
+    return v
+
+
 def _length(name: str):
     lo, hi = core.MISSION_LENGTH_LIMITS_KM
 
@@ -679,6 +693,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="reset seed of the start (default: the exact, unperturbed start of reset(seed=0))")
     ap.add_argument("--control-interval-min", type=_positive_min, default=None,
                     help="the env's tension hold time (min; default: the env's, 0.1)")
+    ap.add_argument("--theta-max-deg", type=_theta_max, default=THETA_MAX_DEG,
+                    help="no tumbling: the largest |Theta| (deg, unwrapped) at any step (default: %(default)s)")
     ap.add_argument("--out", required=True, help="output directory (created; not an existing file)")
     ap.add_argument("--constant-guesses", type=int, default=0, help="extra constant-tension initial guesses per deadline")
     ap.add_argument("--max-iter", type=int, default=400, help="IPOPT iterations per NLP (default: %(default)s)")
@@ -708,7 +724,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error(f"{args.env} needs --l0-km {'<' if scenario == 'deploy' else '>'} --lm-km, got {p.l0_km:g} and {p.lm_km:g} km")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     res = optimal_schedule(args.env, args.l0_km, args.lm_km, args.seed, n_constant_guesses=args.constant_guesses,
-                           max_iter=args.max_iter, log=log, env_kwargs=env_kwargs)
+                           max_iter=args.max_iter, log=log, env_kwargs=env_kwargs, theta_max_deg=args.theta_max_deg)
     paths = write_outputs(res, args.out)
     lo, hi = res.bracket
     print(f"{args.env} {p.l0_km:g} -> {p.lm_km:g} km: minimum time {res.t_opt_min:.1f} min (N = {res.N_opt} intervals; "

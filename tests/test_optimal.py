@@ -108,6 +108,7 @@ def test_outputs(short, tmp_path):
     (["--env", "TetherRetrieve-v0", "--lm-km", "nan"], "--lm-km"),
     (["--env", "TetherRetrieve-v0", "--l0-km", "1", "--lm-km", "100"], "--l0-km > --lm-km"),
     (["--env", "TetherRetrieve-v0", "--control-interval-min", "-2"], "--control-interval-min"),
+    (["--env", "TetherRetrieve-v0", "--theta-max-deg", "200"], "--theta-max-deg"),
 ])
 def test_cli_bad_input(argv, words, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
@@ -125,6 +126,7 @@ def test_cli_writes_the_optimum(short, tmp_path, capsys):
     assert f"minimum time {short.t_opt_min:.1f} min" in line
     d = json.loads((out / "optimal.json").read_text())
     assert d["t_opt_min"] == short.t_opt_min and d["env_kwargs"]["control_interval_min"] == 1.0
+    assert d["constraints"]["theta_max_deg"] == optimal.THETA_MAX_DEG
     assert (out / "schedule.csv").exists() and (out / "optimal.png").exists()
 
 
