@@ -305,8 +305,14 @@ class HorizonSolve:
                 "recounts": self.recounts, "flown": None if self.flown is None else self.flown.summary()}
 
 
+#: Absolute margin (rad) inside the no-tumbling bound: IPOPT may overstep a bound by ~1e-8
+#: (its bound_relax_factor), and the flown check holds |Theta| <= theta_max itself.
+_THETA_EPS = 1e-6
+
+
 def _bounds(p, N: int, start: Sequence[float], theta_max_rad: float, box_margin: float, limit_margin: float):
     inf = math.inf
+    theta_max_rad = theta_max_rad - _THETA_EPS
     lo = np.tile(np.array([p.lam_min * (1 + limit_margin), -inf, -theta_max_rad, -inf, -p.phi_max_rad * (1 - limit_margin), -inf]),
                  (N + 1, 1)).T
     hi = np.tile(np.array([p.lam_max * (1 - limit_margin), inf, theta_max_rad, inf, p.phi_max_rad * (1 - limit_margin), inf]),
@@ -497,7 +503,9 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
             log(f"N={N} ({N * p.control_interval_min:.1f} min) guess={name}: {r.status}, feasible={r.feasible}, "
                 f"{r.iterations} it, {r.seconds:.1f} s" + ("" if r.flown is None else
                                                            f", flown {r.flown.reason or 'no end'} at {r.flown.t_end_min:.1f} min"))
-            v = r.status if r.flown is None or r.feasible else f"{r.status} but flown {r.flown.reason or 'without success'}"
+            v = r.status if r.flown is None or r.feasible else (
+                f"{r.status} but flown {r.flown.reason or 'without success'}" if not r.flown.success
+                else f"{r.status} but flown with a margin of {r.flown.min_margin:.3g}")
             if v not in verdicts:
                 verdicts.append(v)
             if r.feasible:
