@@ -327,7 +327,8 @@ def _bounds(p, N: int, start: Sequence[float], theta_max_rad: float, box_margin:
     return lo, hi
 
 
-def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_margin, reg, max_iter, tol, verbose):
+def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_margin, reg, max_iter, tol, verbose,
+                  pinned=()):
     import casadi as ca
 
     X = ca.SX.sym("X", 6, N + 1)
@@ -337,6 +338,15 @@ def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_m
     for k in range(N):
         T = t_lo + 0.5 * (A[0, k] + 1.0) * t_span  # core.action_to_tension_hat
         g.append(X[:, k + 1] - casadi_interval(int(n_sub[k]), p.dtau)(X[:, k], T))
+    lbg, ubg = [np.zeros(6 * N)], [np.zeros(6 * N)]
+    # A pinned interval keeps the env's count at n_k: rate_scale(X_k) <= n_k step_rate / dtau
+    # (dynamics.substep_count), each term of the max as a smooth inequality.
+    for k in pinned:
+        cap = int(n_sub[k]) * p.step_rate / p.dtau * (1.0 - 1e-7)
+        lam, dlam, dth, dphi = X[0, k], X[1, k], X[3, k], X[5, k]
+        g.append(ca.vertcat(dlam - cap * lam, -dlam - cap * lam, dth, dphi))
+        lbg.append(np.array([-np.inf, -np.inf, -(cap - 1.0), -cap]))
+        ubg.append(np.array([0.0, 0.0, cap - 1.0, cap]))
     dA = A[0, 1:] - A[0, :-1]
     obj = reg * ca.sumsqr(dA)
     w = ca.vertcat(ca.vec(X), ca.vec(A))
@@ -349,7 +359,7 @@ def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_m
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "ipopt.acceptable_constr_viol_tol": 1e-9,
             "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes"}
     solver = ca.nlpsol("tether_min_time", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*g)}, opts)
-    sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+    sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
     st = solver.stats()
     wv = np.asarray(sol["x"]).reshape(-1)
     Xs = wv[: 6 * (N + 1)].reshape(N + 1, 6).T
@@ -363,8 +373,11 @@ def solve_horizon(start: MissionStart, N: int, X_guess: np.ndarray, A_guess: np.
                   verbose: bool = False) -> HorizonSolve:
     """The feasibility NLP of a deadline of ``N`` control intervals, from the guess ``X_guess`` (6, N+1)
     and ``A_guess`` (N,). The RK4 counts come from the guess's states; while the solution's own
-    counts differ it is re-solved from itself with them (at most ``max_recounts`` times). A converged
-    schedule is flown on the env (:func:`fly_schedule`); ``feasible`` means it succeeded."""
+    counts differ it is re-solved from itself with them (at most ``max_recounts`` times); an interval
+    whose count changes again is pinned to the smaller count by bounding its start's rates (the
+    count sits on a step of ``substep_count``'s ceil). A converged schedule is flown on the env
+    (:func:`fly_schedule`) even if its counts did not settle: ``feasible`` means the flight succeeded
+    with every margin >= 0."""
     p = start.params
     if N <= p.hold_steps:
         raise ValueError(f"N must exceed hold_steps = {p.hold_steps}, got {N}")
@@ -372,9 +385,10 @@ def solve_horizon(start: MissionStart, N: int, X_guess: np.ndarray, A_guess: np.
     n_sub = substep_counts(np.asarray(X_guess), p)
     X0, A0 = np.asarray(X_guess, dtype=np.float64), np.asarray(A_guess, dtype=np.float64)
     iters = 0
+    pinned: set[int] = set()
     for r in range(max_recounts + 1):
         status, it, Xs, As = _solve_counts(p, start.state, N, X0, A0, n_sub, math.radians(theta_max_deg), box_margin,
-                                           limit_margin, reg, max_iter, tol, verbose)
+                                           limit_margin, reg, max_iter, tol, verbose, sorted(pinned))
         iters += it
         converged = status in _SOLVED
         if not converged:
@@ -382,10 +396,15 @@ def solve_horizon(start: MissionStart, N: int, X_guess: np.ndarray, A_guess: np.
         own = substep_counts(Xs, p)
         if np.array_equal(own, n_sub):
             break
+        changed = np.flatnonzero(own != n_sub)
+        if r > 0:  # a second change: pin those intervals to the smaller count
+            new = own.copy()
+            new[changed] = np.minimum(own[changed], n_sub[changed])
+            pinned.update(int(k) for k in changed)
+            own = new
         n_sub, X0, A0 = own, Xs, As
     else:
-        return HorizonSolve(N, "substep_counts_not_settled", False, False, Xs, As, n_sub, iters,
-                            time.perf_counter() - t0, guess_name, None, max_recounts)
+        status = "substep_counts_not_settled"
     flown = fly_schedule(start.env_id, start, As, theta_max_deg)
     ok = flown.success and flown.min_margin >= 0.0
     return HorizonSolve(N, status, True, ok, Xs, As, n_sub, iters, time.perf_counter() - t0, guess_name, flown, r)
