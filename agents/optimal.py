@@ -746,7 +746,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         p = core.make_params(scenario, **{k: v for k, v in (("l0_km", args.l0_km), ("lm_km", args.lm_km)) if v is not None},
                              **env_kwargs)
     except ValueError as e:
-        ap.error(f"--l0-km/--lm-km/--control-interval-min: {e}")
+        given = " ".join(f"{k} {v:g}" for k, v in (("--l0-km", args.l0_km), ("--lm-km", args.lm_km),
+                                                    ("--control-interval-min", args.control_interval_min)) if v is not None)
+        ap.error(f"{given or 'the default mission'} is not a valid mission of {args.env}: {e}")
     if p.deploying != (scenario == "deploy"):
         ap.error(f"{args.env} needs --l0-km {'<' if scenario == 'deploy' else '>'} --lm-km, got {p.l0_km:g} and {p.lm_km:g} km")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))

@@ -109,6 +109,7 @@ def test_outputs(short, tmp_path):
     (["--env", "TetherRetrieve-v0", "--l0-km", "1", "--lm-km", "100"], "--l0-km > --lm-km"),
     (["--env", "TetherRetrieve-v0", "--control-interval-min", "-2"], "--control-interval-min"),
     (["--env", "TetherRetrieve-v0", "--theta-max-deg", "200"], "--theta-max-deg"),
+    (["--env", "TetherDeploy-v0", "--lm-km", "50000"], "--lm-km 50000 is not a valid mission"),
 ])
 def test_cli_bad_input(argv, words, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
