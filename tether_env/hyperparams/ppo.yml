@@ -51,7 +51,10 @@ TetherDeploy-v0:
   eval_env_kwargs: {}
 
 TetherRetrieve-v0:
-  n_timesteps: 300000
+  # No PPO steps by default: on retrieval PPO's updates do not beat the law, and the ES stage below
+  # gains less from PPO's weights than from the network's initialisation (docs/findings.md). The
+  # main job is the ES stage on the freshly initialised residual; --timesteps N trains PPO first.
+  n_timesteps: 0
   n_envs: 16
   policy: MlpPolicy
   normalize: true
@@ -76,5 +79,5 @@ TetherRetrieve-v0:
   # The comparison's mission set: 200 missions, so that the verdict's paired CI resolves a few minutes.
   eval_missions: 200
   # Second stage (the main job's): CMA-ES on the output layer of the kept weights, into <out>/es
-  # (agents/harness/es.py); PPO alone does not beat the tuned law here, the ES stage does.
+  # (agents/harness/es.py).
   es_finetune: {generations: 15, popsize: 10, sigma0: 0.02, missions: 200, paper_starts: 8, validation_missions: 200}
