@@ -240,18 +240,21 @@ class _Candidate:
 
 
 def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any]) -> None:
-    """model.zip (atomically), the observation statistics and config.yaml with the ES record."""
+    """The run dir: the observation statistics, config.yaml with the ES record, then model.zip,
+    each atomically. model.zip goes first out and last in, so a run killed while it is written
+    leaves no model to load with another run's config or statistics (the same command writes it again)."""
     import yaml
 
     cand.layer.set(x)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "model.zip", lambda tmp: cand.policy.model.save(tmp))
+    (out / "model.zip").unlink(missing_ok=True)
     if cand.files.vecnormalize is not None:
         atomic_write(out / cand.files.vecnormalize.name, lambda tmp: shutil.copyfile(cand.files.vecnormalize, tmp))
     cfg = dict(cand.cfg)
     cfg.pop("es_finetune", None)  # the stage that made this run, not one for it to run
     cfg[RECORD_KEY] = record
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
+    atomic_write(out / "model.zip", lambda tmp: cand.policy.model.save(tmp))
 
 
 def base_law_validation(model_dir: str | Path) -> tuple[str, float] | None:

@@ -299,3 +299,27 @@ def test_the_batched_search_is_deterministic_and_asks_a_generation_at_once(tmp_p
     study = optuna.load_study(study_name="es_seed0", storage=f"sqlite:///{tmp_path / 'a' / 'study.db'}")
     gens = [t.system_attrs.get("cma:generation") for t in study.trials if t.state.name == "COMPLETE"]
     assert gens == [None] + [0] * 4 + [1] * 4  # the start, then popsize candidates a generation, no surplus
+
+
+def test_a_run_killed_in_its_final_save_leaves_no_model_to_load(tmp_path, monkeypatch):
+    kw = dict(popsize=4, n_missions=1, n_paper_starts=0, evaluate=False, validation_missions=1, log=lambda m: None,
+              verbose=False)
+    out = tmp_path / "es"
+    es.finetune(MODEL, out, generations=0, **kw)
+    real = es.atomic_write
+
+    def killed(path, write):  # the process dies while model.zip is written
+        if Path(path).name == "model.zip":
+            raise KeyboardInterrupt
+        return real(path, write)
+
+    monkeypatch.setattr(es, "atomic_write", killed)
+    with pytest.raises(KeyboardInterrupt):
+        es.finetune(MODEL, out, generations=1, **kw)  # extends the finished run, then dies in its save
+    assert not (out / "model.zip").exists()  # no model left beside the new config and statistics
+    with pytest.raises((FileNotFoundError, ValueError)):
+        load_policy(out)
+    monkeypatch.setattr(es, "atomic_write", real)
+    es.finetune(MODEL, out, generations=1, **kw)  # the same call writes the run again
+    assert read_config(out / "config.yaml")["es_finetuned"]["generations"] == 1
+    load_policy(out)
