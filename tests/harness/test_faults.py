@@ -21,7 +21,7 @@ from agents.harness.config import from_zoo
 from agents.harness.experiment import Experiment
 
 ROOT = Path(__file__).resolve().parents[2]
-QUICK = ["--env", "TetherRetrieve-v0", "--env-kwargs", "max_time_min=10", "--n-envs", "2", "--eval-episodes", "1",
+QUICK = ["--env", "TetherRetrieve-v0", "--env-kwargs", "max_time_min=10", "--n-envs", "2", "--eval-episodes", "1", "--es-generations", "0",
          "--eval-sets", "paper,randomized", "--no-progress", "--no-plots"]
 
 
