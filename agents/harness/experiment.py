@@ -213,7 +213,14 @@ class Experiment:
             _log(f"{name} at step {model.num_timesteps}; saving and evaluating what was trained")
         validation = {}
         if val_cb is not None and error is None and not interrupted:  # Ctrl-C saves what was trained, at once
-            validation = val_cb.restore_best()
+            try:  # the final validation: a signal here counts as one during learn()
+                validation = val_cb.restore_best()
+            except KeyboardInterrupt:  # a second signal: save the weights as they are
+                validation = {}
+            if stop.signum is not None:
+                interrupted = True
+                _log(f"{signal.Signals(stop.signum).name} during the final validation; saving "
+                     + ("the best-validated weights" if validation else "the final weights"))
             if validation:
                 _log(f"keeping the weights of step {validation['best_step']} (validation score "
                      f"{validation['best_score_min']:.2f} min)")

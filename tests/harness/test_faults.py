@@ -122,3 +122,28 @@ def test_evaluate_another_mission(tmp_path):
     for pol in comp["policies"].values():
         assert 0.0 <= pol["success_rate"] <= 1.0 and pol["mean_success_rate"] == pol["success_rate"]
         assert "mean_mission_time_min" in pol
+
+
+@pytest.mark.parametrize("signals", [1, 2], ids=["one signal", "two signals"])
+def test_a_signal_during_the_final_validation_is_not_lost(tmp_path, monkeypatch, signals):
+    # SIGTERM while the best weights are re-validated after learn(): the run says it was
+    # interrupted and saves (a second signal skips the rest of the validation), never a traceback.
+    from agents.harness import callbacks
+
+    real = callbacks.BestOnValidation.restore_best
+
+    def restore_best(self):
+        for _ in range(signals):
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(self)
+
+    monkeypatch.setattr(callbacks.BestOnValidation, "restore_best", restore_best)
+    cfg = from_zoo("ppo", "TetherDeploy-v0", {"n_steps": 64, "batch_size": 64, "normalize": True, "val_freq": 128},
+                   timesteps=128, n_envs=2, progress=False, plots=False)
+    exp = Experiment(cfg, tmp_path / "run")
+    try:
+        summ = exp.train()
+    finally:
+        exp.close()
+    assert summ["interrupted"] and json.loads((tmp_path / "run" / "train_summary.json").read_text())["interrupted"]
+    assert (tmp_path / "run" / "model.zip").is_file() and (tmp_path / "run" / "vecnormalize.npz").is_file()
