@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ from agents.evaluation.sets import run_training_set
 from agents.harness.rundir import check_out_dir
 from agents.harness.tuning import (
     StorageUnreachable,
+    WorkersLost,
     _safe_url,
     add_study_arguments,
     check_resume,
@@ -225,6 +227,9 @@ def main(argv: list[str] | None = None, prog: str = "python -m agents.tune_class
             study, reports = run_study(tcfg, objective)
     except (StorageUnreachable, ValueError) as e:
         ap.error(str(e))
+    except WorkersLost as e:
+        print(f"{ap.prog}: {e}", file=sys.stderr)
+        return 1
     write_trials_csv(study, out / "trials.csv")
     if not any(t.state.name == "COMPLETE" for t in study.trials):
         ap.error("the study has no completed trial; run some (--trials N) or name a --storage that has them")

@@ -389,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
             return tuning.optimize_main(args, plan) if args.optimize else multiseed.seeds_main(args, plan)
     except (UsageError, ValueError, tuning.StorageUnreachable) as e:
         parser.error(str(e))
+    except tuning.WorkersLost as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        return 1
     for cfg, out in zip(plan.configs, plan.outs):
         print(f"[train.py] {plan.mode} {cfg.algo} on {cfg.env_id} seed {cfg.seed} -> {out}", flush=True)
         try:

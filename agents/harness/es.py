@@ -74,6 +74,7 @@ from agents.harness.rundir import check_out_dir, sigterm_as_ctrl_c, write_comman
 from agents.harness.tuning import (
     StorageUnreachable,
     TuneConfig,
+    WorkersLost,
     add_study_arguments,
     check_resume,
     default_storage_url,
@@ -660,6 +661,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
                          heartbeat_interval_s=args.heartbeat_interval)
         except (ValueError, FileNotFoundError, StorageUnreachable) as e:
             ap.error(str(e))
+        except WorkersLost as e:
+            print(f"{prog}: {e}", file=sys.stderr)
+            return 1
         except KeyboardInterrupt:
             return 130
         write_command(o)

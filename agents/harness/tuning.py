@@ -63,6 +63,11 @@ class StorageUnreachable(ConnectionError):
     """The storage URL is well formed but its database does not answer."""
 
 
+class WorkersLost(RuntimeError):
+    """Worker processes were killed (SIGKILL, out of memory) before the study was done; the same
+    command resumes it."""
+
+
 class TrialInterrupted(KeyboardInterrupt):
     """Raised inside the objective when the worker got SIGINT or SIGTERM."""
 
@@ -776,12 +781,24 @@ def run_study(cfg: TuneConfig, objective: Objective) -> tuple[Any, list[WorkerRe
             reports.append(WorkerReport(**payload))
         else:
             errors.append(f"worker {i}: {payload}")
+    killed = []
     for p in procs:
         if p.exitcode not in (0, None) and not any(e.startswith(f"worker {procs.index(p)}:") for e in errors):
-            errors.append(f"worker {procs.index(p)}: exit code {p.exitcode}")
+            if p.exitcode < 0:  # killed by a signal (SIGKILL, the OOM killer): its trial is retried by the others
+                killed.append(f"worker {procs.index(p)} was killed by {signal.Signals(-p.exitcode).name}")
+            else:
+                errors.append(f"worker {procs.index(p)}: exit code {p.exitcode}")
     if errors and not forwarded["n"]:
         raise RuntimeError("tuning worker(s) failed: " + "; ".join(errors))
-    return open_study(cfg), sorted(reports, key=lambda r: r.worker_index)
+    study = open_study(cfg)
+    if killed and not forwarded["n"]:
+        c = study_counts(study)
+        done = getattr(objective, "study_done", None)
+        if c.finished < cfg.n_trials and not (done is not None and done(study)):
+            raise WorkersLost(f"{'; '.join(killed)}, and the study has {c.finished} of its {cfg.n_trials} trials: "
+                              "run the same command again to finish it")
+        log.warning("%s; the other workers finished the study", "; ".join(killed))
+    return study, sorted(reports, key=lambda r: r.worker_index)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -543,3 +543,48 @@ def test_no_password_in_a_study_run_tree(tmp_path, capsys, caplog):
     assert _files_holding(tmp_path, SECRET) == []
     assert SECRET not in printed.out + printed.err + caplog.text
     assert ":***@" in printed.out
+
+
+def test_a_sigkilled_worker_does_not_fail_the_parent_when_the_others_finish(tmp_path):
+    # One of two workers is killed -9 mid-trial: the other finishes the study (the lost trial is
+    # retried), and run_study returns the study, so the outputs get written, with no RuntimeError.
+    cfg = cfg_for(f"sqlite:///{tmp_path / 'study.db'}", n_trials=4, workers=2)
+    obj = TinyObjective(hang_dir=str(tmp_path))
+    marker = tmp_path / "hung"
+
+    def kill_the_hung_one():
+        t0 = time.monotonic()
+        while not (marker.exists() and marker.read_text().strip()) and time.monotonic() - t0 < 60:
+            time.sleep(0.05)
+        os.kill(int(marker.read_text().split()[0]), signal.SIGKILL)
+
+    import threading
+
+    killer = threading.Thread(target=kill_the_hung_one)
+    killer.start()
+    study, reports = run_study(cfg, obj)
+    killer.join()
+    assert len(finished(study)) == 4 and len(reports) == 1
+
+
+def test_workers_all_killed_is_a_clear_error(tmp_path, monkeypatch):
+    cfg = cfg_for(f"sqlite:///{tmp_path / 'study.db'}", n_trials=4, workers=2)
+    obj = TinyObjective(hang_dir=str(tmp_path))
+
+    class Dead:  # both workers die at once (the OOM killer), before any trial
+        def __init__(self, *a, **k):
+            self.exitcode = -signal.SIGKILL
+            self.pid = None
+
+        def start(self):
+            pass
+
+        def join(self, *a):
+            pass
+
+        def is_alive(self):
+            return False
+
+    monkeypatch.setattr(tuning.mp.get_context("spawn"), "Process", Dead)
+    with pytest.raises(tuning.WorkersLost, match=r"killed by SIGKILL.*0 of its 4 trials.*same command again"):
+        run_study(cfg, obj)
