@@ -133,10 +133,13 @@ class GainSelector:
 
     @classmethod
     def load(cls, path: str | Path) -> "GainSelector":
-        """Read a saved selector; ValueError naming the file for anything that is not one."""
+        """Read a saved selector; ValueError naming the file for anything that is not one (a file
+        over :data:`agents.safe_io.MAX_SELECTOR_BYTES` or nested deeper than JSON's few levels included)."""
+        from agents.safe_io import MAX_SELECTOR_BYTES, read_json_limited
+
         try:
-            d = json.loads(Path(path).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            d = read_json_limited(path, MAX_SELECTOR_BYTES)
+        except OSError as e:
             raise ValueError(f"cannot read {path}: {e}") from None
         if not isinstance(d, dict):
             raise ValueError(f"{path}: not a gain selector (a JSON object)")

@@ -153,3 +153,14 @@ def test_bad_fit_settings_are_refused_with_the_value():
         fit_selector("deploy", entries, np.ones(3), np.ones(3), np.ones((3, 3)))
     with pytest.raises(ValueError, match="finite"):
         fit_selector("deploy", entries, np.ones(2), np.ones(2), np.array([[1.0, np.inf], [1.0, 2.0]]))
+
+
+def test_load_refuses_a_deeply_nested_or_huge_file_with_a_value_error(tmp_path):
+    from agents.gain_selector import GainSelector
+
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100000 + "]" * 100000)  # json.loads would raise RecursionError
+    with pytest.raises(ValueError, match="nested"):
+        GainSelector.load(deep)
+    with pytest.raises(ValueError, match="does not exist"):
+        GainSelector.load(tmp_path / "missing.json")
