@@ -15,10 +15,9 @@ Rows (each printed with its command or setting, as a markdown table):
 * recipe, per env: the wall time of ``python train.py recipe <env> --toy --out TMP``
   (:mod:`agents.harness.recipes`; every stage at toy size, in a fresh temporary directory).
 * ES generation: the wall time of one generation of the shipped retrieval ES settings (popsize 10,
-  340 missions, 40 paper starts, ES seed 5's generation-0 episodes), scored as
-  :class:`agents.harness.es.ESObjective` scores a candidate (:func:`agents.evaluation.sets.policy_score`
-  with the output layer set): ``--popsize`` candidates, the shipped layer plus Gaussian steps of
-  sigma 0.01 (the shipped ``--sigma0``), one after another in this process (one worker).
+  340 missions, 40 paper starts, ES seed 5's generation-0 episodes; the shipped layer plus Gaussian
+  steps of sigma 0.01): the candidates flown in one batch, as the engine's worker flies them, and
+  in the same run each candidate alone, one after another (the reference; the scores must agree).
 
 Torch runs on one intra-op thread (``--torch-threads``), as the CLIs and the ES workers do.
 """
@@ -85,39 +84,32 @@ def recipe_rows() -> list[tuple[str, str, str]]:
 
 
 def es_generation_row(popsize: int, n_missions: int, n_paper: int) -> tuple[str, str, str]:
-    """``(what, setting, wall time)`` of one ES generation of the shipped retrieval settings: each
-    candidate's output layer set on the loaded model, then scored as ESObjective scores it."""
-    from agents.action_map import ResidualMixer
+    """``(what, setting, wall times)`` of one ES generation of the shipped retrieval settings: the
+    candidates flown in one batch as the engine flies them (:meth:`agents.harness.es._Candidate.score_batch`),
+    against the reference in the same run, each candidate scored alone one after another
+    (:meth:`~agents.harness.es._Candidate.score`); the scores must agree exactly."""
     from agents.evaluation.seeds import es_train_seed
-    from agents.evaluation.sets import policy_score
-    from agents.harness.es import OutputLayer
-    from agents.learned import LearnedPolicy
-    from agents.loading import find_run_files, load_policy, read_config
+    from agents.harness.es import _Candidate
 
-    env_id = "TetherRetrieve-v0"
-    model_dir = PRETRAINED_DIR / RECOMMENDED[env_id]
-    cfg = read_config(find_run_files(model_dir).config)
-    loaded = load_policy(model_dir)
-
-    def make(fam):  # agents.harness.es._Candidate.__call__
-        return LearnedPolicy(loaded.model, loaded.obs_norm, name=loaded.name, obs_dim=loaded.obs_dim,
-                             residual=ResidualMixer.from_config(fam, cfg))
-
-    layer = OutputLayer(loaded.model)
-    x0 = layer.get()
+    cand = _Candidate(PRETRAINED_DIR / RECOMMENDED["TetherRetrieve-v0"])
+    x0 = cand.layer.get()
     rng = np.random.default_rng(0)
+    xs = [x0 + ES_SIGMA0 * rng.standard_normal(x0.size) for _ in range(popsize)]
     seed = es_train_seed(ES_SEED, 0)
-    scores = []
     t0 = time.perf_counter()
-    for _ in range(popsize):
-        layer.set(x0 + ES_SIGMA0 * rng.standard_normal(x0.size))
-        scores.append(policy_score(make, env_id, seed, n_missions, n_paper)[0])
-    dt = time.perf_counter() - t0
-    layer.set(x0)
-    setting = (f"{model_dir.name}'s layer + N(0, {ES_SIGMA0}^2) steps, popsize {popsize}, {n_missions} missions + "
-               f"{n_paper} paper starts a candidate (ES seed {ES_SEED}, generation 0's episodes), `policy_score` one "
-               f"candidate after another (one worker); train scores {min(scores):.2f}..{max(scores):.2f} min")
-    return "ES generation, TetherRetrieve-v0", setting, f"{dt:.1f} s ({dt / popsize:.1f} s a candidate)"
+    alone = [cand.score(x, seed, n_missions, n_paper) for x in xs]
+    t_alone = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    batch = cand.score_batch(xs, seed, n_missions, n_paper)
+    t_batch = time.perf_counter() - t0
+    if batch != alone:
+        raise RuntimeError("the batched generation's scores differ from the candidates' own runs")
+    scores = [f for f, _ in batch]
+    setting = (f"{cand.files.model.parent.name}'s layer + N(0, {ES_SIGMA0}^2) steps, popsize {popsize}, {n_missions} "
+               f"missions + {n_paper} paper starts a candidate (ES seed {ES_SEED}, generation 0's episodes); the "
+               f"engine's batch against one candidate after another, the same scores ({min(scores):.2f}..{max(scores):.2f} min)")
+    return ("ES generation, TetherRetrieve-v0", setting,
+            f"**{t_batch:.1f} s** batched against {t_alone:.1f} s one after another ({t_alone / t_batch:.2f}x)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,3 +56,9 @@ def test_measure_replays_the_recommended_policy_on_the_same_episodes(env_id):
     assert all(t > 0 for _, t in res.values())
     with pytest.raises(ValueError, match="--missions >= 1"):
         mod.measure(env_id, PRETRAINED_DIR / RECOMMENDED[env_id], 0, 1, 1)
+
+
+def test_the_es_generation_row_times_the_batch_against_the_candidates_alone():
+    mod = _load("time_to_solve")
+    what, setting, figure = mod.es_generation_row(2, 1, 1)  # raises if the batch's scores differ
+    assert what.startswith("ES generation") and "batched against" in figure and "the same scores" in setting
