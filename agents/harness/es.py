@@ -126,7 +126,8 @@ class OutputLayer:
         w, b = self.layer.weight.detach(), self.layer.bias.detach()
         return np.concatenate([w.cpu().numpy().ravel(), b.cpu().numpy().ravel()]).astype(np.float64)
 
-    def set(self, x: np.ndarray) -> None:
+    def tensors(self, x: np.ndarray) -> tuple[Any, Any]:
+        """``(weight, bias)`` of ``x`` as tensors of the layer's shapes and dtype (what :meth:`set` copies in)."""
         import torch
 
         x = np.asarray(x, dtype=np.float64)
@@ -135,9 +136,16 @@ class OutputLayer:
             raise ValueError(f"expected {nw + self.layer.bias.numel()} parameters, got shape {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("output-layer parameters must be finite")
+        return (torch.as_tensor(x[:nw].reshape(self.layer.weight.shape), dtype=self.layer.weight.dtype),
+                torch.as_tensor(x[nw:], dtype=self.layer.bias.dtype))
+
+    def set(self, x: np.ndarray) -> None:
+        import torch
+
+        w, b = self.tensors(x)
         with torch.no_grad():
-            self.layer.weight.copy_(torch.as_tensor(x[:nw].reshape(self.layer.weight.shape), dtype=self.layer.weight.dtype))
-            self.layer.bias.copy_(torch.as_tensor(x[nw:], dtype=self.layer.bias.dtype))
+            self.layer.weight.copy_(w)
+            self.layer.bias.copy_(b)
 
 
 class _Heads:
@@ -152,7 +160,9 @@ class _Heads:
     """
 
     def __init__(self, policy: LearnedPolicy, layer: "OutputLayer", xs: Sequence[np.ndarray]):
-        self.policy, self.layer, self.xs = policy, layer, [np.asarray(x, dtype=np.float64) for x in xs]
+        self.policy, self.layer = policy, layer
+        # Each candidate's weights as the layer's own tensors, converted once as OutputLayer.set converts them.
+        self.heads = [layer.tensors(x) for x in xs]
         self.n = None
         self.rows = None
 
@@ -178,12 +188,17 @@ class _Heads:
         net = pol._predictor()
         head = self.rows // self.n
         action = np.empty((len(full), 1), dtype=np.float32)
-        for k in np.unique(head):  # ascending: the rows of each candidate, in the order its own run has them
-            sel = np.flatnonzero(head == k)
-            self.layer.set(self.xs[int(k)])
-            sub = batch[sel]
-            a = net(sub) if net is not None else pol.model.predict(sub, deterministic=True)[0]
-            action[sel] = np.asarray(a, dtype=np.float32).reshape(len(sel), -1)
+        params = self.layer.layer._parameters  # the dict the network reads the layer's tensors from
+        saved = params["weight"], params["bias"]
+        try:
+            for k in np.unique(head):  # ascending: the rows of each candidate, in the order its own run has them
+                sel = np.flatnonzero(head == k)
+                params["weight"], params["bias"] = self.heads[int(k)]
+                sub = batch[sel]
+                a = net(sub) if net is not None else pol.model.predict(sub, deterministic=True)[0]
+                action[sel] = np.asarray(a, dtype=np.float32).reshape(len(sel), -1)
+        finally:
+            params["weight"], params["bias"] = saved
         if pol.residual is not None:
             action = pol.residual.combine(full, action, decoded)
         return action, state
