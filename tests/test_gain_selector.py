@@ -58,7 +58,7 @@ def test_save_and_load_round_trip_exactly_and_bad_files_are_refused(tmp_path):
     with pytest.raises(ValueError, match="bad.json.*not a gain selector"):
         GainSelector.load(tmp_path / "bad.json")
     (tmp_path / "junk.json").write_text("{not json")
-    with pytest.raises(ValueError, match="cannot read"):
+    with pytest.raises(ValueError, match="cannot (read|parse) .*junk.json"):
         GainSelector.load(tmp_path / "junk.json")
     d = sel.to_dict()
     with pytest.raises(ValueError, match="2 costs for 3 gain sets"):
