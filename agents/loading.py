@@ -125,6 +125,10 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
     ``<stem>_vecnormalize.npz`` etc.; a checkpoint directory's ``../config.yaml`` is used too.
     """
     p = Path(path)
+    try:
+        p.exists()
+    except OSError as e:  # e.g. a name component over NAME_MAX bytes
+        raise FileNotFoundError(f"model not found: {path} ({e.strerror or e})") from None
     if p.is_dir():
         # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
         for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip",

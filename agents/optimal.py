@@ -62,6 +62,7 @@ __all__ = [
     "FlownOutcome",
     "HorizonSolve",
     "MissionStart",
+    "NoFeasibleSchedule",
     "OptimalResult",
     "casadi_interval",
     "fly_law",
@@ -486,6 +487,10 @@ class OptimalResult:
         }
 
 
+class NoFeasibleSchedule(RuntimeError):
+    """The solver found no feasible schedule at the upper deadline (e.g. too few IPOPT iterations)."""
+
+
 def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | None = None, seed: int | None = None,
                      n_constant_guesses: int = 0, max_iter: int = 400, log: Callable[[str], None] | None = None,
                      n_low: int | None = None, env_kwargs: dict | None = None, theta_max_deg: float = THETA_MAX_DEG,
@@ -549,7 +554,7 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         hi = p.max_steps
     r, _ = attempt(hi, guesses_for(hi) if law["success"] else [("law_held", lambda: _extend(X_law, A_law, hi))] + guesses_for(hi))
     if not r.feasible:
-        raise RuntimeError(f"no feasible schedule at the upper deadline N = {hi} ({r.status})")
+        raise NoFeasibleSchedule(f"no feasible schedule at the upper deadline N = {hi} ({r.status})")
     best = _cut(r)  # a flown success before the deadline lowers it at once
     hi = best.N
     lo = p.hold_steps if n_low is None else int(n_low)
@@ -734,6 +739,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         ap.error(f"--out {args.out!r} is an existing file; give a directory")
+    from agents.harness.rundir import check_out_dir
+
+    try:  # before the solve: an --out no directory can be made in (/proc/x, under a file) fails now
+        check_out_dir(args.out)
+    except ValueError as e:
+        ap.error(str(e))
     if args.constant_guesses < 0 or args.max_iter < 1:
         ap.error(f"--constant-guesses must be >= 0 and --max-iter >= 1, got {args.constant_guesses} and {args.max_iter}")
     try:
@@ -752,8 +763,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if p.deploying != (scenario == "deploy"):
         ap.error(f"{args.env} needs --l0-km {'<' if scenario == 'deploy' else '>'} --lm-km, got {p.l0_km:g} and {p.lm_km:g} km")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    res = optimal_schedule(args.env, args.l0_km, args.lm_km, args.seed, n_constant_guesses=args.constant_guesses,
-                           max_iter=args.max_iter, log=log, env_kwargs=env_kwargs, theta_max_deg=args.theta_max_deg)
+    try:
+        res = optimal_schedule(args.env, args.l0_km, args.lm_km, args.seed, n_constant_guesses=args.constant_guesses,
+                               max_iter=args.max_iter, log=log, env_kwargs=env_kwargs, theta_max_deg=args.theta_max_deg)
+    except NoFeasibleSchedule as e:  # the solver found no schedule (e.g. too few --max-iter): an outcome, not a crash
+        ap.exit(1, f"{ap.prog}: error: {e}; --max-iter {args.max_iter} (raise it, or --constant-guesses "
+                   f"{args.constant_guesses}, to search harder)\n")
     paths = write_outputs(res, args.out)
     lo, hi = res.bracket
     print(f"{args.env} {p.l0_km:g} -> {p.lm_km:g} km: minimum time {res.t_opt_min:.1f} min (N = {res.N_opt} intervals; "

@@ -159,3 +159,27 @@ def test_the_deploy_paper_case_optimum():
     assert r.flown.success and r.t_opt_min <= 39.7
     assert abs(r.flown.t_end_min - r.t_opt_min) <= r.start.params.control_interval_min + 1e-9
     assert r.bracket[0] == r.N_opt - 1 and math.isfinite(r.flown.min_margin) and r.flown.min_margin >= 0
+
+
+def test_cli_refuses_an_out_no_directory_can_be_made_in_before_the_solve(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    for out in ("/proc/x", str(f / "sub")):
+        with pytest.raises(SystemExit) as e:
+            optimal.main(["--env", SHORT["env_id"], "--l0-km", "5", "--lm-km", "1", "--control-interval-min", "1",
+                          "--out", out, "--quiet"])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and f"--out {out}" in err.splitlines()[-1]
+    assert f.read_text() == "x"
+
+
+def test_cli_reports_no_feasible_schedule_in_one_line(tmp_path, capsys):
+    """Too few IPOPT iterations find no schedule: exit 1 and one error line naming --max-iter."""
+    with pytest.raises(SystemExit) as e:
+        optimal.main(["--env", SHORT["env_id"], "--l0-km", "5", "--lm-km", "1", "--control-interval-min", "1",
+                      "--max-iter", "1", "--out", str(tmp_path / "o"), "--quiet"])
+    assert e.value.code == 1
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert line.startswith("python -m agents.optimal: error: no feasible schedule") and "--max-iter 1" in line
+    assert not (tmp_path / "o" / "optimal.json").exists()

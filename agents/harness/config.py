@@ -715,7 +715,11 @@ def load_zoo_config(algo: str, env_id: str, path: Path | None = None) -> dict[st
     from agents.safe_io import read_yaml
 
     cfg_path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
-    if not cfg_path.exists():
+    try:
+        found = cfg_path.exists()
+    except OSError as e:  # e.g. a name component over NAME_MAX bytes
+        raise UsageError(f"config file {cfg_path}: not a usable path ({e.strerror or e})") from None
+    if not found:
         raise UsageError(f"config file not found: {cfg_path}")
     try:
         data = read_yaml(cfg_path) or {}

@@ -115,6 +115,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
                          f"{', '.join(f'{k} {v}' for k, v in SHIPPED_SEED.items())})")
     ap.add_argument("--dry-run", action="store_true", help="print the stages' commands and run nothing")
     args = ap.parse_args(argv)
+    from agents.harness.rundir import check_out_dir
+
+    try:  # before any stage: an --out no directory can be made in fails now, in one line
+        check_out_dir(args.out)
+    except ValueError as e:
+        ap.error(str(e))
     stages = RECIPES[args.env]
     shift = 0 if args.seed is None else args.seed - SHIPPED_SEED[args.env]
     prev: Path | None = None

@@ -120,11 +120,14 @@ def check_out_dir(path: str | os.PathLike, what: str = "--out") -> Path:
     and is not a directory, or if no directory can be made there (a parent that is a file, read-only
     or a pseudo file system such as /proc). Nothing is left behind."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"{what} {path} exists and is not a directory")
-    anc = p
-    while not anc.exists() and anc != anc.parent:  # the nearest existing ancestor
-        anc = anc.parent
+    try:  # a name the OS refuses to look up (a component over NAME_MAX bytes, ...) is the user's input too
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"{what} {path} exists and is not a directory")
+        anc = p
+        while not anc.exists() and anc != anc.parent:  # the nearest existing ancestor
+            anc = anc.parent
+    except OSError as e:
+        raise ValueError(f"{what} {path}: not a usable path ({e.strerror or e})") from None
     if not anc.is_dir():
         raise ValueError(f"{what} {path}: {anc} is not a directory")
     try:
@@ -138,8 +141,11 @@ def check_out_file(path: str | os.PathLike, what: str = "--out") -> Path:
     """``path`` as an output file, checked before any work: ValueError naming it if it exists and is
     not a regular file (a directory, a device), or if its directory cannot be made (:func:`check_out_dir`)."""
     p = Path(path)
-    if p.exists() and not p.is_file():
-        raise ValueError(f"{what} {path} exists and is not a regular file (a file is written there)")
+    try:
+        if p.exists() and not p.is_file():
+            raise ValueError(f"{what} {path} exists and is not a regular file (a file is written there)")
+    except OSError as e:
+        raise ValueError(f"{what} {path}: not a usable path ({e.strerror or e})") from None
     check_out_dir(p.parent, f"{what} {path}: its directory")
     return p
 

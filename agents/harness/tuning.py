@@ -244,8 +244,11 @@ def make_storage(cfg: TuneConfig) -> Any:
         engine_kwargs = {"connect_args": {"connect_timeout": cfg.connect_timeout_s}, "pool_pre_ping": True}
     try:
         engine = sqlalchemy.create_engine(cfg.storage_url, **engine_kwargs)
-        with engine.connect():
-            pass  # reachable; the schema may still be created by several workers at once
+        with engine.connect() as conn:
+            # Reachable; the schema may still be created by several workers at once. SQLite opens any
+            # file lazily: reading its schema refuses a file that is no database now, in one line.
+            if backend == "sqlite":
+                conn.exec_driver_sql("SELECT count(*) FROM sqlite_master")
         engine.dispose()
     except (ImportError, sqlalchemy.exc.NoSuchModuleError) as e:
         hint = " (pip install 'psycopg[binary]', or the extra tether-env[tune])" if backend == "postgresql" else ""

@@ -218,3 +218,43 @@ def test_render_outputs_that_are_directories(tmp_path, capsys):
     refused(render_cli.main, ["--out", str(tmp_path / "e.gif"), "--track", str(tmp_path)], capsys,
             f"--track {tmp_path} exists and is not a regular file")
     assert not (tmp_path / "e.gif").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths the OS refuses to look up, and storage files that are no database
+# ---------------------------------------------------------------------------------------------
+def test_a_name_over_name_max_is_refused_in_one_line(tmp_path, capsys):
+    """A path component over NAME_MAX (255 bytes) makes the lookup itself fail (ENAMETOOLONG)."""
+    from agents import render_cli
+    from agents.harness import es, recipes, selector
+
+    long = str(tmp_path / ("n" * 300))
+    ppo = str(PRETRAINED_DIR / "ppo_TetherDeploy-v0")
+    refused(cli.main, [*QUICK, "--out", long], capsys, f"--out {long}", "not a usable path")
+    refused(cli.main, ["--evaluate", long, "--out", str(tmp_path / "o")], capsys, f"model not found: {long}")
+    refused(cli.main, [*QUICK, "--config", long, "--out", str(tmp_path / "o")], capsys, f"config file {long}")
+    refused(es.main, ["--model", long, "--out", str(tmp_path / "es"), "--generations", "0", "--no-evaluate"], capsys, long)
+    refused(es.main, ["--model", ppo, "--out", long, "--generations", "0"], capsys, f"--out {long}")
+    refused(selector.main, ["--env", "TetherDeploy-v0", "--out", long], capsys, f"--out {long}")
+    refused(render_cli.main, ["--out", long], capsys, f"--out {long}")
+    refused(render_cli.main, ["--out", str(tmp_path / "e.gif"), "--track", long], capsys, f"--track {long}")
+    refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", long], capsys, f"--out {long}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_recipes_refuses_an_out_no_directory_can_be_made_in(capsys):
+    from agents.harness import recipes
+
+    refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", "/proc/x"], capsys, "--out /proc/x",
+            "cannot create a directory in /proc", prog="python -m agents.harness.recipes")
+
+
+def test_a_sqlite_storage_that_is_no_database_is_refused(tmp_path, capsys):
+    from agents import tune_classical
+
+    f = tmp_path / "afile"
+    f.write_text("x\n")
+    url = f"sqlite:///{f}"
+    refused(tune_classical.main, [*TUNE, "--storage", url, "--out", str(tmp_path / "tc")], capsys, url,
+            "file is not a database", prog="python -m agents.tune_classical")
+    assert f.read_text() == "x\n"
