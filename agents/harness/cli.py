@@ -237,6 +237,9 @@ def resolve(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--{mode}: a gain selector is not trained by train.py; fit one with "
                          "python -m agents.harness.selector (train.py --evaluate reloads it)")
     if mode != "evaluate":
+        if env_kwargs.get("render_mode") not in (None, "rgb_array"):  # the training envs (tether_env.sb3) draw no window
+            raise UsageError(f"--env-kwargs / config env_kwargs: render_mode of the training envs must be None or "
+                             f"'rgb_array', got {env_kwargs['render_mode']!r}")
         _check_env_kwargs(env_id, env_kwargs, "--env-kwargs / config env_kwargs")
     _check_env_kwargs(env_id, eval_kwargs, "--eval-env-kwargs / config eval_env_kwargs")
     _check_eval_sets(cfg)

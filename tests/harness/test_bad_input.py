@@ -54,6 +54,7 @@ def _no_run(out: Path) -> None:
     (["--algo", "sac", "--hyperparams", "buffer_size=1000000000000"], ["buffer_size 1000000000000", "GiB"]),
     (["--eval-env-kwargs", "l0_km=0.0001"], ["--eval-env-kwargs", "l0_km must be in [0.001, 100000] km", "0.0001"]),
     (["--env-kwargs", f"randomize={DEEP}"], ["--env-kwargs randomize", "nested more than 64 levels"]),
+    (["--env-kwargs", "render_mode=human"], ["--env-kwargs", "render_mode", "None or 'rgb_array'", "'human'"]),
     (["--eval-env-kwargs", f"randomize={DEEP}"], ["--eval-env-kwargs randomize", "nested more than 64 levels"]),
     (["--optimize", "--storage", "sqlite:////proc/nope/study.db"], ["sqlite:////proc/nope/study.db", "/proc/nope"]),
     (["--optimize", "--study-name", "a" * 20000], ["study_name must be at most 512 characters", "got 20000"]),
