@@ -132,6 +132,8 @@ def _check_env_kwargs(env_id: str, kw: dict[str, Any], what: str) -> None:
         env.close()
     except (TypeError, ValueError) as e:
         raise UsageError(f"{what} for {env_id}: {e}") from None
+    except OverflowError as e:  # e.g. max_time_min=1e308: the step count overflows
+        raise UsageError(f"{what} for {env_id}: a value is too large ({e}) in {kw}") from None
 
 
 def _check_eval_sets(cfg) -> None:

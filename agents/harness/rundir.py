@@ -123,6 +123,8 @@ def check_out_dir(path: str | os.PathLike, what: str = "--out") -> Path:
     try:  # a name the OS refuses to look up (a component over NAME_MAX bytes, ...) is the user's input too
         if p.exists() and not p.is_dir():
             raise ValueError(f"{what} {path} exists and is not a directory")
+        if p.is_symlink() and not p.exists():
+            raise ValueError(f"{what} {path} is a broken symbolic link (or a loop of them)")
         anc = p
         while not anc.exists() and anc != anc.parent:  # the nearest existing ancestor
             anc = anc.parent

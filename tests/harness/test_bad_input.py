@@ -54,6 +54,8 @@ def _no_run(out: Path) -> None:
     (["--algo", "sac", "--hyperparams", "buffer_size=1000000000000"], ["buffer_size 1000000000000", "GiB"]),
     (["--eval-env-kwargs", "l0_km=0.0001"], ["--eval-env-kwargs", "l0_km must be in [0.001, 100000] km", "0.0001"]),
     (["--env-kwargs", f"randomize={DEEP}"], ["--env-kwargs randomize", "nested more than 64 levels"]),
+    (["--eval-env-kwargs", "max_time_min=1e308"], ["--eval-env-kwargs", "a value is too large", "'max_time_min': 1e+308"]),
+    (["--env-kwargs", "max_time_min=1e308"], ["--env-kwargs", "a value is too large", "'max_time_min': 1e+308"]),
     (["--env-kwargs", "render_mode=human"], ["--env-kwargs", "render_mode", "None or 'rgb_array'", "'human'"]),
     (["--eval-env-kwargs", f"randomize={DEEP}"], ["--eval-env-kwargs randomize", "nested more than 64 levels"]),
     (["--optimize", "--storage", "sqlite:////proc/nope/study.db"], ["sqlite:////proc/nope/study.db", "/proc/nope"]),
@@ -243,11 +245,17 @@ def test_a_name_over_name_max_is_refused_in_one_line(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 
-def test_recipes_refuses_an_out_no_directory_can_be_made_in(capsys):
-    from agents.harness import recipes
+def test_recipes_refuses_an_out_no_directory_can_be_made_in(tmp_path, capsys):
+    from agents.harness import recipes, selector
 
     refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", "/proc/x"], capsys, "--out /proc/x",
             "cannot create a directory in /proc", prog="python -m agents.harness.recipes")
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", str(loop)], capsys, f"--out {loop}",
+            "broken symbolic link")
+    refused(selector.main, ["--env", "TetherDeploy-v0", "--out", str(loop)], capsys, f"--out {loop}", "broken symbolic link")
+    refused(cli.main, [*QUICK, "--out", str(loop)], capsys, f"--out {loop}", "broken symbolic link")
 
 
 def test_a_sqlite_storage_that_is_no_database_is_refused(tmp_path, capsys):
