@@ -22,6 +22,9 @@ from agents.safe_io import MAX_MODEL_BYTES, MAX_SELECTOR_BYTES, check_zip_size, 
 from tether_env import env_scenario
 from tether_env.envs.core import make_params
 
+#: The env ids a saved run's ``config.yaml`` may name.
+TETHER_ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
+
 #: Algorithms the harness knows, by name, as ``(module, class)``.
 ALGOS = {
     "ppo": ("stable_baselines3", "PPO"),
@@ -242,6 +245,9 @@ def load_policy(
     files = find_run_files(path)
     refuse_legacy_pickle(files)
     cfg = read_config(files.config)
+    saved_id = cfg.get("env_id")
+    if saved_id is not None and saved_id not in TETHER_ENV_IDS:  # a list or a foreign id would reach gymnasium's registry
+        raise ValueError(f"{files.config}: env_id must be one of {TETHER_ENV_IDS}, got {saved_id!r}")
     if env_id is not None and isinstance(cfg.get("env_id"), str) and cfg["env_id"] != env_id:
         raise ValueError(f"{files.model} was trained on {cfg['env_id']}, not on {env_id}")
     algo = algo or cfg.get("algo") or detect_algo(files.model)

@@ -135,6 +135,19 @@ def test_es(tmp_path, capsys):
     assert f.read_text() == "root:x:0:0\n"
 
 
+@pytest.mark.parametrize("value", ["[a]", "Foo-v0", "5"])
+def test_es_and_render_refuse_a_saved_env_id_that_is_no_tether_env(tmp_path, capsys, value):
+    from agents import render_cli
+    from agents.harness import es
+
+    run = _bad_run(tmp_path, lambda d: (d / "config.yaml").write_text(
+        "\n".join(f"env_id: {value}" if ln.startswith("env_id:") else ln for ln in (d / "config.yaml").read_text().splitlines())))
+    words = [f"{run / 'config.yaml'}: env_id must be one of", "TetherDeploy-v0"]
+    refused(es.main, ["--model", str(run), "--out", str(tmp_path / "es"), "--generations", "0", "--no-evaluate"], capsys, *words)
+    refused(render_cli.main, ["--model", str(run), "--env", "TetherRetrieve-v0", "--out", str(tmp_path / "e.gif")], capsys, *words)
+    assert not (tmp_path / "e.gif").exists()
+
+
 def test_selector(tmp_path, capsys):
     from agents.harness import selector
 
