@@ -132,6 +132,8 @@ def _check_env_kwargs(env_id: str, kw: dict[str, Any], what: str) -> None:
         env.close()
     except (TypeError, ValueError) as e:
         raise UsageError(f"{what} for {env_id}: {e}") from None
+    except OverflowError as e:  # e.g. max_time_min=1e308: the step count overflows
+        raise UsageError(f"{what} for {env_id}: a value is too large ({e}) in {kw}") from None
 
 
 def _check_eval_sets(cfg) -> None:
@@ -237,6 +239,9 @@ def resolve(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--{mode}: a gain selector is not trained by train.py; fit one with "
                          "python -m agents.harness.selector (train.py --evaluate reloads it)")
     if mode != "evaluate":
+        if env_kwargs.get("render_mode") not in (None, "rgb_array"):  # the training envs (tether_env.sb3) draw no window
+            raise UsageError(f"--env-kwargs / config env_kwargs: render_mode of the training envs must be None or "
+                             f"'rgb_array', got {env_kwargs['render_mode']!r}")
         _check_env_kwargs(env_id, env_kwargs, "--env-kwargs / config env_kwargs")
     _check_env_kwargs(env_id, eval_kwargs, "--eval-env-kwargs / config eval_env_kwargs")
     _check_eval_sets(cfg)

@@ -54,6 +54,9 @@ def _no_run(out: Path) -> None:
     (["--algo", "sac", "--hyperparams", "buffer_size=1000000000000"], ["buffer_size 1000000000000", "GiB"]),
     (["--eval-env-kwargs", "l0_km=0.0001"], ["--eval-env-kwargs", "l0_km must be in [0.001, 100000] km", "0.0001"]),
     (["--env-kwargs", f"randomize={DEEP}"], ["--env-kwargs randomize", "nested more than 64 levels"]),
+    (["--eval-env-kwargs", "max_time_min=1e308"], ["--eval-env-kwargs", "a value is too large", "'max_time_min': 1e+308"]),
+    (["--env-kwargs", "max_time_min=1e308"], ["--env-kwargs", "a value is too large", "'max_time_min': 1e+308"]),
+    (["--env-kwargs", "render_mode=human"], ["--env-kwargs", "render_mode", "None or 'rgb_array'", "'human'"]),
     (["--eval-env-kwargs", f"randomize={DEEP}"], ["--eval-env-kwargs randomize", "nested more than 64 levels"]),
     (["--optimize", "--storage", "sqlite:////proc/nope/study.db"], ["sqlite:////proc/nope/study.db", "/proc/nope"]),
     (["--optimize", "--study-name", "a" * 20000], ["study_name must be at most 512 characters", "got 20000"]),
@@ -130,6 +133,19 @@ def test_es(tmp_path, capsys):
             refused(es.main, ["--model", str(PRETRAINED_DIR / "ppo_TetherDeploy-v0"), "--out", str(out), "--generations", "0"],
                     capsys, f"--out {out} exists and is not a directory")
     assert f.read_text() == "root:x:0:0\n"
+
+
+@pytest.mark.parametrize("value", ["[a]", "Foo-v0", "5"])
+def test_es_and_render_refuse_a_saved_env_id_that_is_no_tether_env(tmp_path, capsys, value):
+    from agents import render_cli
+    from agents.harness import es
+
+    run = _bad_run(tmp_path, lambda d: (d / "config.yaml").write_text(
+        "\n".join(f"env_id: {value}" if ln.startswith("env_id:") else ln for ln in (d / "config.yaml").read_text().splitlines())))
+    words = [f"{run / 'config.yaml'}: env_id must be one of", "TetherDeploy-v0"]
+    refused(es.main, ["--model", str(run), "--out", str(tmp_path / "es"), "--generations", "0", "--no-evaluate"], capsys, *words)
+    refused(render_cli.main, ["--model", str(run), "--env", "TetherRetrieve-v0", "--out", str(tmp_path / "e.gif")], capsys, *words)
+    assert not (tmp_path / "e.gif").exists()
 
 
 def test_selector(tmp_path, capsys):
@@ -218,3 +234,49 @@ def test_render_outputs_that_are_directories(tmp_path, capsys):
     refused(render_cli.main, ["--out", str(tmp_path / "e.gif"), "--track", str(tmp_path)], capsys,
             f"--track {tmp_path} exists and is not a regular file")
     assert not (tmp_path / "e.gif").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths the OS refuses to look up, and storage files that are no database
+# ---------------------------------------------------------------------------------------------
+def test_a_name_over_name_max_is_refused_in_one_line(tmp_path, capsys):
+    """A path component over NAME_MAX (255 bytes) makes the lookup itself fail (ENAMETOOLONG)."""
+    from agents import render_cli
+    from agents.harness import es, recipes, selector
+
+    long = str(tmp_path / ("n" * 300))
+    ppo = str(PRETRAINED_DIR / "ppo_TetherDeploy-v0")
+    refused(cli.main, [*QUICK, "--out", long], capsys, f"--out {long}", "not a usable path")
+    refused(cli.main, ["--evaluate", long, "--out", str(tmp_path / "o")], capsys, f"model not found: {long}")
+    refused(cli.main, [*QUICK, "--config", long, "--out", str(tmp_path / "o")], capsys, f"config file {long}")
+    refused(es.main, ["--model", long, "--out", str(tmp_path / "es"), "--generations", "0", "--no-evaluate"], capsys, long)
+    refused(es.main, ["--model", ppo, "--out", long, "--generations", "0"], capsys, f"--out {long}")
+    refused(selector.main, ["--env", "TetherDeploy-v0", "--out", long], capsys, f"--out {long}")
+    refused(render_cli.main, ["--out", long], capsys, f"--out {long}")
+    refused(render_cli.main, ["--out", str(tmp_path / "e.gif"), "--track", long], capsys, f"--track {long}")
+    refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", long], capsys, f"--out {long}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_recipes_refuses_an_out_no_directory_can_be_made_in(tmp_path, capsys):
+    from agents.harness import recipes, selector
+
+    refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", "/proc/x"], capsys, "--out /proc/x",
+            "cannot create a directory in /proc", prog="python -m agents.harness.recipes")
+    loop = tmp_path / "loop"
+    loop.symlink_to(loop)
+    refused(recipes.main, ["TetherDeploy-v0", "--toy", "--out", str(loop)], capsys, f"--out {loop}",
+            "broken symbolic link")
+    refused(selector.main, ["--env", "TetherDeploy-v0", "--out", str(loop)], capsys, f"--out {loop}", "broken symbolic link")
+    refused(cli.main, [*QUICK, "--out", str(loop)], capsys, f"--out {loop}", "broken symbolic link")
+
+
+def test_a_sqlite_storage_that_is_no_database_is_refused(tmp_path, capsys):
+    from agents import tune_classical
+
+    f = tmp_path / "afile"
+    f.write_text("x\n")
+    url = f"sqlite:///{f}"
+    refused(tune_classical.main, [*TUNE, "--storage", url, "--out", str(tmp_path / "tc")], capsys, url,
+            "file is not a database", prog="python -m agents.tune_classical")
+    assert f.read_text() == "x\n"
