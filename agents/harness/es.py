@@ -414,8 +414,8 @@ class ESObjective:
     def ready(self, study: Any) -> bool:
         """False while the latest generation has all its candidates asked but not all finished: a
         candidate asked now would be a surplus of that generation (the workers wait instead)."""
-        if not self.popsize:
-            return True
+        if not self.popsize or self.batch_size >= self.popsize:
+            return True  # one worker asks each generation whole: nothing of it runs elsewhere
         g, asked, complete = self._asked(study)
         return g is None or asked < self.popsize or complete >= self.popsize
 
@@ -425,8 +425,8 @@ class ESObjective:
         gen = self._generation(trial)
         if gen is None:
             return True
-        if not self.popsize:
-            return False
+        if not self.popsize or self.batch_size >= self.popsize:
+            return False  # one worker: its batch of popsize is the generation
         g, asked, _ = self._asked(trial.study)
         return g == gen and asked >= self.popsize
 

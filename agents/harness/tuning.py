@@ -216,6 +216,24 @@ def _retry_callback(max_retry: int) -> Any:
     return cls(max_retry=max_retry)
 
 
+def _sqlite_wal(engine: Any) -> None:
+    """SQLite in write-ahead-log mode with ``synchronous=NORMAL`` on every connection: a study writes
+    one row per parameter of every trial (65 for the ES) and commits each, and a commit that
+    waits for the disk each time made the search's bookkeeping cost more than its episodes. A
+    killed process loses nothing it committed (only a power cut can drop the last commits), and
+    several processes on one machine still share the file."""
+    from sqlalchemy import event
+
+    @event.listens_for(engine, "connect")
+    def _pragmas(dbapi_conn: Any, _record: Any) -> None:
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.close()
+
+    engine.dispose()  # the connections made before the listener close; new ones get the pragmas
+
+
 def make_storage(cfg: TuneConfig) -> Any:
     """An :class:`optuna.storages.RDBStorage` with heartbeats and retry of stale trials.
 
@@ -262,13 +280,16 @@ def make_storage(cfg: TuneConfig) -> Any:
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         for attempt in range(8):
             try:
-                return optuna.storages.RDBStorage(
+                storage = optuna.storages.RDBStorage(
                     cfg.storage_url,
                     engine_kwargs=engine_kwargs,
                     heartbeat_interval=cfg.heartbeat_interval_s,
                     grace_period=cfg.grace_s,
                     heartbeat_stale_trial_callback=_retry_callback(cfg.max_retry),
                 )
+                if backend == "sqlite":
+                    _sqlite_wal(storage.engine)
+                return storage
             except sqlalchemy.exc.DBAPIError:
                 # Two workers creating the tables of a new database at once: one loses the race
                 # ("table studies already exists", a duplicate key in pg_type); the tables exist

@@ -588,3 +588,20 @@ def test_workers_all_killed_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(tuning.mp.get_context("spawn"), "Process", Dead)
     with pytest.raises(tuning.WorkersLost, match=r"killed by SIGKILL.*0 of its 4 trials.*same command again"):
         run_study(cfg, obj)
+
+
+def test_a_sqlite_study_runs_in_write_ahead_log_mode(tmp_path):
+    # One commit per parameter of every trial: WAL with synchronous=NORMAL keeps them off the disk's
+    # flush path; a killed process still loses nothing it committed.
+    import sqlite3
+
+    cfg = cfg_for(f"sqlite:///{tmp_path / 'study.db'}", n_trials=2, workers=1)
+    run_study(cfg, TinyObjective())
+    con = sqlite3.connect(tmp_path / "study.db")
+    try:
+        assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    finally:
+        con.close()
+    storage = tuning.make_storage(cfg)
+    with storage.engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL
