@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from tether_env.envs.core import clip_array
+
 
 @dataclass(frozen=True)
 class DecodedObs:
@@ -128,7 +130,7 @@ class ResidualMixer:
             mp, o64 = decoded.mission, decoded.obs
         lam = np.maximum(o64[..., 0] * mp.lam_ref, 1e-9)
         f1 = np.log(lam / mp.lam_m) / self._log_length_ratio(mp)
-        f2 = np.arcsinh(np.clip(o64[..., 2] / lam, -1e6, 1e6))
+        f2 = np.arcsinh(clip_array(o64[..., 2] / lam, -1e6, 1e6))
         if f1.shape != f2.shape:
             return np.stack(np.broadcast_arrays(f1, f2), axis=-1).astype(np.float32)
         out = np.empty(f1.shape + (2,), dtype=np.float32)
@@ -168,7 +170,7 @@ class ResidualMixer:
 
         # The decoded float64 observation, if given: the same numbers without another copy.
         obs = np.asarray(raw_obs, dtype=np.float64) if decoded is None else decoded.obs
-        a = np.clip(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
+        a = clip_array(np.asarray(learned_action, dtype=np.float64).reshape(obs.shape[:-1]), -1.0, 1.0)
         if self.mode == "plain":
             return a.astype(np.float32)[..., None]
         if decoded is None:
@@ -187,7 +189,7 @@ class ResidualMixer:
             if self.units == "equilibrium":
                 unit = t_eq
             else:  # the law's tension as the env would apply it, so that the residual can cut it
-                t_base = np.clip(t_base, mp.tension_min_hat, mp.tension_max_hat)
+                t_base = clip_array(t_base, mp.tension_min_hat, mp.tension_max_hat)
                 unit = np.maximum(t_base, t_eq)
             t_hat = t_base + self.scale * unit * a
         else:

@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from agents.action_map import ResidualMixer
+from tether_env.envs.core import clip_array
 
 __all__ = ["LearnedPolicy", "sb3_deterministic_predictor", "sb3_predictor_kind"]
 
@@ -112,7 +113,7 @@ def sb3_deterministic_predictor(model: Any) -> Callable[[np.ndarray], np.ndarray
         actions = actions.cpu().numpy().reshape((-1, *act_shape))
         if policy.squash_output:
             return policy.unscale_action(actions)
-        return np.clip(actions, low, high)
+        return clip_array(actions, low, high)
 
     predict.kind = kind  # type: ignore[attr-defined]
     predict.functional = plain is not None  # type: ignore[attr-defined]  (the layers as functional calls)

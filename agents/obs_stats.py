@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from tether_env.envs.core import clip_array
+
 #: The file name of the observation statistics in a run dir (see :class:`ObsNormalizer`).
 NORMALIZER_FILE = "vecnormalize.npz"
 
@@ -69,7 +71,7 @@ class ObsNormalizer:
     def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
         if not self.norm_obs:
             return np.asarray(obs)
-        return np.clip((obs - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon), -self.clip_obs, self.clip_obs).astype(np.float32)
+        return clip_array((obs - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon), -self.clip_obs, self.clip_obs).astype(np.float32)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write ``path`` (``.npz``; numpy adds the suffix if it is missing, so pass it)."""

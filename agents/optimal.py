@@ -739,7 +739,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         ap.error(f"--out {args.out!r} is an existing file; give a directory")
-    from agents.harness.rundir import check_out_dir
+    from agents.safe_io import check_out_dir
 
     try:  # before the solve: an --out no directory can be made in (/proc/x, under a file) fails now
         check_out_dir(args.out)

@@ -65,6 +65,7 @@ import numpy as np
 
 from agents.mission_function import TensionLawPolicy, find_task_params, frozen_mission
 from tether_env.dynamics import radial_accel_free
+from tether_env.envs.core import clip_array
 
 __all__ = ["GainRows", "RateTrackingGains", "RateTrackingPolicy", "rate_tracking_tension_hat", "rate_tracking_tension_hat_rows",
            "load_tuned_gains",
@@ -160,19 +161,19 @@ def rate_tracking_tension_hat(state: np.ndarray, lam_m: Any, g: RateTrackingGain
         T_hat of the shape of ``state[0]``, unclipped (the env clips to its tension range).
     """
     lam, dlam, th, dth, ph, dph = state
-    f = np.clip(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
+    f = clip_array(np.log(lam / lam_m) / math.log(g.taper), -1.0, 1.0)
     a, b = dph * dph, 4.0 * ph * ph
     amp2 = ph * ph + 0.25 * a  # A^2, the out-of-plane amplitude squared
     depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
     if g.phi_off > 0.0:  # the modulation shuts off as A falls to phi_off
-        depth = depth * np.clip(5.0 * (np.sqrt(amp2) / g.phi_off - 1.0), 0.0, 1.0)
+        depth = depth * clip_array(5.0 * (np.sqrt(amp2) / g.phi_off - 1.0), 0.0, 1.0)
     c = g.c if g.phi_a0 == 0.0 else g.c / (1.0 + amp2 / g.phi_a0**2)
     u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
-    u = np.clip(u, -g.u_max, g.u_max)
+    u = clip_array(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
     ref = lam * u
     if g.kp:
-        gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
+        gate = clip_array((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
         ref = ref + g.kp * gate * (lam_m - lam)
     if g.hold_frac > 0.0 and tension_max_hat is not None:
         gap = g.hold_frac * lam_m - lam  # the curve only floors the payout short of the hold length
@@ -217,22 +218,22 @@ def rate_tracking_tension_hat_rows(state: np.ndarray, lam_m: Any, g: GainRows, t
     in the same order, each branch on the rows whose set takes it), so a batch of several gain sets
     costs one call instead of one per set. ``lam_m`` and ``tension_max_hat`` broadcast to the rows."""
     lam, dlam, th, dth, ph, dph = state
-    f = np.clip(np.log(lam / lam_m) / g.log_taper, -1.0, 1.0)
+    f = clip_array(np.log(lam / lam_m) / g.log_taper, -1.0, 1.0)
     a, b = dph * dph, 4.0 * ph * ph
     amp2 = ph * ph + 0.25 * a
     depth = g.g_phi * (1.0 - g.phi_fade * (1.0 - np.abs(f)))
     if g.off.any():  # the modulation shuts off as A falls to phi_off (rows with phi_off > 0)
         off = np.where(g.off, g.phi_off, 1.0)  # a divisor for every row; the others keep depth
-        depth = np.where(g.off, depth * np.clip(5.0 * (np.sqrt(amp2) / off - 1.0), 0.0, 1.0), depth)
+        depth = np.where(g.off, depth * clip_array(5.0 * (np.sqrt(amp2) / off - 1.0), 0.0, 1.0), depth)
     c = g.c
     if g.slowed.any():
         c = np.where(g.slowed, g.c / (1.0 + amp2 / np.where(g.slowed, g.a0_sq, 1.0)), g.c)
     u = -c * f + g.k_theta * np.sin(th) + g.k_dtheta * dth + depth * (a - b) / (a + b + g.eps)
-    u = np.clip(u, -g.u_max, g.u_max)
+    u = clip_array(u, -g.u_max, g.u_max)
     free = radial_accel_free(lam, dph, dth, np.cos(th), np.sin(ph), np.cos(ph))  # Eq. (1a)
     ref = lam * u
     if g.gated.any():
-        gate = np.clip((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
+        gate = clip_array((np.sin(th) + g.gate_dth * dth - g.gate_s0) / g.gate_w, 0.0, 1.0)
         ref = np.where(g.gated, ref + g.kp * gate * (lam_m - lam), ref)
     if g.held.any() and tension_max_hat is not None:
         gap = g.hold_frac * lam_m - lam

@@ -8,6 +8,7 @@ import functools
 import json
 import os
 import re
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -196,3 +197,43 @@ def redact_url(text: Any) -> str:
         pass
     # Then each word: a malformed URL, a URL in a message, an "@" in a password.
     return re.sub(r"\S+", lambda m: _redact_token(m.group()), text)
+
+
+# ---------------------------------------------------------------------------------------------
+# Output paths, checked before any work
+# ---------------------------------------------------------------------------------------------
+def check_out_dir(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` as an output directory, checked before any work: ValueError naming it if it exists
+    and is not a directory, or if no directory can be made there (a parent that is a file, read-only
+    or a pseudo file system such as /proc). Nothing is left behind."""
+    p = Path(path)
+    try:  # a name the OS refuses to look up (a component over NAME_MAX bytes, ...) is the user's input too
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"{what} {path} exists and is not a directory")
+        if p.is_symlink() and not p.exists():
+            raise ValueError(f"{what} {path} is a broken symbolic link (or a loop of them)")
+        anc = p
+        while not anc.exists() and anc != anc.parent:  # the nearest existing ancestor
+            anc = anc.parent
+    except OSError as e:
+        raise ValueError(f"{what} {path}: not a usable path ({e.strerror or e})") from None
+    if not anc.is_dir():
+        raise ValueError(f"{what} {path}: {anc} is not a directory")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".tether-probe-", dir=anc))
+    except OSError as e:
+        raise ValueError(f"{what} {path}: cannot create a directory in {anc} ({e.strerror or e})") from None
+    return p
+
+
+def check_out_file(path: str | os.PathLike, what: str = "--out") -> Path:
+    """``path`` as an output file, checked before any work: ValueError naming it if it exists and is
+    not a regular file (a directory, a device), or if its directory cannot be made (:func:`check_out_dir`)."""
+    p = Path(path)
+    try:
+        if p.exists() and not p.is_file():
+            raise ValueError(f"{what} {path} exists and is not a regular file (a file is written there)")
+    except OSError as e:
+        raise ValueError(f"{what} {path}: not a usable path ({e.strerror or e})") from None
+    check_out_dir(p.parent, f"{what} {path}: its directory")
+    return p

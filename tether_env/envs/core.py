@@ -18,6 +18,11 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from tether_env.dynamics import DEFAULT_STEP_RATE
+
+try:  # numpy's own clip ufunc, which np.clip calls on an array; called directly it skips the
+    clip_array = np._core.umath.clip  # wrapper's per-call cost (a rollout clips ten times a step)
+except AttributeError:  # numpy < 2
+    clip_array = np.core.umath.clip
 from tether_env.mission import Gains, get_scenario, orbit_rate_rad_s, physical_to_state
 
 OBS_NAMES = (
@@ -1059,4 +1064,4 @@ def action_to_tension_hat(a: float, p: TaskParams) -> float:
 def tension_hat_to_action(t_hat, p: TaskParams):
     """Inverse of :func:`action_to_tension_hat`, clipped to [-1, 1]."""
     a = 2.0 * (np.asarray(t_hat, dtype=np.float64) - p.tension_min_hat) / (p.tension_max_hat - p.tension_min_hat) - 1.0
-    return np.clip(a, -1.0, 1.0)
+    return clip_array(a, -1.0, 1.0)

@@ -28,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from tether_env import dynamics
 from tether_env.envs import core
-from tether_env.envs.core import TERMINATION_REASONS, TaskParams, make_params
+from tether_env.envs.core import TERMINATION_REASONS, TaskParams, clip_array, make_params
 from tether_env.mission import mission_function_batch, state_to_physical
 
 __all__ = ["TetherBatch", "TetherVectorEnv", "INFO_KEYS"]
@@ -86,7 +86,7 @@ def check_actions(actions: Any, num_envs: int) -> np.ndarray:
     if bad.any():
         idx = np.flatnonzero(bad)
         raise ValueError(f"actions must be finite, got {a[idx[:8]].tolist()} at env indices {idx[:8].tolist()}")
-    return np.clip(a, -1.0, 1.0)
+    return clip_array(a, -1.0, 1.0)
 
 
 class TetherBatch:
@@ -249,7 +249,7 @@ class TetherBatch:
                 new[:, nonfinite] = old[:, nonfinite]
                 obs[nonfinite] = self.obs[sel][nonfinite]
         # As TetherEnv: a failing step, or rates no surviving state reaches, may leave the Box.
-        np.clip(obs, self._obs_low, self._obs_high, out=obs)
+        clip_array(obs, self._obs_low, self._obs_high, out=obs)
         self.state[:, sel] = new
         self.obs[sel] = obs
         self.steps[sel] = steps
