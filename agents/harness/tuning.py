@@ -1103,7 +1103,7 @@ def add_arguments(ap: Any) -> None:
     """The --optimize and multi-seed flags of train.py."""
 
     g = ap.add_argument_group(
-        "hyperparameter search and multi-seed runs (Optuna; needs the tune extra)",
+        "hyperparameter search and multi-seed runs (Optuna, in the train extra; PostgreSQL needs the tune extra)",
         "--optimize runs a study of --n-trials trials in total, shared by every worker on --storage; "
         "several --seed with --workers > 1 or --storage run the seeds as trials of one study, each once.",
     )
