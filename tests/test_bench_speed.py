@@ -3,26 +3,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from tests.benchmark_module import load_benchmark
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load(name: str):
-    path = ROOT / "benchmarks" / f"{name}.py"
-    sys.path.insert(0, str(path.parent))
-    try:
-        spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(str(path.parent))
-    return mod
 
 
 def _run(script: str, *args: str) -> subprocess.CompletedProcess:
@@ -44,7 +33,7 @@ def test_measure_replays_the_recommended_policy_on_the_same_episodes(env_id):
 
     from agents.loading import PRETRAINED_DIR, RECOMMENDED
 
-    mod = _load("rollout_speed")
+    mod = load_benchmark("rollout_speed")
     before = torch.get_num_threads()
     mod.set_torch_threads(1)
     try:
@@ -59,6 +48,6 @@ def test_measure_replays_the_recommended_policy_on_the_same_episodes(env_id):
 
 
 def test_the_es_generation_row_times_the_batch_against_the_candidates_alone():
-    mod = _load("time_to_solve")
+    mod = load_benchmark("time_to_solve")
     what, setting, figure = mod.es_generation_row(2, 1, 1)  # raises if the batch's scores differ
     assert what.startswith("ES generation") and "batched against" in figure and "the same scores" in setting

@@ -4,29 +4,20 @@ leave the storage password on disk. The long form: ``python benchmarks/cli_soak.
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
 
 import pytest
+
+from tests.benchmark_module import load_benchmark
 
 pytest.importorskip("stable_baselines3")
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _soak():
-    if "cli_soak" in sys.modules:
-        return sys.modules["cli_soak"]
-    spec = importlib.util.spec_from_file_location("cli_soak", ROOT / "benchmarks" / "cli_soak.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["cli_soak"] = mod  # dataclasses look their module up while the file runs
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_cli_soak_short_form_finds_nothing():
-    soak = _soak()
+    soak = load_benchmark("cli_soak")
     cases = soak.generate(15, seed=0)
     assert {c.family for c in cases} == set(soak.FAMILIES)
     rep = soak.soak(cases, timeout_s=60)
@@ -36,7 +27,7 @@ def test_cli_soak_short_form_finds_nothing():
 
 
 def test_cli_soak_is_deterministic_and_detects(tmp_path):
-    soak = _soak()
+    soak = load_benchmark("cli_soak")
     assert [c.command(tmp_path) for c in soak.generate(20, seed=4)] == [c.command(tmp_path) for c in soak.generate(20, seed=4)]
     py = sys.executable
     # The counters themselves report what they should: a traceback, a hang, a write beside --out, a secret.

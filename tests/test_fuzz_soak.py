@@ -8,27 +8,17 @@ benchmarks/fuzz_soak.py --steps N``.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from tests.benchmark_module import load_benchmark
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _fuzz():
-    if "fuzz_soak" in sys.modules:
-        return sys.modules["fuzz_soak"]
-    spec = importlib.util.spec_from_file_location("fuzz_soak", ROOT / "benchmarks" / "fuzz_soak.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fuzz_soak"] = mod  # dataclasses look their module up while the file runs
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_fuzz_soak_short_form_finds_nothing():
-    fuzz = _fuzz()
+    fuzz = load_benchmark("fuzz_soak")
     rep = fuzz.soak(steps=1500, vector_steps=150, num_envs=6, seed=0, max_episode_steps=250)
     # The audit's phi-through-90 reproduction now ends as phi_limit at step 459 (it used to run to 1105).
     assert rep.single_steps >= 1500 + 459 and rep.vector_steps >= 150
@@ -38,7 +28,7 @@ def test_fuzz_soak_short_form_finds_nothing():
 
 
 def test_fuzz_soak_is_deterministic_and_detects():
-    fuzz = _fuzz()
+    fuzz = load_benchmark("fuzz_soak")
     a = fuzz.soak(steps=300, vector_steps=30, num_envs=4, seed=3, fixed=False, max_episode_steps=100)
     b = fuzz.soak(steps=300, vector_steps=30, num_envs=4, seed=3, fixed=False, max_episode_steps=100)
     assert a.summary() == b.summary() and [f.line() for f in a.findings] == [f.line() for f in b.findings]
