@@ -681,24 +681,21 @@ def _seed(s: str) -> int:
     return v
 
 
-def _positive_min(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"--control-interval-min must be a time > 0 (min), got {s!r}")
-    return v
+def _float_arg(flag: str, ok, allowed: str):
+    """An argparse type: a float for which ``ok(v)`` holds, else an error naming ``flag``, the value and ``allowed``."""
+    def parse(s: str) -> float:
+        try:
+            v = float(s)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and ok(v)):
+            raise argparse.ArgumentTypeError(f"{flag} must be {allowed}, got {s!r}")
+        return v
+    return parse
 
 
-def _theta_max(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and 0 < v <= 180):
-        raise argparse.ArgumentTypeError(f"--theta-max-deg must be an angle in (0, 180] deg, got {s!r}")
-    return v
+_positive_min = _float_arg("--control-interval-min", lambda v: v > 0, "a time > 0 (min)")
+_theta_max = _float_arg("--theta-max-deg", lambda v: 0 < v <= 180, "an angle in (0, 180] deg")
 
 
 def _length(name: str):
