@@ -198,17 +198,11 @@ class LearnedPolicy:
         fn = self._predictor()
         return None if fn is None else fn.kind  # type: ignore[attr-defined]
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        full = batch  # the env's observation: the action map and base law read it whole
+    def network_input(self, full: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
+        """``(full, batch, decoded)`` of a float32 batch of env observations ``full``: the network's
+        input (cut to ``obs_dim``, the action map's features, the statistics) and the action map's
+        decode of the missions, which :meth:`env_action` reuses."""
+        batch = full
         if self.obs_dim is not None:
             if batch.shape[-1] < self.obs_dim:
                 raise ValueError(f"observation has {batch.shape[-1]} entries; this policy needs at least {self.obs_dim}")
@@ -219,14 +213,31 @@ class LearnedPolicy:
             batch = self.residual.augment(full, batch, decoded)
         if self.obs_norm is not None and getattr(self.obs_norm, "norm_obs", True):
             batch = self.obs_norm.normalize_obs(batch).astype(np.float32, copy=False)
+        return full, batch, decoded
+
+    def env_action(self, full: np.ndarray, action: Any, decoded: Any) -> np.ndarray:
+        """The env's ``(N, 1)`` actions from the network's ``action`` (the action map applied)."""
+        action = np.asarray(action, dtype=np.float32).reshape(full.shape[0], -1)
+        if self.residual is not None:
+            action = self.residual.combine(full, action, decoded)
+        return action
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        full, batch, decoded = self.network_input(obs[None] if single else obs)
         net = self._predictor() if deterministic else None  # sampling stays SB3's (its RNG draws)
         if net is not None and batch.ndim == 2:
             action = net(batch)  # a stateless policy: SB3 would hand ``state`` back unchanged
         else:
             action, state = self.model.predict(batch, state=state, episode_start=episode_start, deterministic=deterministic)
-        action = np.asarray(action, dtype=np.float32).reshape(batch.shape[0], -1)
-        if self.residual is not None:
-            action = self.residual.combine(full, action, decoded)
+        action = self.env_action(full, action, decoded)
         return (action[0] if single else action), state
 
 

@@ -177,14 +177,7 @@ class _Heads:
         if self.n is None or self.rows is None or len(self.rows) != len(observation):
             raise RuntimeError("_Heads flies replicas: run_policy(replicas=...) calls set_replicas and set_rows first")
         pol = self.policy
-        full = np.asarray(observation, dtype=np.float32)
-        batch = full if pol.obs_dim is None else full[:, : pol.obs_dim]
-        decoded = None
-        if pol.residual is not None:
-            decoded = pol.residual.decode(full)
-            batch = pol.residual.augment(full, batch, decoded)
-        if pol.obs_norm is not None and getattr(pol.obs_norm, "norm_obs", True):
-            batch = pol.obs_norm.normalize_obs(batch).astype(np.float32, copy=False)
+        full, batch, decoded = pol.network_input(np.asarray(observation, dtype=np.float32))
         net = pol._predictor()
         head = self.rows // self.n
         action = np.empty((len(full), 1), dtype=np.float32)
@@ -199,9 +192,7 @@ class _Heads:
                 action[sel] = np.asarray(a, dtype=np.float32).reshape(len(sel), -1)
         finally:
             params["weight"], params["bias"] = saved
-        if pol.residual is not None:
-            action = pol.residual.combine(full, action, decoded)
-        return action, state
+        return pol.env_action(full, action, decoded), state
 
 
 class _Candidate:
