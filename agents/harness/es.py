@@ -357,23 +357,13 @@ class ESObjective:
                          for n, x in zip(_names(len(self.x_start)), self.x_start)])
 
     def __call__(self, trial: Any) -> float:
+        """One trial alone: :meth:`evaluate_batch` of it (a trial past the run is pruned)."""
         import optuna
 
-        x = self.params(trial)
-        attrs = trial.storage.get_trial_system_attrs(trial._trial_id)
-        gen = attrs.get(_CMA + "generation")
-        if gen is None:
-            if "fixed_params" not in attrs:
-                raise ValueError(f"trial {trial.number} was not sampled by CMA-ES (the start must finish first)")
-            gen = -1  # the start, flown on generation 0's episodes
-        if gen >= self.generations:
-            raise optuna.TrialPruned(f"generation {gen} is past the run's {self.generations}")
-        f, succ = self.candidate().score(x, es_train_seed(self.seed, max(gen, 0)), self.n_missions, self.n_paper_starts)
-        trial.set_user_attr("generation", int(gen))
-        trial.set_user_attr("success_rate", succ)
-        if self.verbose:
-            print(f"[es] seed {self.seed} gen {gen} trial {trial.number}: train {f:.2f} min ({succ:.3f})", flush=True)
-        return f
+        (value,) = self.evaluate_batch([trial])
+        if value is None:
+            raise optuna.TrialPruned(f"trial {trial.number} is past the run's {self.generations} generations")
+        return value
 
     #: Candidates a worker flies in one batch (:meth:`evaluate_batch`; set by :func:`finetune`:
     #: popsize / workers, so that the workers together ask one generation).
@@ -454,12 +444,7 @@ class ESValidation(ESObjective):
     """The validation score of one generation's mean (an enqueued trial: ``generation`` and the parameters)."""
 
     def __call__(self, trial: Any) -> float:
-        gen = trial.suggest_int("generation", -1, 10**6)
-        val, succ = self.candidate().validate(self.params(trial), self.n_val)
-        trial.set_user_attr("success_rate", succ)
-        if self.verbose:
-            print(f"[es] seed {self.seed} gen {gen}: the mean validates at {val:.2f} min ({succ:.3f})", flush=True)
-        return val
+        return self.evaluate_batch([trial])[0]
 
     study_done = None  # the enqueued trials end the study
     batch_ends = None
