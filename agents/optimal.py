@@ -45,7 +45,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -62,9 +62,17 @@ __all__ = [
     "FlownOutcome",
     "HorizonSolve",
     "MissionStart",
+    "BOUND_TABLE_VERSION",
+    "SHIPPED_BOUNDS",
     "NoFeasibleSchedule",
     "OptimalResult",
     "casadi_interval",
+    "eval_starts",
+    "load_bounds",
+    "set_bounds",
+    "shipped_bounds_path",
+    "solve_eval_starts",
+    "start_key",
     "fly_law",
     "fly_schedule",
     "main",
@@ -103,6 +111,12 @@ class MissionStart:
     state: tuple
     physical: tuple
     params: Any = field(repr=False, compare=False)
+    options: dict | None = None
+
+    def key(self) -> str:
+        """The start's key in a bound table: a hash of the env id, the mission, the control interval
+        and the exact start state (floats by repr), so that a changed start finds no stale bound."""
+        return start_key(self.env_id, self.params, self.state)
 
 
 def _make_env(env_id: str, env_kwargs: dict):
@@ -113,12 +127,22 @@ def _make_env(env_id: str, env_kwargs: dict):
     return gym.make(env_id, **env_kwargs)
 
 
+def start_key(env_id: str, params: Any, state: Sequence[float]) -> str:
+    """See :meth:`MissionStart.key` (16 hex digits)."""
+    import hashlib
+
+    text = json.dumps([env_id, repr(float(params.l0_km)), repr(float(params.lm_km)),
+                       repr(float(params.control_interval_min)), [repr(float(v)) for v in state]])
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def mission_start(env_id: str, l0_km: float | None = None, lm_km: float | None = None, seed: int | None = None,
-                  **env_kwargs: Any) -> MissionStart:
-    """The start of ``env_id`` (lengths in km; None: the scenario's) after ``reset(seed)``.
+                  options: dict | None = None, **env_kwargs: Any) -> MissionStart:
+    """The start of ``env_id`` (lengths in km; None: the scenario's) after ``reset(seed, options)``.
 
     ``seed=None`` is the exact start: ``reset(seed=0)``, checked to equal the family's
     unperturbed initial state (so the env must not randomize it; a ValueError says so otherwise).
+    ``options``: the reset options of an evaluation scenario (``randomize``, ``mission``).
     """
     if env_id not in ENV_IDS:
         raise ValueError(f"env_id must be one of {ENV_IDS}, got {env_id!r}")
@@ -129,7 +153,7 @@ def mission_start(env_id: str, l0_km: float | None = None, lm_km: float | None =
         kw["lm_km"] = lm_km
     env = _make_env(env_id, kw)
     try:
-        env.reset(seed=0 if seed is None else int(seed))
+        env.reset(seed=0 if seed is None else int(seed), options=options)
         u = env.unwrapped
         p = u.mission_params
         state = tuple(float(v) for v in u.state)
@@ -138,7 +162,7 @@ def mission_start(env_id: str, l0_km: float | None = None, lm_km: float | None =
     if seed is None and state != tuple(p.initial_state()):
         raise ValueError(f"reset(seed=0) of {env_id} with {kw} is randomized ({p.randomize}); pass a seed for a drawn start")
     phys = tuple(float(v) for v in state_to_physical(state, p.length_scale_km, p.omega_rad_s))
-    return MissionStart(env_id, kw, 0 if seed is None else int(seed), state, phys, p)
+    return MissionStart(env_id, kw, 0 if seed is None else int(seed), state, phys, p, options)
 
 
 @dataclass
@@ -190,7 +214,7 @@ def fly_schedule(env_id: str, start: MissionStart, actions: Sequence[float],
     until it terminates or the actions run out; the outcome and the per-step constraint margins."""
     env = _make_env(env_id, start.env_kwargs)
     try:
-        env.reset(seed=start.seed)
+        env.reset(seed=start.seed, options=start.options)
         u = env.unwrapped
         if tuple(u.state) != tuple(start.state):
             raise ValueError(f"the env's start {u.state} is not the given start {start.state}")
@@ -223,7 +247,7 @@ def fly_law(start: MissionStart) -> tuple[np.ndarray, np.ndarray, dict]:
 
     env = _make_env(start.env_id, start.env_kwargs)
     try:
-        obs, info = env.reset(seed=start.seed)
+        obs, info = env.reset(seed=start.seed, options=start.options)
         u = env.unwrapped
         pol = RateTrackingPolicy(env)
         states, acts = [tuple(u.state)], []
@@ -472,7 +496,7 @@ class OptimalResult:
         p = self.start.params
         return {
             "env_id": self.env_id, "scenario": p.scenario, "l0_km": p.l0_km, "lm_km": p.lm_km, "seed": self.start.seed,
-            "env_kwargs": self.start.env_kwargs,
+            "env_kwargs": self.start.env_kwargs, "options": self.start.options, "key": self.start.key(),
             "t_opt_min": self.t_opt_min, "N_opt": self.N_opt, "control_interval_min": p.control_interval_min,
             "start": {"nondimensional": dict(zip(dynamics.STATE_NAMES, self.start.state)),
                       "physical": dict(zip(("l_km", "ldot_km_per_min", "theta_deg", "thetadot_deg_per_min", "phi_deg",
@@ -494,7 +518,8 @@ class NoFeasibleSchedule(RuntimeError):
 def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | None = None, seed: int | None = None,
                      n_constant_guesses: int = 0, max_iter: int = 400, log: Callable[[str], None] | None = None,
                      n_low: int | None = None, env_kwargs: dict | None = None, theta_max_deg: float = THETA_MAX_DEG,
-                     box_margin: float = BOX_MARGIN, limit_margin: float = LIMIT_MARGIN, **solve_kw: Any) -> OptimalResult:
+                     box_margin: float = BOX_MARGIN, limit_margin: float = LIMIT_MARGIN, start: MissionStart | None = None,
+                     **solve_kw: Any) -> OptimalResult:
     """The minimum mission time (min) of one start of ``env_id`` (lengths km; ``seed=None``: the exact
     start, see :func:`mission_start`) and its tension schedule.
 
@@ -506,10 +531,14 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
     one counts. A flown success earlier than the deadline lowers the upper end at once.
     ``env_kwargs``: more keyword arguments of ``gym.make`` (e.g. ``control_interval_min``);
     ``theta_max_deg``, ``box_margin``, ``limit_margin`` and ``solve_kw``: those of :func:`solve_horizon`.
+    ``start``: a :class:`MissionStart` made already (then the mission arguments are not used).
     """
     log = log or (lambda s: None)
     t0 = time.perf_counter()
-    start = mission_start(env_id, l0_km, lm_km, seed, **(env_kwargs or {}))
+    if start is None:
+        start = mission_start(env_id, l0_km, lm_km, seed, **(env_kwargs or {}))
+    elif start.env_id != env_id:
+        raise ValueError(f"the start is of {start.env_id}, not of {env_id!r}")
     p = start.params
     X_law, A_law, info = fly_law(start)
     law = {"success": bool(info["is_success"]), "t_end_min": float(info["t_min"]), "reason": info["termination_reason"]}
@@ -548,17 +577,19 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         return g
 
     best: HorizonSolve | None = None
-    if law["success"]:
-        hi = len(A_law)
-    else:
-        hi = p.max_steps
-    r, _ = attempt(hi, guesses_for(hi) if law["success"] else [("law_held", lambda: _extend(X_law, A_law, hi))] + guesses_for(hi))
-    if not r.feasible:
-        raise NoFeasibleSchedule(f"no feasible schedule at the upper deadline N = {hi} ({r.status})")
-    best = _cut(r)  # a flown success before the deadline lowers it at once
-    hi = best.N
     lo = p.hold_steps if n_low is None else int(n_low)
     lo_status = "assumed"
+    if law["success"] and len(A_law) - lo > 1:
+        # The law's own flight proves its deadline: the bisection starts below it, unsolved there.
+        hi = len(A_law)
+    else:
+        hi = len(A_law) if law["success"] else p.max_steps
+        r, _ = attempt(hi, guesses_for(hi) if law["success"] else
+                       [("law_held", lambda: _extend(X_law, A_law, hi))] + guesses_for(hi))
+        if not r.feasible:
+            raise NoFeasibleSchedule(f"no feasible schedule at the upper deadline N = {hi} ({r.status})")
+        best = _cut(r)  # a flown success before the deadline lowers it at once
+        hi = best.N
     while True:
         while hi - lo > 1:
             mid = (lo + hi) // 2
@@ -580,6 +611,11 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         best = _cut(r)  # feasible after all: the bisection goes on below it
         hi = best.N
         lo, lo_status = (p.hold_steps if n_low is None else min(int(n_low), hi - 1)), "assumed"
+    if best is None:  # nothing below the law's deadline: the optimum is the law's deadline, solved there
+        r, _ = attempt(hi, guesses_for(hi))
+        if not r.feasible:
+            raise NoFeasibleSchedule(f"no feasible schedule at the law's deadline N = {hi} ({r.status})")
+        best = _cut(r)
     flown = best.flown if best.flown.steps == best.N else fly_schedule(env_id, start, best.A, theta_max_deg)
     return OptimalResult(env_id, start, best.N, best.N * p.control_interval_min, best.A.copy(), np.array(
         [core.action_to_tension_hat(a, p) * p.newton_per_hat for a in best.A]), best.X, best.status, (lo, hi),
@@ -603,6 +639,151 @@ def _extend(X: np.ndarray, A: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarra
         return X[:, : N + 1], A[:N]
     return (np.concatenate([X, np.repeat(X[:, -1:], N - k, axis=1)], axis=1),
             np.concatenate([A, np.full(N - k, A[-1] if k else 0.0)]))
+
+
+# ---------------------------------------------------------------------------
+# The bound table: every start of the evaluation sets.
+# ---------------------------------------------------------------------------
+#: Version of the bound table's format.
+BOUND_TABLE_VERSION = 1
+#: The shipped bound table of an env, in the package (``agents/``).
+SHIPPED_BOUNDS = "pretrained/bounds/{env_id}.json"
+
+
+def eval_starts(env_id: str, names: Any = None, n_episodes: int = 10, n_missions: int | None = None,
+                env_kwargs: dict | None = None) -> list[tuple[str, int, MissionStart]]:
+    """``(set name, episode, start)`` of every episode of the evaluation sets ``names`` (default all,
+    at their default sizes, as ``train.py --evaluate`` builds them); a start shared by two sets (the
+    paper case is the randomized set's episode 0) comes once, under its first set."""
+    from agents.evaluation.sets import DEFAULT_EVAL_MISSIONS, EVAL_SET_NAMES, eval_sets
+
+    sets = eval_sets(env_id, env_kwargs, EVAL_SET_NAMES if names is None else names, n_episodes=n_episodes,
+                     n_missions=DEFAULT_EVAL_MISSIONS if n_missions is None else n_missions)
+    out, seen = [], set()
+    for name, es in sets.items():
+        for i, sc in enumerate(es.scenarios):
+            st = mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **es.env_kwargs)
+            if st.key() not in seen:
+                seen.add(st.key())
+                out.append((name, i, st))
+    return out
+
+
+def table_entry(res: OptimalResult, set_name: str, episode: int) -> dict:
+    """One start's row of the bound table: the start, the bound and its bracket, the law's time, the
+    schedule (the env's actions, one per interval) and the solver's effort."""
+    j = res.to_json()
+    return {"key": j["key"], "set": set_name, "episode": int(episode), "seed": j["seed"], "l0_km": j["l0_km"],
+            "lm_km": j["lm_km"], "start": j["start"]["physical"], "t_opt_min": j["t_opt_min"], "N_opt": j["N_opt"],
+            "bracket_min": j["bracket_min"], "bracket_status": j["bracket_status"], "solver_status": j["solver_status"],
+            "flown": {k: j["flown"][k] for k in ("success", "steps", "t_end_min", "reason", "min_margin")},
+            "law_t_min": j["law"]["t_end_min"] if j["law"]["success"] else None, "seconds": j["seconds"],
+            "n_solves": len(j["solves"]), "actions": [float(a) for a in res.actions]}
+
+
+def _claim(path: Path) -> bool:
+    """Claim a start for this process (``path``: its ``.claim`` file, holding the pid): False if a
+    live process holds it; a dead one's claim is taken over, so a killed run resumes."""
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        try:
+            pid = int(path.read_text() or "0")
+            os.kill(pid, 0)
+            if pid != os.getpid():
+                return False
+        except (ValueError, ProcessLookupError, FileNotFoundError):
+            pass
+        except PermissionError:  # alive, another user's
+            return False
+        write_text_atomic(path, str(os.getpid()))
+        return True
+    with os.fdopen(fd, "w") as f:
+        f.write(str(os.getpid()))
+    return True
+
+
+def solve_eval_starts(env_id: str, out: str | os.PathLike, log: Callable[[str], None] | None = None,
+                      starts: list[tuple[str, int, MissionStart]] | None = None, **kw: Any) -> Path:
+    """Solve every start of :func:`eval_starts` into ``out/starts/<key>.json``, then write
+    ``out/bounds.json`` from every start solved so far (``"complete"`` says whether all are).
+
+    A start solved already is skipped, so a killed run resumes; several processes may share ``out``
+    (each start is claimed by one, :func:`_claim`). ``starts``: other ``(set, episode, start)`` rows
+    than the evaluation sets'. ``kw``: those of :func:`optimal_schedule`."""
+    log = log or (lambda s: None)
+    out = Path(out)
+    (out / "starts").mkdir(parents=True, exist_ok=True)
+    starts = eval_starts(env_id) if starts is None else starts
+    for k, (name, ep, st) in enumerate(starts):
+        path = out / "starts" / f"{st.key()}.json"
+        claim = path.with_suffix(".claim")
+        if path.exists() or not _claim(claim):
+            continue
+        log(f"[{k + 1}/{len(starts)}] {name} episode {ep}: {st.params.l0_km:.4g} -> {st.params.lm_km:.4g} km")
+        try:
+            res = optimal_schedule(env_id, start=st, **kw)
+            row = table_entry(res, name, ep)
+        except NoFeasibleSchedule as e:
+            row = {"key": st.key(), "set": name, "episode": ep, "seed": st.seed, "l0_km": st.params.l0_km,
+                   "lm_km": st.params.lm_km, "t_opt_min": None, "solver_status": str(e)}
+        write_text_atomic(path, json.dumps(row, default=_json_default) + "\n")
+        claim.unlink(missing_ok=True)
+        log(f"  t_opt {row['t_opt_min']} min (law {row.get('law_t_min')}), {row.get('seconds')} s")
+    return write_bound_table(env_id, out, starts, kw)
+
+
+def write_bound_table(env_id: str, out: Path, starts: list, kw: dict) -> Path:
+    """``out/bounds.json`` from the solved starts in ``out/starts`` (see :func:`solve_eval_starts`)."""
+    rows = {}
+    for _, _, st in starts:
+        path = out / "starts" / f"{st.key()}.json"
+        if path.exists():
+            rows[st.key()] = json.loads(path.read_text())
+    table = {"version": BOUND_TABLE_VERSION, "env_id": env_id, "complete": len(rows) == len(starts),
+             "n_starts": len(starts), "constraints": {"theta_max_deg": kw.get("theta_max_deg", THETA_MAX_DEG),
+                                                       "box_margin": kw.get("box_margin", BOX_MARGIN),
+                                                       "limit_margin": kw.get("limit_margin", LIMIT_MARGIN)},
+             "command": f"python -m agents.optimal --env {env_id} --eval-sets --out DIR", "starts": rows}
+    path = out / "bounds.json"
+    write_text_atomic(path, json.dumps(table, indent=1, default=_json_default) + "\n")
+    return path
+
+
+def shipped_bounds_path(env_id: str) -> Path:
+    """The shipped bound table of ``env_id`` (package data)."""
+    if env_id not in ENV_IDS:
+        raise ValueError(f"env_id must be one of {ENV_IDS}, got {env_id!r}")
+    return Path(__file__).resolve().parent / SHIPPED_BOUNDS.format(env_id=env_id)
+
+
+def load_bounds(env_id: str, path: str | os.PathLike | None = None) -> dict[str, dict]:
+    """The bound table's rows by start key (:meth:`MissionStart.key`); the shipped table by default,
+    an empty dict if it is not there."""
+    p = Path(path) if path is not None else shipped_bounds_path(env_id)
+    if not p.is_file():
+        return {}
+    from agents.safe_io import read_json_limited
+
+    table = read_json_limited(p, max_bytes=16 << 20)  # a schedule per start: about 1 MB a table
+    if not isinstance(table, dict) or table.get("version") != BOUND_TABLE_VERSION or table.get("env_id") != env_id:
+        raise ValueError(f"{p} is not a version-{BOUND_TABLE_VERSION} bound table of {env_id}")
+    return dict(table["starts"])
+
+
+def set_bounds(env_id: str, evalset: Any, table: Mapping[str, dict] | None = None) -> list[float | None]:
+    """The bound (``t_opt_min``, min) of each episode of an evaluation set
+    (:class:`agents.evaluation.sets.EvalSet`), looked up by its start's key in ``table`` (default:
+    the shipped table, :func:`load_bounds`); None where the table has no bound for that start."""
+    table = load_bounds(env_id) if table is None else table
+    if not table:
+        return [None] * len(evalset.scenarios)
+    out = []
+    for sc in evalset.scenarios:
+        st = mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **evalset.env_kwargs)
+        row = table.get(st.key())
+        out.append(None if row is None or row.get("t_opt_min") is None else float(row["t_opt_min"]))
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -725,6 +906,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--theta-max-deg", type=_theta_max, default=THETA_MAX_DEG,
                     help="no tumbling: the largest |Theta| (deg, unwrapped) at any step (default: %(default)s)")
     ap.add_argument("--out", required=True, help="output directory (created; not an existing file)")
+    ap.add_argument("--eval-sets", action="store_true",
+                    help="solve every start of the evaluation sets (paper, randomized, missions) into OUT/starts and "
+                         "write the bound table OUT/bounds.json; resumes where OUT/starts has rows, and several "
+                         "processes may share OUT")
     ap.add_argument("--constant-guesses", type=int, default=0, help="extra constant-tension initial guesses per deadline")
     ap.add_argument("--max-iter", type=int, default=400, help="IPOPT iterations per NLP (default: %(default)s)")
     ap.add_argument("--quiet", action="store_true", help="print only the result")
@@ -760,6 +945,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if p.deploying != (scenario == "deploy"):
         ap.error(f"{args.env} needs --l0-km {'<' if scenario == 'deploy' else '>'} --lm-km, got {p.l0_km:g} and {p.lm_km:g} km")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    if args.eval_sets:
+        if args.l0_km is not None or args.lm_km is not None or args.seed is not None or env_kwargs:
+            ap.error("--eval-sets solves the evaluation sets' own starts; drop --l0-km, --lm-km, --seed and "
+                     "--control-interval-min")
+        path = solve_eval_starts(args.env, args.out, log=print, n_constant_guesses=args.constant_guesses,
+                                 max_iter=args.max_iter, theta_max_deg=args.theta_max_deg)
+        table = json.loads(path.read_text())
+        solved = [r for r in table["starts"].values() if r.get("t_opt_min") is not None]
+        print(f"{args.env}: {len(table['starts'])}/{table['n_starts']} starts in {path}, {len(solved)} with a bound")
+        return 0
     try:
         res = optimal_schedule(args.env, args.l0_km, args.lm_km, args.seed, n_constant_guesses=args.constant_guesses,
                                max_iter=args.max_iter, log=log, env_kwargs=env_kwargs, theta_max_deg=args.theta_max_deg)

@@ -324,9 +324,14 @@ class Experiment:
 
             results["paper"] = {k: EvalResult([r.episodes[0]], r.history) for k, r in results["randomized"].items()}
         results = {k: results[k] for k in built}  # the sets in their documented order
+        from agents.optimal import SHIPPED_BOUNDS, load_bounds, set_bounds
+
+        table = load_bounds(cfg.env_id)
+        bounds = {k: set_bounds(cfg.env_id, es, table) for k, es in built.items()} if table else None
         comp = build_comparison(cfg.env_id, kw, {k: es.info() for k, es in built.items()},
                                 {k: {p: r.episodes for p, r in res.items()} for k, res in results.items()},
-                                seed_policy=SEED_POLICY, skipped=skipped, learned=name)
+                                seed_policy=SEED_POLICY, skipped=skipped, learned=name, bounds=bounds,
+                                bounds_source="agents/" + SHIPPED_BOUNDS.format(env_id=cfg.env_id))
         if write:
             self.out.mkdir(parents=True, exist_ok=True)
             print(write_comparison(self.out, comp), flush=True)

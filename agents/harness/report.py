@@ -12,7 +12,8 @@ import numpy as np
 from agents.harness.config import _plain
 from agents.harness.rundir import write_text
 
-__all__ = ["METRICS", "MISSION_TIME_DEFINITION", "TUNED_LAW", "VERDICT_CONFIDENCE", "build_comparison", "comparison_markdown",
+__all__ = ["METRICS", "MISSION_TIME_DEFINITION", "GAP_DEFINITION", "TUNED_LAW", "VERDICT_CONFIDENCE", "build_comparison",
+           "comparison_markdown", "optimality_gap",
            "paired_difference", "summarize", "time_verdict", "verdict_lines", "write_comparison"]
 
 #: Metric name -> per-episode key. Each appears in comparison.json as ``mean_<name>`` and
@@ -138,9 +139,31 @@ def _paired_section(policies: Mapping[str, Mapping[str, Any]], learned: str) -> 
             "verdict": time_verdict(stats)}
 
 
+#: What the optimality gap is (comparison.json's ``optimality_gap``).
+GAP_DEFINITION = ("t_policy / t_opt - 1, mean over the episodes that the policy succeeds on and that have a "
+                  "time-optimal bound t_opt (agents.optimal's table of the evaluation sets' starts)")
+
+
+def _time_optimal_section(bounds: Sequence[float | None], source: str) -> dict[str, Any]:
+    have = [b for b in bounds if b is not None]
+    return {"t_opt_min": list(bounds), "n_bounded": len(have),
+            "mean_t_opt_min": float(np.mean(have)) if have else None, "source": source}
+
+
+def optimality_gap(episodes: Sequence[Mapping[str, Any]], bounds: Sequence[float | None]) -> dict[str, Any]:
+    """The mean gap ``t / t_opt - 1`` of a policy's episodes to their bounds (:data:`GAP_DEFINITION`):
+    ``{"mean", "n"}``, mean None where no episode both succeeds and has a bound."""
+    if len(episodes) != len(bounds):
+        raise ValueError(f"{len(episodes)} episodes but {len(bounds)} bounds")
+    gaps = [e["mission_time_min"] / b - 1.0 for e, b in zip(episodes, bounds) if e["success"] and b is not None]
+    return {"mean": float(np.mean(gaps)) if gaps else None, "n": len(gaps)}
+
+
 def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[str, Mapping[str, Any]],
                      episodes: Mapping[str, Mapping[str, list[dict]]], seed_policy: str = "",
-                     skipped: Mapping[str, str] | None = None, learned: str | None = None) -> dict[str, Any]:
+                     skipped: Mapping[str, str] | None = None, learned: str | None = None,
+                     bounds: Mapping[str, Sequence[float | None]] | None = None,
+                     bounds_source: str = "") -> dict[str, Any]:
     """The ``comparison.json`` document.
 
     Args:
@@ -153,6 +176,9 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
             ``paired``: its mission time minus the tuned law's (:data:`TUNED_LAW`, else the
             classical law of the lowest mean mission time), :func:`paired_difference` plus
             ``learned``, ``law`` and ``verdict`` (:func:`time_verdict`).
+        bounds: set name -> each episode's time-optimal bound (min, None where unknown); a set with
+            one gets ``time_optimal`` (the bounds, their mean, ``bounds_source``) and each policy
+            ``optimality_gap`` (:func:`optimality_gap`).
 
     Layout: ``sets.<set>`` = the set's description plus ``policies.<policy>`` = :func:`summarize`.
     The top level keeps the randomized set's ``n_episodes``, ``seed``, ``randomize`` and
@@ -167,6 +193,11 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
         paired = _paired_section(out_sets[name]["policies"], learned) if learned is not None else None
         if paired is not None:
             out_sets[name]["paired"] = paired
+        b = (bounds or {}).get(name)
+        if b is not None and any(v is not None for v in b):
+            out_sets[name]["time_optimal"] = _time_optimal_section(b, bounds_source)
+            for pol in out_sets[name]["policies"].values():
+                pol["optimality_gap"] = optimality_gap(pol["episodes"], b)
     top = "randomized" if "randomized" in out_sets else next(iter(out_sets))
     t = out_sets[top]
     comp = {
@@ -181,6 +212,8 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
         "policies": t["policies"],
         "sets": out_sets,
     }
+    if any("time_optimal" in s for s in out_sets.values()):
+        comp["optimality_gap_definition"] = GAP_DEFINITION
     if skipped:
         comp["policies_skipped"] = dict(skipped)
     return comp
@@ -202,23 +235,38 @@ def _set_table(s: Mapping[str, Any]) -> list[str]:
     pols = s["policies"]
     names = list(pols)
     single = s["n_episodes"] == 1
-    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    bound = s.get("time_optimal")
+    # The time-optimal bound is a column of its own: its mean time and how many starts it covers.
+    extra = (lambda cell: [cell]) if bound else (lambda cell: [])
+    na = extra("")
+    lines = ["| metric | " + " | ".join(names + extra("time_optimal")) + " |",
+             "|---|" + "---|" * (len(names) + len(extra(0)))]
     for m in METRICS:
         label, fmt = _LABELS[m]
         cells = []
         for n in names:
             mu, sd = pols[n][f"mean_{m}"], pols[n][f"std_{m}"]
             cells.append("n/a" if mu is None else (fmt.format(mu) if single else f"{fmt.format(mu)} ± {fmt.format(sd)}"))
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label} | " + " | ".join(cells + na) + " |")
         if m == "success_rate":
-            lines.append("| successes | " + " | ".join(f"{pols[n]['n_successes']}/{pols[n]['n_episodes']}" for n in names) + " |")
+            lines.append("| successes | " + " | ".join(
+                [f"{pols[n]['n_successes']}/{pols[n]['n_episodes']}" for n in names]
+                + extra(f"{bound['n_bounded']}/{s['n_episodes']} bounded" if bound else "")) + " |")
             lines.append("| mean mission time of successes [min] | " + " | ".join(
-                "n/a" if pols[n]["mean_mission_time_successes_min"] is None else f"{pols[n]['mean_mission_time_successes_min']:.1f}"
-                for n in names) + " |")
+                ["n/a" if pols[n]["mean_mission_time_successes_min"] is None else f"{pols[n]['mean_mission_time_successes_min']:.1f}"
+                 for n in names] + extra(f"{bound['mean_t_opt_min']:.1f}" if bound else "")) + " |")
+            if bound:
+                lines.append("| gap to the time-optimal bound | " + " | ".join(
+                    ["n/a" if pols[n]["optimality_gap"]["mean"] is None
+                     else f"{100 * pols[n]['optimality_gap']['mean']:+.1f} % ({pols[n]['optimality_gap']['n']})"
+                     for n in names] + na) + " |")
     ends = []
     for n in names:
         e0 = pols[n]["episodes"][0]
         ends.append(f"{e0['termination_reason'] or 'running'} at {e0['t_end_min']:.1f} min, R={e0['return']:.2f}")
+    if bound:
+        b0 = bound["t_opt_min"][0]
+        ends.append("n/a" if b0 is None else f"{b0:.1f} min")
     lines.append(f"| episode 0 ({'exact case' if pols[names[0]]['episodes'][0].get('paper_case') else 'seed ' + str(s['seeds'][0])}) | "
                  + " | ".join(ends) + " |")
     return lines
@@ -256,6 +304,9 @@ def comparison_markdown(comp: Mapping[str, Any]) -> str:
         "max_time_min (the success-weighted mission time); the mean of successes leaves those out. Final "
         "values are at the episode's last state.",
     ]
+    if comp.get("optimality_gap_definition"):
+        lines += ["", f"time_optimal: the minimum mission time of each start, from the bound table; gap = "
+                      f"{comp['optimality_gap_definition']}, with the number of such episodes in brackets."]
     return "\n".join(lines) + "\n"
 
 
