@@ -12,7 +12,8 @@ It prints the steps run and every finding it met:
 * ``out_of_bounds``: an observation outside ``observation_space`` (or, for the vector env, a row
   outside ``single_observation_space``), or one that is no tether state (``sin^2 Theta + cos^2
   Theta`` = obs[3]^2 + obs[4]^2 away from 1, e.g. an env left all-zero);
-* ``spurious_failure``: an episode that fails with ``non_finite`` on its first step.
+* ``spurious_failure``: an episode of an accepted start that ends ``non_finite``, at any step (the
+  integrator re-plans its substeps within a hold, so no accepted start should diverge).
 
 The exit code is 1 when there are findings. The short form of the test suite
 (``tests/test_fuzz_soak.py``) runs :func:`soak` for a few thousand seeded steps and asserts that
@@ -209,6 +210,25 @@ def _check_info(rep: Report, where: str, info: dict, ctx: dict[str, Any], row: i
         _check_scalar(rep, where, f"info[{key!r}]", value, ctx)
 
 
+def _suspect_rows(obs: np.ndarray, reward: np.ndarray, info: dict, space) -> np.ndarray:
+    """Rows of a vector step that any check of :func:`_check_obs`, :func:`_check_scalar` or
+    :func:`_check_info` could flag (a superset: a wrong dtype or shape flags every row)."""
+    o = np.asarray(obs)
+    n = o.shape[0]
+    if o.dtype != np.float32 or o.shape[1:] != space.shape:
+        return np.ones(n, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(o).all(axis=1) | ((o < space.low) | (o > space.high)).any(axis=1)
+        bad |= np.abs(o[:, 3].astype(np.float64) ** 2 + o[:, 4].astype(np.float64) ** 2 - 1.0) > 1e-3
+    r = np.asarray(reward)
+    bad |= ~np.isfinite(r.astype(np.float64)) if r.dtype.kind in "fciu" else True
+    for key, value in info.items():
+        arr = np.asarray(value)
+        if not key.startswith("_") and arr.dtype.kind in "fciu" and arr.shape[:1] == (n,):
+            bad |= ~np.isfinite(arr.astype(np.float64)).reshape(n, -1).all(axis=1)
+    return bad
+
+
 # ---------------------------------------------------------------------------------------------
 # Single env
 # ---------------------------------------------------------------------------------------------
@@ -286,8 +306,8 @@ def _run_single_episode(rep: Report, rng, env, where: str, ctx: dict[str, Any], 
             reason = info.get("termination_reason", "") or ("truncated" if trunc else "?")
             rep.reasons[reason] += 1
             rep.episodes += 1
-            if reason == "non_finite" and k == 1:
-                rep.add("spurious_failure", where, "non_finite on the first step of an episode", **sctx)
+            if reason == "non_finite":
+                rep.add("spurious_failure", where, f"non_finite at step {k} of an episode", **sctx)
             return True
         if rep.single_steps >= budget and actions is None:
             return True
@@ -390,17 +410,19 @@ def _run_vector(rep: Report, rng, venv, where: str, ctx: dict[str, Any], until: 
         ep_steps[stepped] += 1
         ep_steps[done] = 0
         reasons = info.get("termination_reason")
-        for i in range(n):
+        ended = stepped & (np.asarray(term) | np.asarray(trunc))
+        # The row checks, only on rows that a whole-batch check flags (the same findings, faster).
+        for i in np.flatnonzero(_suspect_rows(obs, reward, info, space) | ended):
             w = f"{where} env {i}"
             _check_obs(rep, w, obs[i], space, sctx)
             _check_scalar(rep, w, "reward", reward[i], sctx)
             _check_info(rep, w, info, sctx, row=i)
-            if stepped[i] and (term[i] or trunc[i]):
+            if ended[i]:
                 reason = (str(reasons[i]) if reasons is not None else "") or ("truncated" if trunc[i] else "?")
                 rep.reasons[reason] += 1
                 rep.episodes += 1
-                if reason == "non_finite" and ep_steps[i] == 1:
-                    rep.add("spurious_failure", w, "non_finite on the first step of an episode", **sctx)
+                if reason == "non_finite":
+                    rep.add("spurious_failure", w, f"non_finite at step {ep_steps[i]} of an episode", **sctx)
         done = np.asarray(term) | np.asarray(trunc)
 
 

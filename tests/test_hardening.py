@@ -463,3 +463,91 @@ def test_json_depth_skips_strings():
     assert parse_json_limited('{"a": "[[[[[[[[[[", "b": ["\\"[[["]}', "x", max_depth=2) == {"a": "[" * 10, "b": ['"[[[']}
     with pytest.raises(ValueError, match="x: nested more than 2 levels"):
         parse_json_limited('[[["a"]]]', "x", max_depth=2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Item 11: substeps that adapt within a hold
+# ---------------------------------------------------------------------------------------------
+#: The soak's start that failed non_finite on its first step: a full-tension hold reels the tether
+#: in from Lambda = 4 to about 0.5 inside one interval, Lambda'/Lambda and phi' growing ~20-fold.
+REEL_IN_KW = dict(lm_km=1.247427773902927, randomize={
+    "l_km": 0.0827, "ldot_km_per_min": 0.4017, "theta_deg": 60.82, "thetadot_deg_per_min": 15.63,
+    "phi_deg": 57.16, "phidot_deg_per_min": 44.58})
+
+
+def test_a_hold_that_reels_the_tether_in_is_followed_not_diverged():
+    env = gym.make("TetherDeploy-v0", **REEL_IN_KW)
+    env.reset(seed=211)
+    u = env.unwrapped
+    p, s0 = u.mission_params, u.state
+    n = dynamics.substep_count(s0, p.dtau, p.step_rate)
+    T = core.action_to_tension_hat(1.0, p)
+    # The count fixed at the interval's start diverges; the re-planned hold does not.
+    assert all(math.isnan(v) for v in dynamics.step_hold(s0, T, p.dtau, n, p.phi_max_rad))
+    new = dynamics.step_hold(s0, T, p.dtau, n, p.phi_max_rad, p.step_rate)
+    assert all(math.isfinite(v) for v in new)
+    _, _, term, _, info = env.step(np.array([1.0], np.float32))
+    assert term and info["termination_reason"] == "phi_limit" and u.state == new
+    # The same hold, far finer (fixed substeps), reaches the same stop within a few percent.
+    fine = dynamics.step_hold(s0, T, p.dtau, 400_000, p.phi_max_rad)
+    assert abs(fine[0] - new[0]) < 0.05 * new[0] and abs(abs(fine[4]) - abs(new[4])) < 0.05
+    env.close()
+    # The vector env re-plans the same way, next to tethers that do not re-plan.
+    venv = gym.make_vec("TetherDeploy-v0", num_envs=3, **REEL_IN_KW)
+    venv.reset(seed=[211, 5, 6])
+    _, r, term, _, info = venv.step(np.array([[1.0], [0.3], [-1.0]], np.float32))
+    assert str(info["termination_reason"][0]) == "phi_limit"
+    env = gym.make("TetherDeploy-v0", **REEL_IN_KW)
+    for i, (seed, a) in enumerate([(211, 1.0), (5, 0.3), (6, -1.0)]):
+        env.reset(seed=seed)
+        _, r1, *_ = env.step(np.array([a], np.float32))
+        assert r1 == r[i]
+    env.close()
+    venv.close()
+
+
+def test_an_ordinary_hold_never_re_plans():
+    # The count set at the start bounds h * rate_scale by step_rate, far below the re-plan ratio:
+    # the adaptive hold is the fixed-count hold, bit for bit, along a law's whole flight.
+    from agents.rate_tracking import RateTrackingPolicy
+
+    for env_id in ("TetherDeploy-v0", "TetherRetrieve-v0"):
+        env = gym.make(env_id)
+        obs, _ = env.reset(seed=0)
+        u, pol = env.unwrapped, RateTrackingPolicy(env)
+        p = u.mission_params
+        for _ in range(3000):
+            a, _ = pol.predict(obs, deterministic=True)
+            s = u.state
+            n = dynamics.substep_count(s, p.dtau, p.step_rate)
+            fixed = dynamics.step_hold(s, core.action_to_tension_hat(float(np.clip(a[0], -1, 1)), p), p.dtau, n,
+                                       p.phi_max_rad)
+            obs, _, term, trunc, _ = env.step(a)
+            assert u.state == fixed
+            if term or trunc:
+                break
+        env.close()
+
+
+def test_the_re_plans_of_a_hold_are_capped(monkeypatch):
+    env = gym.make("TetherDeploy-v0", **REEL_IN_KW)
+    env.reset(seed=211)
+    u = env.unwrapped
+    p, s0 = u.mission_params, u.state
+    env.close()
+    n = dynamics.substep_count(s0, p.dtau, p.step_rate)
+    T = core.action_to_tension_hat(1.0, p)
+    calls = []
+    rhs = dynamics.rhs
+    monkeypatch.setattr(dynamics, "rhs", lambda y, t: calls.append(1) or rhs(y, t))
+    dynamics.step_hold(s0, T, p.dtau, n, p.phi_max_rad, p.step_rate)
+    uncapped = len(calls) // 4  # four right-hand sides a substep
+    assert uncapped > n + 10  # re-planned: more substeps than planned at the start
+    calls.clear()
+    monkeypatch.setattr(dynamics, "MAX_HOLD_SUBSTEPS", n + 5)
+    dynamics.step_hold(s0, T, p.dtau, n, p.phi_max_rad, p.step_rate)
+    assert len(calls) // 4 <= n + 5
+    S = np.array([s0, s0]).T
+    b = dynamics.step_hold_batch(S, np.array([T, T]), p.dtau, np.array([n, n]), p.phi_max_rad, p.step_rate)
+    single = dynamics.step_hold(s0, T, p.dtau, n, p.phi_max_rad, p.step_rate)
+    np.testing.assert_array_equal(b[:, 0], np.array(single))

@@ -40,6 +40,8 @@ __all__ = [
     "validate_state",
     "DEFAULT_STEP_RATE",
     "MAX_SUBSTEPS",
+    "MAX_HOLD_SUBSTEPS",
+    "ADAPT_RATIO",
     "RATE_MAX",
 ]
 
@@ -47,8 +49,13 @@ STATE_NAMES = ("Lambda", "dLambda", "Theta", "dTheta", "phi", "dphi")
 
 #: Default largest ``h * rate_scale`` of one RK4 substep (see :func:`substep_count`).
 DEFAULT_STEP_RATE = 0.05
-#: Hard cap on RK4 substeps in one control interval.
+#: Hard cap on the RK4 substeps planned at once (at an interval's start, or at a re-plan).
 MAX_SUBSTEPS = 4000
+#: Hard cap on the RK4 substeps of one control interval, re-plans included (:func:`step_hold`).
+MAX_HOLD_SUBSTEPS = 10 * MAX_SUBSTEPS
+#: A substep whose end state has ``h * rate_scale > ADAPT_RATIO * step_rate`` re-plans the rest of
+#: its interval (:func:`step_hold`): the state has sped up at least this many-fold within the hold.
+ADAPT_RATIO = 2.0
 #: Largest |Lambda'|, |Theta'|, |phi'| (per radian of orbit) a step may return; beyond it the
 #: integration has diverged (the deployment starts at phi' = 70.7), and the step returns NaNs.
 RATE_MAX = 1e12
@@ -139,17 +146,22 @@ def rate_scale(state: Sequence[float]) -> float:
     return _rate_scale(lam, dlam, dth, dphi)
 
 
+def _count(x: float) -> int:
+    # ceil(x) clipped to [1, MAX_SUBSTEPS]; NaN gives 1, inf MAX_SUBSTEPS.
+    if x <= 1.0 or x != x:
+        return 1
+    return math.ceil(x) if x < MAX_SUBSTEPS else MAX_SUBSTEPS
+
+
 def substep_count(state: Sequence[float], dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> int:
     """RK4 substeps for one hold of length ``dtau``: ``ceil(dtau * rate_scale / step_rate)``,
     clipped to [1, MAX_SUBSTEPS] (an overflow to inf gives MAX_SUBSTEPS, NaN gives 1).
 
     The count adapts to the state at the start of the interval, so the stiff start of a deployment
     (Lambda'/Lambda ~ 220, phi' ~ 70) takes many substeps and the slow phase takes one or two.
+    Within the interval :func:`step_hold` re-plans it when the state speeds up (see there).
     """
-    x = dtau * rate_scale(state) / step_rate
-    if x <= 1.0 or x != x:
-        return 1
-    return math.ceil(x) if x < MAX_SUBSTEPS else MAX_SUBSTEPS
+    return _count(dtau * rate_scale(state) / step_rate)
 
 
 def step_hold(
@@ -158,8 +170,17 @@ def step_hold(
     dtau: float,
     n_sub: int,
     phi_max_rad: float | None = None,
+    step_rate: float | None = None,
 ) -> tuple[float, float, float, float, float, float]:
     """Advance one tether by ``dtau`` with T_hat held constant, by ``n_sub`` classical RK4 steps.
+
+    With ``step_rate`` (the env passes its own), the substeps adapt within the hold: after a
+    substep whose end state's ``h * rate_scale`` exceeds :data:`ADAPT_RATIO` ``* step_rate``, the
+    rest of the interval is re-divided by :func:`substep_count`'s rule from that state (at most
+    :data:`MAX_HOLD_SUBSTEPS` substeps in all). So a tension that reels the tether in within one
+    hold (Lambda'/Lambda growing many-fold) is followed, where a count fixed at the interval's start
+    diverges. The count set at the start bounds ``h * rate_scale`` by ``step_rate`` there, so an
+    ordinary interval never re-plans and gives the same numbers as a fixed count.
 
     The equations are singular at Lambda = 0 and |phi| = 90 deg; a state run through them comes
     out huge but finite. So the integration stops at the first substep with ``Lambda <= 0`` or
@@ -178,8 +199,11 @@ def step_hold(
     f = rhs
     pm = _HALF_PI if phi_max_rad is None else phi_max_rad
     nan = math.nan
+    left, done = n_sub, 0
+    adapt = step_rate is not None
+    limit = ADAPT_RATIO * step_rate if adapt else math.inf
     try:
-        for _ in range(n_sub):
+        while left > 0:
             k0, k1, k2, k3, k4, k5 = f((y0, y1, y2, y3, y4, y5), T)
             l0, l1, l2, l3, l4, l5 = f((y0 + h2 * k0, y1 + h2 * k1, y2 + h2 * k2, y3 + h2 * k3, y4 + h2 * k4, y5 + h2 * k5), T)
             m0, m1, m2, m3, m4, m5 = f((y0 + h2 * l0, y1 + h2 * l1, y2 + h2 * l2, y3 + h2 * l3, y4 + h2 * l4, y5 + h2 * l5), T)
@@ -190,10 +214,20 @@ def step_hold(
             y3 += h6 * (k3 + 2.0 * (l3 + m3) + n3)
             y4 += h6 * (k4 + 2.0 * (l4 + m4) + n4)
             y5 += h6 * (k5 + 2.0 * (l5 + m5) + n5)
+            left -= 1
+            done += 1
             if not (y0 > 0.0 and -pm < y4 < pm):  # also True for NaN
                 if phi_max_rad is None:
                     return nan, nan, nan, nan, nan, nan
                 break
+            if adapt and left > 0:
+                rate = _rate_scale(y0, y1, y3, y5)
+                if h * rate > limit and done < MAX_HOLD_SUBSTEPS:
+                    rest = h * left  # the time left in the interval, re-divided from this state
+                    left = min(_count(rest * rate / step_rate), MAX_HOLD_SUBSTEPS - done)
+                    h = rest / left
+                    h2 = 0.5 * h
+                    h6 = h / 6.0
     except (ZeroDivisionError, OverflowError, ValueError):
         return nan, nan, nan, nan, nan, nan
     if not (abs(y1) < RATE_MAX and abs(y3) < RATE_MAX and abs(y5) < RATE_MAX):
@@ -220,14 +254,22 @@ def rhs_batch(state: np.ndarray, tension_hat) -> np.ndarray:
     return out
 
 
-def substep_count_batch(state: np.ndarray, dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> np.ndarray:
-    """Per-tether RK4 substep counts for a ``(6, N)`` batch; same rule as :func:`substep_count`."""
-    lam, dlam, _, dth, _, dphi = state
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        rate = np.maximum.reduce([np.abs(dlam) / lam, np.abs(dth) + 1.0, np.abs(dphi), np.full_like(lam, 2.0)])
-        n = np.ceil(dtau * rate / step_rate)
+def _count_batch(x: np.ndarray) -> np.ndarray:
+    # _count on an array: ceil(x) clipped to [1, MAX_SUBSTEPS], NaN to 1.
+    n = np.ceil(x)
     n = np.where(np.isnan(n), 1.0, n)  # inf clips to MAX_SUBSTEPS below
     return np.clip(n, 1, MAX_SUBSTEPS).astype(np.int64)
+
+
+def _rate_scale_batch(y: np.ndarray) -> np.ndarray:
+    # _rate_scale of each column of a (6, N) batch (the same float operations).
+    return np.maximum.reduce([np.abs(y[1]) / y[0], np.abs(y[3]) + 1.0, np.abs(y[5]), np.full(y.shape[1], 2.0)])
+
+
+def substep_count_batch(state: np.ndarray, dtau: float, step_rate: float = DEFAULT_STEP_RATE) -> np.ndarray:
+    """Per-tether RK4 substep counts for a ``(6, N)`` batch; same rule as :func:`substep_count`."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _count_batch(dtau * _rate_scale_batch(np.asarray(state)) / step_rate)
 
 
 def step_hold_batch(
@@ -236,51 +278,82 @@ def step_hold_batch(
     dtau: float,
     n_sub: np.ndarray,
     phi_max_rad: float | None = None,
+    step_rate: float | None = None,
 ) -> np.ndarray:
     """Advance a ``(6, N)`` batch by ``dtau`` with per-tether T_hat held, each by its own RK4 count.
 
-    Tether i takes ``n_sub[i]`` steps of ``dtau / n_sub[i]``, exactly as :func:`step_hold` would,
-    so a batch reproduces single-tether runs to rounding, including where a tether stops
-    (``Lambda <= 0`` or ``|phi| >= phi_max_rad``) and which come back as NaN columns (non-finite,
-    past :data:`RATE_MAX`, or out of the domain when ``phi_max_rad`` is None). Tethers that are
-    done drop out of the loop.
+    Tether i takes ``n_sub[i]`` steps of ``dtau / n_sub[i]``, re-planned within the hold with
+    ``step_rate`` exactly as :func:`step_hold` would, so a batch reproduces single-tether runs to
+    rounding, including where a tether stops (``Lambda <= 0`` or ``|phi| >= phi_max_rad``) and
+    which come back as NaN columns (non-finite, past :data:`RATE_MAX`, or out of the domain when
+    ``phi_max_rad`` is None). Tethers that are done drop out of the loop.
     """
     y = np.array(state, dtype=np.float64, copy=True)
-    n_sub = np.array(n_sub, dtype=np.int64)  # a copy: exits shorten it
-    T = np.broadcast_to(np.asarray(tension_hat, dtype=np.float64), n_sub.shape)
-    h_all = dtau / n_sub
+    left = np.array(n_sub, dtype=np.int64)  # substeps left in each hold (a copy: it counts down)
+    done = np.zeros(left.shape, dtype=np.int64)
+    T = np.broadcast_to(np.asarray(tension_hat, dtype=np.float64), left.shape)
+    h = dtau / left
     pm = _HALF_PI if phi_max_rad is None else phi_max_rad
-    n_max = int(n_sub.max()) if n_sub.size else 0
-    n_min = int(n_sub.min()) if n_sub.size else 0
-    left = np.zeros(n_sub.shape, dtype=bool)  # stopped at Lambda <= 0 or |phi| >= phi_max
+    adapt = step_rate is not None
+    limit = ADAPT_RATIO * step_rate if adapt else math.inf
+    stopped = np.zeros(left.shape, dtype=bool)  # at Lambda <= 0 or |phi| >= phi_max
     with np.errstate(all="ignore"):
-        # Phase 1: every tether is still stepping; no indexing until one stops.
-        k = 0
+        # Phase 1: every tether is still stepping; no indexing until one stops or re-plans.
+        k, n_min = 0, int(left.min()) if left.size else 0
         while k < n_min:
-            y = _rk4_batch(y, T, h_all)
+            y = _rk4_batch(y, T, h)
             k += 1
             out = ~((y[0] > 0.0) & (np.abs(y[4]) < pm))
             if out.any():
-                n_sub[out] = k
-                left |= out
+                stopped |= out
                 break
-        # Phase 2: only those with more substeps left.
-        for k in range(k, n_max):
-            idx = np.flatnonzero(n_sub > k)
+            if adapt and k < n_min:
+                rate = _rate_scale_batch(y)
+                if (h * rate > limit).any():
+                    break
+        left -= k
+        done += k
+        left[stopped] = 0
+        if adapt:
+            _replan(y, h, left, done, stopped, limit, step_rate)
+        # Phase 2: only those with substeps left.
+        while True:
+            idx = np.flatnonzero(left > 0)
             if idx.size == 0:
                 break
-            yk = _rk4_batch(y[:, idx], T[idx], h_all[idx])
+            yk = _rk4_batch(y[:, idx], T[idx], h[idx])
             y[:, idx] = yk
+            left[idx] -= 1
+            done[idx] += 1
             out = ~((yk[0] > 0.0) & (np.abs(yk[4]) < pm))
             if out.any():
-                n_sub[idx[out]] = k + 1
-                left[idx[out]] = True
+                left[idx[out]] = 0
+                stopped[idx[out]] = True
+            if adapt:
+                _replan(y, h, left, done, stopped, limit, step_rate, idx)
         bad = ~((np.abs(y[1]) < RATE_MAX) & (np.abs(y[3]) < RATE_MAX) & (np.abs(y[5]) < RATE_MAX))
     if phi_max_rad is None:
-        bad |= left
+        bad |= stopped
     if bad.any():
         y[:, bad] = np.nan
     return y
+
+
+def _replan(y, h, left, done, stopped, limit, step_rate, idx=None) -> None:
+    # step_hold's re-plan, in place, for the tethers (of idx) with substeps left whose last
+    # substep ended too fast for its h.
+    idx = np.flatnonzero(left > 0) if idx is None else idx[left[idx] > 0]
+    if idx.size == 0:
+        return
+    rate = _rate_scale_batch(y[:, idx])
+    hot = (h[idx] * rate > limit) & (done[idx] < MAX_HOLD_SUBSTEPS)
+    if not hot.any():
+        return
+    j = idx[hot]
+    rest = h[j] * left[j]
+    n = np.minimum(_count_batch(rest * rate[hot] / step_rate), MAX_HOLD_SUBSTEPS - done[j])
+    left[j] = n
+    h[j] = rest / n
 
 
 def _rk4_batch(y: np.ndarray, T: np.ndarray, h: np.ndarray) -> np.ndarray:

@@ -300,8 +300,9 @@ class TetherEnv(gym.Env):
         t_hat = core.action_to_tension_hat(a, p)
         self._tension_N = t_hat * p.newton_per_hat
         n_sub = dynamics.substep_count(self.state, p.dtau, p.step_rate)
-        # Stops at the first substep with |phi| >= phi_max (Eqs. 1b-1c are singular at 90 deg).
-        new = dynamics.step_hold(self.state, t_hat, p.dtau, n_sub, p.phi_max_rad)
+        # Stops at the first substep with |phi| >= phi_max (Eqs. 1b-1c are singular at 90 deg);
+        # the substeps re-plan within the hold if the state speeds up.
+        new = dynamics.step_hold(self.state, t_hat, p.dtau, n_sub, p.phi_max_rad, p.step_rate)
         self._step += 1
         t_frac = self._step / p.max_steps
 

@@ -221,7 +221,7 @@ class TetherBatch:
         self.tension_N[sel] = t_hat * p.newton_per_hat
         n_sub = dynamics.substep_count_batch(old, p.dtau, p.step_rate)
         # Each tether stops at its first substep with |phi| >= phi_max, as in TetherEnv.step.
-        new = dynamics.step_hold_batch(old, t_hat, p.dtau, n_sub, p.phi_max_rad)
+        new = dynamics.step_hold_batch(old, t_hat, p.dtau, n_sub, p.phi_max_rad, p.step_rate)
         steps = self.steps[sel] + 1
         fail = core.failure_code_batch(new, p)
         ok = fail == 0
