@@ -39,12 +39,15 @@ def sb3_predictor_kind(model: Any) -> str | None:
         from stable_baselines3.common.preprocessing import is_image_space
     except ImportError:  # no SB3: whatever the model is, its own predict serves it
         return None
+    from agents.safe_model import SafeModel
+
     policy = getattr(model, "policy", None)
-    if not isinstance(model, BaseAlgorithm) or not isinstance(policy, BasePolicy):
+    safe = type(model) is SafeModel  # its predict is the policy's own
+    if not (safe or isinstance(model, BaseAlgorithm)) or not isinstance(policy, BasePolicy):
         return None
     cls = type(policy)
     # Only SB3's own predict (recurrent policies override it and take a hidden state).
-    if type(model).predict is not BaseAlgorithm.predict or cls.predict is not BasePolicy.predict \
+    if (not safe and type(model).predict is not BaseAlgorithm.predict) or cls.predict is not BasePolicy.predict \
             or cls.obs_to_tensor is not BaseModel.obs_to_tensor:
         return None
     obs_space, act_space = policy.observation_space, policy.action_space

@@ -2,8 +2,10 @@
 (:func:`load_policy`) and the recommended policy of each env (:func:`load_pretrained`).
 
 The recommended policies ship inside the package (``agents/pretrained/``), so they load the same
-from a wheel as from a checkout. SB3's ``model.zip`` holds pickled objects (cloudpickle): load SB3
-runs only from trusted sources. A gain selector's run is plain JSON.
+from a wheel as from a checkout. A learned policy loads from its pickle-free ``policy.npz``
+(:mod:`agents.safe_model`); SB3's ``model.zip`` holds pickled objects (cloudpickle), which can run
+code when loaded, so a run with only a zip loads only with ``trust=True`` (``--trust``). A gain
+selector's run is plain JSON.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from agents.gain_selector import GainSelector, GainSelectorPolicy
 from agents.learned import LearnedPolicy
 from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
 from agents.safe_io import MAX_MODEL_BYTES, MAX_SELECTOR_BYTES, check_zip_size, parse_json_limited, read_json_limited, read_yaml
+from agents.safe_model import SAFE_MODEL_FILE, load_policy_npz
 from tether_env import env_scenario
 from tether_env.envs.core import make_params
 
@@ -66,6 +69,8 @@ def detect_algo(model_zip: str | os.PathLike) -> str:
     for a gain selector's ``selector.json``."""
     if Path(model_zip).name == SELECTOR_MODEL_FILE:
         return SELECTOR_ALGO
+    if Path(model_zip).suffix == ".npz":
+        return load_policy_npz(model_zip).algo
     data = _model_data(model_zip)
     pc = data.get("policy_class")
     module = str(pc.get("__module__", "")) if isinstance(pc, dict) else ""
@@ -118,14 +123,16 @@ def _regular(p: Path) -> bool:
     return False
 
 
-def find_run_files(path: str | os.PathLike) -> RunFiles:
+def find_run_files(path: str | os.PathLike, resume: bool = False) -> RunFiles:
     """Locate a model zip and its companions from a run directory, a checkpoint directory or a ``.zip``.
 
-    In a directory: ``model.zip``, else ``checkpoint/model.zip`` (or ``.checkpoint.old/``), else a learned
+    In a directory: ``policy.npz``, else ``model.zip``, else ``checkpoint/``'s (or
+    ``.checkpoint.old/model.zip``), else a learned
     gain selector's ``selector.json``, else the single visible ``*.zip`` (hidden files, such as
     atomic-write temp files, are ignored). Companions are looked
     for next to the zip as ``vecnormalize.npz`` / ``replay_buffer.pkl`` / ``config.yaml`` or as
     ``<stem>_vecnormalize.npz`` etc.; a checkpoint directory's ``../config.yaml`` is used too.
+    ``resume``: the SB3 zip that ``--resume`` continues (its optimizer state), never ``policy.npz``.
     """
     p = Path(path)
     try:
@@ -134,8 +141,10 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
         raise FileNotFoundError(f"model not found: {path} ({e.strerror or e})") from None
     if p.is_dir():
         # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
-        for cand in (p / "model.zip", p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip",
-                     p / SELECTOR_MODEL_FILE):
+        for cand in (p / SAFE_MODEL_FILE, p / "model.zip", p / "checkpoint" / SAFE_MODEL_FILE,
+                     p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip", p / SELECTOR_MODEL_FILE):
+            if resume and cand.name == SAFE_MODEL_FILE:
+                continue
             if _regular(cand):
                 p = cand
                 break
@@ -167,6 +176,13 @@ def find_run_files(path: str | os.PathLike) -> RunFiles:
         config=first(f"{stem}_config.yaml", "config.yaml", "../config.yaml"),
         legacy_vecnormalize=None if npz else first(f"{stem}_{LEGACY_NORMALIZER_FILE}", LEGACY_NORMALIZER_FILE),
     )
+
+
+def untrusted_zip_message(model_zip: Path) -> str:
+    """Why a run with only an SB3 zip is not loaded, and the two ways on."""
+    return (f"{model_zip} is a Stable-Baselines3 zip with no {SAFE_MODEL_FILE} beside it; loading it unpickles "
+            f"objects, which can run code. If you trust its source, pass --trust (trust=True), or convert it once: "
+            f"python -m agents.harness.rundir --convert-model {model_zip.parent} --trust")
 
 
 def refuse_legacy_pickle(files: RunFiles) -> None:
@@ -232,6 +248,7 @@ def load_policy(
     env_id: str | None = None,
     env_kwargs: dict[str, Any] | None = None,
     device: str = "cpu",
+    trust: bool = False,
 ) -> "LearnedPolicy | GainSelectorPolicy":
     """Load a saved model (+ observation statistics and config found beside it) as a :class:`LearnedPolicy`.
 
@@ -240,6 +257,8 @@ def load_policy(
     saved config's ``env_id`` and ``eval_env_kwargs``) for the law's gains and tension range.
     A gain selector's run (``selector.json``) loads as an
     :class:`agents.gain_selector.GainSelectorPolicy` (the same ``predict``).
+    The network loads from ``policy.npz`` (no pickle); a run with only an SB3 ``model.zip`` loads
+    only with ``trust=True`` (unpickling can run code), else a ValueError says how to convert it.
     Bad or corrupt files raise ValueError naming the file.
     """
     files = find_run_files(path)
@@ -263,7 +282,14 @@ def load_policy(
     if cfg.get("normalize") and files.vecnormalize is None:
         raise ValueError(f"{files.model.parent}: its config says normalize: {cfg['normalize']!r}, but there is no "
                          f"{NORMALIZER_FILE} (the observation statistics the model was trained with) beside the model")
-    model = load_model(files.model, algo, device=device)
+    if files.model.suffix == ".npz":
+        model = load_policy_npz(files.model, device=device)
+        if cfg.get("algo") is not None and model.algo != algo:
+            raise ValueError(f"{files.model} holds a {model.algo} policy, but its config says algo: {algo!r}")
+    elif not trust:
+        raise ValueError(untrusted_zip_message(files.model))
+    else:
+        model = load_model(files.model, algo, device=device)
     norm = ObsNormalizer.load(files.vecnormalize) if files.vecnormalize else None
     n_in = getattr(getattr(model, "observation_space", None), "shape", None)
     if norm is not None and n_in and norm.obs_mean.shape[0] != int(n_in[0]):
@@ -374,7 +400,7 @@ RECOMMENDED = {
 def pretrained_dir(name: str) -> Path:
     """The directory of a shipped policy: an env id (its recommended policy, :data:`RECOMMENDED`)
     or the name of a directory of :data:`PRETRAINED_DIR`; ValueError naming what is allowed."""
-    shipped = sorted(p.name for p in PRETRAINED_DIR.iterdir() if p.is_dir()) if PRETRAINED_DIR.is_dir() else []
+    shipped = sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file()) if PRETRAINED_DIR.is_dir() else []
     d = RECOMMENDED.get(name, name)
     if d not in shipped:
         raise ValueError(f"no shipped policy {name!r}; give an env id {sorted(RECOMMENDED)} or one of {shipped}")
@@ -396,7 +422,7 @@ def load_pretrained(env_id: str, env_kwargs: dict[str, Any] | None = None, devic
     """
     d = pretrained_dir(env_id)
     eid = env_id if env_id in RECOMMENDED else None
-    policy = load_policy(d, env_id=eid, env_kwargs=env_kwargs, device=device)
+    policy = load_policy(d, env_id=eid, env_kwargs=env_kwargs, device=device)  # shipped as policy.npz: no trust
     if env_kwargs is not None:
         cfg = read_config(find_run_files(d).config)
         warn_untrained_missions(cfg, env_scenario(cfg.get("env_id", eid)), env_kwargs, name=f"the shipped policy {d.name}")

@@ -29,12 +29,13 @@ POLICIES: dict[str, Callable[[Any], Any]] = {
 
 
 def policy_factory(name: str | None = None, model: str | None = None, env_id: str | None = None,
-                   env_kwargs: dict[str, Any] | None = None) -> Callable[[Any], Any]:
+                   env_kwargs: dict[str, Any] | None = None, trust: bool = False) -> Callable[[Any], Any]:
     """A callable ``env -> policy`` for :func:`tether_env.render.record_episode`.
 
     ``model`` (a run directory or an SB3 ``.zip``, loaded with
     :func:`agents.loading.load_policy` together with the statistics saved beside it)
     takes precedence over ``name`` (a key of :data:`POLICIES`; default ``mission_function``).
+    ``trust``: a run with only an SB3 zip may be loaded (see :func:`agents.loading.load_policy`).
     """
     if model is not None:
         if name is not None:
@@ -42,7 +43,7 @@ def policy_factory(name: str | None = None, model: str | None = None, env_id: st
         from agents.loading import load_policy
 
         def load(_env):
-            return load_policy(model, env_id=env_id, env_kwargs=env_kwargs)
+            return load_policy(model, env_id=env_id, env_kwargs=env_kwargs, trust=trust)
 
         return load
     name = "mission_function" if name is None else name
@@ -111,6 +112,8 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
     who.add_argument("--model", default=None, metavar="PATH",
                      help="a learned policy: a train.py run directory (e.g. agents/pretrained/ppo_TetherRetrieve-v0) "
                           "or an SB3 .zip with its statistics beside it")
+    ap.add_argument("--trust", action="store_true",
+                    help="with --model: load a run that has only an SB3 model.zip (unpickling it can run code)")
     return ap
 
 
@@ -128,7 +131,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             check_out_file(args.track, "--track")
         if args.env is None:
             args.env = model_env_id(args.model) if args.model is not None else "TetherDeploy-v0"
-        factory = policy_factory(args.policy, args.model, env_id=args.env)
+        factory = policy_factory(args.policy, args.model, env_id=args.env, trust=args.trust)
         outcome: dict[str, Any] = {}
         path = record_episode(args.env, args.out, policy=keep_outcome(factory, outcome), every=args.every,
                               seed=args.seed, track_path=args.track)

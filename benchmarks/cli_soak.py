@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained"
 SECRET = "SECRETPW"
@@ -154,7 +156,7 @@ class Report:
 # ---------------------------------------------------------------------------------------------
 # Input files
 # ---------------------------------------------------------------------------------------------
-RUN_FILES = ("model.zip", "vecnormalize.npz", "config.yaml", "selector.json")
+RUN_FILES = ("policy.npz", "model.zip", "vecnormalize.npz", "config.yaml", "selector.json")
 _BOMB: list[bytes] = []
 
 
@@ -191,7 +193,8 @@ def _garbage(rng: random.Random, n: int | None = None) -> bytes:
 
 
 def _zip_with(entries: dict[str, bytes]) -> Callable[[Path, random.Random], None]:
-    def edit(d: Path, rng: random.Random) -> None:
+    def edit(d: Path, rng: random.Random) -> None:  # an SB3-style zip in place of the policy.npz
+        (d / "policy.npz").unlink(missing_ok=True)
         with zipfile.ZipFile(d / "model.zip", "w") as z:
             for k, v in entries.items():
                 z.writestr(k, v)
@@ -199,12 +202,22 @@ def _zip_with(entries: dict[str, bytes]) -> Callable[[Path, random.Random], None
 
 
 def _replace_model_entry(entry: str, data: Callable[[random.Random], bytes]):
+    # An entry of policy.npz (a zip of .npy files: "meta.npy", "w:<weight>.npy") replaced by data;
+    # entry "w:" is the first weight.
     def edit(d: Path, rng: random.Random) -> None:
-        src = (d / "model.zip").read_bytes()
-        with zipfile.ZipFile(io.BytesIO(src)) as zin, zipfile.ZipFile(d / "model.zip", "w") as zout:
+        src = (d / "policy.npz").read_bytes()
+        with zipfile.ZipFile(io.BytesIO(src)) as zin, zipfile.ZipFile(d / "policy.npz", "w") as zout:
+            names = zin.namelist()
+            target = entry if entry in names else next(n for n in names if n.startswith(entry))
             for info in zin.infolist():
-                zout.writestr(info.filename, data(rng) if info.filename == entry else zin.read(info.filename))
+                zout.writestr(info.filename, data(rng) if info.filename == target else zin.read(info.filename))
     return edit
+
+
+def _npy_text(text: str) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.array(text))
+    return buf.getvalue()
 
 
 def _write(file: str, data: Callable[[random.Random], bytes | str]):
@@ -271,20 +284,21 @@ def _npz_cases():
 def _rundir_cases(rng: random.Random) -> Case:
     ppo = rng.choice(["ppo_TetherDeploy-v0", "ppo_TetherRetrieve-v0", "ppo_es_TetherDeploy-v0"])
     edits: list[tuple[str, str, Callable]] = [
-        (ppo, "no model.zip", _unlink("model.zip")),
+        (ppo, "no policy.npz", _unlink("policy.npz")),
         (ppo, "no config.yaml", _unlink("config.yaml")),
         (ppo, "no vecnormalize.npz", _unlink("vecnormalize.npz")),
         (ppo, "no files", _unlink(*RUN_FILES)),
-        (ppo, "truncated model.zip", lambda d, r: (d / "model.zip").write_bytes((d / "model.zip").read_bytes()[: r.randint(0, 4000)])),
-        (ppo, "garbage model.zip", _write("model.zip", _garbage)),
-        (ppo, "empty model.zip", _write("model.zip", lambda r: b"")),
+        (ppo, "truncated policy.npz", lambda d, r: (d / "policy.npz").write_bytes((d / "policy.npz").read_bytes()[: r.randint(0, 4000)])),
+        (ppo, "garbage policy.npz", _write("policy.npz", _garbage)),
+        (ppo, "empty policy.npz", _write("policy.npz", lambda r: b"")),
         (ppo, "zip without entries", _zip_with({})),
         (ppo, "zip of garbage entries", lambda d, r: _zip_with({"data": _garbage(r, 64), "policy.pth": _garbage(r, 256)})(d, r)),
-        (ppo, "zip data not JSON", _replace_model_entry("data", lambda r: b"{not json" + _garbage(r, 32))),
-        (ppo, "zip data deep JSON", _replace_model_entry("data", lambda r: DEEP_JSON.encode())),
-        (ppo, "zip policy.pth garbage", _replace_model_entry("policy.pth", lambda r: _garbage(r, 512))),
-        (ppo, "zip bomb policy.pth", lambda d, r: (d / "model.zip").write_bytes(_bomb_zip())),
-        (ppo, "model.zip is a dir", lambda d, r: ((d / "model.zip").unlink(), (d / "model.zip").mkdir())),
+        (ppo, "npz meta not JSON", _replace_model_entry("meta.npy", lambda r: _npy_text("{not json" + _garbage(r, 8).hex()))),
+        (ppo, "npz meta deep JSON", _replace_model_entry("meta.npy", lambda r: _npy_text(DEEP_JSON))),
+        (ppo, "npz meta garbage", _replace_model_entry("meta.npy", lambda r: _garbage(r, 256))),
+        (ppo, "npz weight garbage", _replace_model_entry("w:", lambda r: _garbage(r, 512))),
+        (ppo, "zip bomb policy.npz", lambda d, r: (d / "policy.npz").write_bytes(_bomb_zip())),
+        (ppo, "policy.npz is a dir", lambda d, r: ((d / "policy.npz").unlink(), (d / "policy.npz").mkdir())),
         (ppo, "config.yaml garbage", _write("config.yaml", _garbage)),
         (ppo, "config.yaml not a mapping", _write("config.yaml", lambda r: r.choice(["[1, 2]", "5", "null", "'x'", ""]))),
         (ppo, "config.yaml deep nesting", _write("config.yaml", lambda r: DEEP_YAML)),

@@ -40,7 +40,7 @@ SETTINGS = ("--seed", "5", "--popsize", "10", "--sigma0", "0.01", "--missions", 
 def model_dir(tree: Path) -> Path:
     """The shipped retrieval policy in ``tree`` (ValueError if neither known dir is there)."""
     for d in MODEL_DIRS:
-        if (tree / d / "model.zip").is_file():
+        if (tree / d / "model.zip").is_file() or (tree / d / "policy.npz").is_file():
             return tree / d
     raise ValueError(f"{tree}: no shipped retrieval policy at {' or '.join(MODEL_DIRS)}")
 

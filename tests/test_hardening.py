@@ -364,9 +364,9 @@ def test_zip_bombs_are_refused_before_they_inflate(tmp_path):
     from agents.loading import detect_algo, load_model
     from agents.obs_stats import ObsNormalizer
     from agents.safe_io import MAX_MODEL_BYTES
+    from tests.sb3_zip import shipped_zip
 
-    d = _run_copy(tmp_path)
-    with zipfile.ZipFile(d / "model.zip") as zf:
+    with zipfile.ZipFile(shipped_zip("ppo_TetherRetrieve-v0")) as zf:
         entries = {n: zf.read(n) for n in zf.namelist()}
     bomb = tmp_path / "bomb.zip"
     with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
@@ -387,6 +387,10 @@ def test_zip_bombs_are_refused_before_they_inflate(tmp_path):
         zf.writestr("obs_mean.npy", b"\0" * (2 << 20))
     with pytest.raises(ValueError, match="its entries inflate to"):
         ObsNormalizer.load(npz)
+    from agents.safe_model import load_policy_npz
+
+    with pytest.raises(ValueError, match="its entries inflate to"):  # a policy.npz bomb likewise
+        load_policy_npz(bomb)
 
 
 ALIAS_BOMB = """hyperparams:

@@ -16,7 +16,7 @@ PACKAGES = ("tether_env", "agents")
 #: training engines and the command lines.
 AGENT_LAYERS = (
     ("policies", ("agents.safe_io", "agents.mission_function", "agents.length_rate", "agents.rate_tracking", "agents.gain_selector",
-                  "agents.action_map", "agents.obs_stats", "agents.learned", "agents.loading", "agents")),
+                  "agents.action_map", "agents.obs_stats", "agents.safe_model", "agents.learned", "agents.loading", "agents")),
     ("evaluation", ("agents.evaluation", "agents.optimal")),
     ("engines", ("agents.harness", "agents.tune_classical", "agents.render_cli")),
 )

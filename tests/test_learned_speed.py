@@ -10,7 +10,7 @@ import tether_env  # noqa: F401  (registers the env ids)
 from agents.learned import LearnedPolicy, sb3_deterministic_predictor, sb3_predictor_kind
 from agents.loading import PRETRAINED_DIR, load_policy
 
-SHIPPED_SB3 = sorted(p.parent.name for p in PRETRAINED_DIR.glob("*/model.zip"))
+SHIPPED_SB3 = sorted(p.parent.name for p in PRETRAINED_DIR.glob("*/policy.npz"))
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -82,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tensorboard", type=Path, default=None, help="tensorboard log dir (needs the tensorboard package)")
     ap.add_argument("--resume", type=Path, default=None, help="continue training from a run dir, checkpoint dir or model .zip (replay buffer, observation statistics and step count carry over)")
     ap.add_argument("--evaluate", type=Path, default=None, help="evaluate a saved model (run dir or .zip) without training and write the comparison")
+    ap.add_argument("--trust", action="store_true", help="with --evaluate: load a run that has only an SB3 model.zip "
+                    "(unpickling it can run code; runs made here also hold the pickle-free policy.npz, which needs no --trust)")
     ap.add_argument("--checkpoint-freq", type=int_ge(1), default=None, help="timesteps between atomic checkpoints (default: config checkpoint_freq or 50000)")
     ap.add_argument("--val-freq", type=int_ge(0), default=None, help="timesteps between validations on training-seed missions (seeds 2000..); the best-validated weights are saved (default: config val_freq or 0 = off)")
     ap.add_argument("--es-generations", type=int_ge(0), default=None,
@@ -107,6 +109,7 @@ class Plan:
     outs: list[Path] = field(default_factory=list)
     files: Any = None
     saved: Any = None
+    trust: bool = False  # --trust: an SB3 zip may be loaded for --evaluate
 
 
 def _check_out_dir(path: Path, force: bool) -> None:
@@ -176,7 +179,7 @@ def resolve(args: argparse.Namespace) -> Plan:
     src = args.evaluate or args.resume
     if src is not None:
         try:
-            files = find_run_files(src)
+            files = find_run_files(src, resume=mode == "resume")
         except FileNotFoundError as e:
             raise UsageError(str(e)) from None
         if files.config is not None:
@@ -249,7 +252,7 @@ def resolve(args: argparse.Namespace) -> Plan:
         C.resume_changes(saved, cfg)  # refuse early what cannot be honoured
 
     seeds = list(dict.fromkeys(args.seed))
-    plan = Plan(mode=mode, files=files, saved=saved)
+    plan = Plan(mode=mode, files=files, saved=saved, trust=bool(getattr(args, "trust", False)))
     for s in seeds:
         if args.out is None:
             out = default_out(ROOT, cfg.algo if mode != "evaluate" else f"eval_{cfg.algo}", env_id, s)
@@ -275,7 +278,7 @@ def _evaluate(plan: Plan, cfg, out: Path) -> None:
 
     try:
         policy = load_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
-                                     device=cfg.device)
+                             device=cfg.device, trust=plan.trust)
     except ValueError as e:  # a corrupt or foreign file: the user's input
         raise UsageError(f"--evaluate: {e}") from None
     from agents.loading import read_config, warn_untrained_missions

@@ -36,7 +36,7 @@ up to 500). With several workers a generation may hold a candidate more than pop
 the last ones ran); CMA-ES uses the first popsize that finish.
 
 Output, in ``--out`` (``seed<s>/`` per seed): ``study.db`` (the two studies, unless ``--storage``),
-a run dir that ``train.py --evaluate`` reloads (``model.zip``, ``vecnormalize.npz``, ``config.yaml``
+a run dir that ``train.py --evaluate`` reloads (``policy.npz``, ``vecnormalize.npz``, ``config.yaml``
 with an ``es_finetuned`` record), written once the run is complete, ``es_log.csv`` (one row per
 generation), ``train_summary.json`` and the comparison. With several seeds: ``summary.json`` /
 ``summary.md`` (mean and 95 % bootstrap CI) and ``es_curve_seeds.png`` in ``--out``. Ctrl-C or SIGTERM
@@ -93,6 +93,7 @@ from agents.loading import (
     policy_label,
     read_config,
 )
+from agents.safe_model import SAFE_MODEL_FILE, save_policy_npz
 from tether_env import env_scenario
 from tether_env.atomic import atomic_write, write_csv_atomic, write_text_atomic
 
@@ -247,21 +248,23 @@ class _Candidate:
 
 
 def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any]) -> None:
-    """The run dir: the observation statistics, config.yaml with the ES record, then model.zip,
-    each atomically. model.zip goes first out and last in, so a run killed while it is written
-    leaves no model to load with another run's config or statistics (the same command writes it again)."""
+    """The run dir: the observation statistics, config.yaml with the ES record, then policy.npz
+    (pickle-free, :mod:`agents.safe_model`), each atomically. The policy goes first out and last in,
+    so a run killed while it is written leaves no model to load with another run's config or
+    statistics (the same command writes it again)."""
     import yaml
 
     cand.layer.set(x)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "model.zip").unlink(missing_ok=True)
+    (out / SAFE_MODEL_FILE).unlink(missing_ok=True)
+    (out / "model.zip").unlink(missing_ok=True)  # an older run's SB3 zip would shadow nothing, but mislead
     if cand.files.vecnormalize is not None:
         atomic_write(out / cand.files.vecnormalize.name, lambda tmp: shutil.copyfile(cand.files.vecnormalize, tmp))
     cfg = dict(cand.cfg)
     cfg.pop("es_finetune", None)  # the stage that made this run, not one for it to run
     cfg[RECORD_KEY] = record
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
-    atomic_write(out / "model.zip", lambda tmp: cand.policy.model.save(tmp))
+    atomic_write(out / SAFE_MODEL_FILE, lambda tmp: save_policy_npz(cand.policy.model, tmp, cand.cfg.get("algo")))
 
 
 def base_law_validation(model_dir: str | Path) -> tuple[str, float] | None:

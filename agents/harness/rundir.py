@@ -31,9 +31,10 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterator
 
-from agents.loading import RunFiles, find_run_files
+from agents.loading import RunFiles, detect_algo, find_run_files, load_model
 from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
 from agents.safe_io import check_out_dir, check_out_file, redact_url
+from agents.safe_model import SAFE_MODEL_FILE, save_policy_npz
 from tether_env.atomic import atomic_write, write_text_atomic
 
 __all__ = [
@@ -120,23 +121,32 @@ def _remove_stale_temps(d: Path) -> None:
     if not d.is_dir():
         return
     for p in d.iterdir():
-        if p.name.startswith(".") and p.is_file() and any(p.name.startswith(f".{s}.") for s in ("model", "vecnormalize", "replay_buffer", "step", "config", "train_summary", "comparison", "command")):
+        if p.name.startswith(".") and p.is_file() and any(p.name.startswith(f".{s}.") for s in ("model", "policy", "vecnormalize", "replay_buffer", "step", "config", "train_summary", "comparison", "command")):
             p.unlink(missing_ok=True)
 
 
-def _write_pieces(model: Any, venv: Any, d: Path, with_buffer: bool) -> None:
+def _write_pieces(model: Any, venv: Any, d: Path, with_buffer: bool, safe: bool = True) -> None:
     from stable_baselines3.common.vec_env import VecNormalize
 
     if isinstance(venv, VecNormalize):
         atomic_write(d / NORMALIZER_FILE, lambda t: ObsNormalizer.from_vecnormalize(venv).save(t))
     if with_buffer and getattr(model, "replay_buffer", None) is not None:
         atomic_write(d / "replay_buffer.pkl", lambda t: model.save_replay_buffer(t))
+    # The pickle-free policy (what loading reads; not in a checkpoint, which --resume reads), then
     # model.zip last: a reader that finds it finds its companions of the same save.
+    if safe:
+        atomic_write(d / SAFE_MODEL_FILE, lambda t: save_policy_npz(model, t, _algo_name(model)))
     atomic_write(d / "model.zip", lambda t: model.save(t))
 
 
+def _algo_name(model: Any) -> str:
+    # The registry name of an SB3 algorithm (PPO -> "ppo"; DDPG is a TD3 subclass with its own name).
+    return type(model).__name__.lower()
+
+
 def save_run(model: Any, venv: Any, out: Path, with_buffer: bool) -> None:
-    """``model.zip``, ``vecnormalize.npz`` (if the venv normalizes), ``replay_buffer.pkl`` (if asked), each atomically."""
+    """``policy.npz``, ``model.zip``, ``vecnormalize.npz`` (if the venv normalizes), ``replay_buffer.pkl``
+    (if asked), each atomically."""
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_temps(out)
     _write_pieces(model, venv, out, with_buffer)
@@ -149,7 +159,7 @@ def save_checkpoint(model: Any, venv: Any, out: Path, with_buffer: bool, step: i
         shutil.rmtree(p, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=out))
     try:
-        _write_pieces(model, venv, tmp, with_buffer)
+        _write_pieces(model, venv, tmp, with_buffer, safe=False)
         write_text(tmp / "step.txt", f"{int(step)}\n")
         os.chmod(tmp, 0o777 & ~_umask())
         final, old = out / CHECKPOINT, out / _OLD
@@ -212,13 +222,35 @@ def convert_pickle(pkl: Path) -> Path:
     return dst
 
 
+def convert_model(run: Path) -> Path:
+    """Write ``policy.npz`` beside a trusted run's ``model.zip`` (it is unpickled) and return its path."""
+    z = run / "model.zip" if run.is_dir() else run
+    if not z.is_file():
+        raise ValueError(f"no model.zip in {run}")
+    model = load_model(z, detect_algo(z))
+    dst = z.with_name(SAFE_MODEL_FILE)
+    atomic_write(dst, lambda t: save_policy_npz(model, t, _algo_name(model)))
+    return dst
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m agents.harness.rundir", description="Run-dir tools.")
-    ap.add_argument("--convert-pickle", type=Path, nargs="+", metavar="PKL", required=True,
-                    help="convert vecnormalize.pkl files you made yourself to vecnormalize.npz (unpickles them)")
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--convert-pickle", type=Path, nargs="+", metavar="PKL",
+                   help="convert vecnormalize.pkl files you made yourself to vecnormalize.npz (unpickles them)")
+    g.add_argument("--convert-model", type=Path, nargs="+", metavar="RUN",
+                   help="write policy.npz (no pickle) beside the model.zip of each run dir; needs --trust")
+    ap.add_argument("--trust", action="store_true", help="the zips of --convert-model come from a source you trust")
     args = ap.parse_args(argv)
-    for p in args.convert_pickle:
-        print(f"{p} -> {convert_pickle(p)}")
+    if args.convert_model and not args.trust:
+        ap.error("--convert-model unpickles each model.zip, which can run code; add --trust if you trust their source")
+    try:
+        for p in args.convert_pickle or []:
+            print(f"{p} -> {convert_pickle(p)}")
+        for p in args.convert_model or []:
+            print(f"{p} -> {convert_model(p)}")
+    except ValueError as e:
+        ap.exit(2, f"{ap.prog}: error: {e}\n")
     return 0
 
 

@@ -110,7 +110,7 @@ def test_escape_attempt_in_a_run_config_runs_nothing(tmp_path, capsys):
     import yaml
 
     (run / "config.yaml").write_text(yaml.safe_dump(cfg))
-    (run / "model.zip").write_bytes((ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0" / "model.zip").read_bytes())
+    (run / "policy.npz").write_bytes((ROOT / "agents" / "pretrained" / "ppo_TetherDeploy-v0" / "policy.npz").read_bytes())
     with pytest.raises(SystemExit):
         cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots"])
     assert "not allowed" in capsys.readouterr().err

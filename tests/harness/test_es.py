@@ -141,7 +141,7 @@ def test_ctrl_c_ends_the_run_cleanly_and_the_same_call_resumes(tmp_path, monkeyp
     kw = dict(popsize=4, n_missions=0, n_paper_starts=1, evaluate=False, validation_missions=1, log=lambda m: None)
     with pytest.raises(KeyboardInterrupt):
         es.finetune(MODEL, out, generations=1, **kw)
-    assert not (out / "model.zip").exists()  # nothing half-made to load as a policy
+    assert not (out / "policy.npz").exists()  # nothing half-made to load as a policy
     monkeypatch.setattr(es._Candidate, "score_batch", real)
     s = es.finetune(MODEL, out, generations=1, **kw)
     assert [int(r["generation"]) for r in _rows(out)] == [-1, 0] and s["generations"] == 1
@@ -254,7 +254,7 @@ def test_kill_ends_the_es_run_cleanly_and_the_same_command_resumes(tmp_path):
             proc.kill()
     text = "".join(lines) + rest
     assert proc.returncode == 130, text
-    assert "interrupted" in text and not (out / "model.zip").exists()
+    assert "interrupted" in text and not (out / "policy.npz").exists()
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
     r = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -308,15 +308,15 @@ def test_a_run_killed_in_its_final_save_leaves_no_model_to_load(tmp_path, monkey
     es.finetune(MODEL, out, generations=0, **kw)
     real = es.atomic_write
 
-    def killed(path, write):  # the process dies while model.zip is written
-        if Path(path).name == "model.zip":
+    def killed(path, write):  # the process dies while policy.npz is written
+        if Path(path).name == "policy.npz":
             raise KeyboardInterrupt
         return real(path, write)
 
     monkeypatch.setattr(es, "atomic_write", killed)
     with pytest.raises(KeyboardInterrupt):
         es.finetune(MODEL, out, generations=1, **kw)  # extends the finished run, then dies in its save
-    assert not (out / "model.zip").exists()  # no model left beside the new config and statistics
+    assert not (out / "policy.npz").exists()  # no model left beside the new config and statistics
     with pytest.raises((FileNotFoundError, ValueError)):
         load_policy(out)
     monkeypatch.setattr(es, "atomic_write", real)

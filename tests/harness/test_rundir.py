@@ -19,6 +19,7 @@ from agents.harness import cli
 from agents.harness.rundir import checkpoint_dir, convert_pickle, save_checkpoint
 from agents.loading import find_run_files, load_policy
 from agents.obs_stats import ObsNormalizer
+from tests.sb3_zip import shipped_zip, zip_run
 from tether_env.envs.core import OBS_DIM
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,7 +35,7 @@ def _rezip(src: Path, dst: Path, edit) -> None:
 
 
 def _corrupt(kind: str, d: Path) -> None:
-    src, dst = SHIPPED / "model.zip", d / "model.zip"
+    src, dst = shipped_zip(), d / "model.zip"
     raw = src.read_bytes()
     rng = np.random.default_rng(0)
     if kind == "truncated":
@@ -80,10 +81,11 @@ def test_corrupt_model_zip_is_a_clear_error(tmp_path, capsys, kind):
     run.mkdir()
     _corrupt(kind, run)
     with pytest.raises(SystemExit) as e:
-        cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots", "--eval-episodes", "1"])
+        cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots", "--eval-episodes", "1", "--trust"])
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and ("model" in err or "config" in err), err
+    assert "--trust" not in err.strip().splitlines()[-1], err  # the zip itself was read
 
 
 def test_corrupt_statistics_file(tmp_path):
@@ -94,10 +96,10 @@ def test_corrupt_statistics_file(tmp_path):
 
 
 def test_lookup_ignores_atomic_temp_files(tmp_path):
-    shutil.copy(SHIPPED / "model.zip", tmp_path / ".model.k3j2x.zip")  # an atomic-write leftover
+    shutil.copy(shipped_zip(), tmp_path / ".model.k3j2x.zip")  # an atomic-write leftover
     with pytest.raises(FileNotFoundError, match="no model.zip"):
         find_run_files(tmp_path)
-    shutil.copy(SHIPPED / "model.zip", tmp_path / "mine.zip")
+    shutil.copy(shipped_zip(), tmp_path / "mine.zip")
     assert find_run_files(tmp_path).model.name == "mine.zip"
 
 
@@ -110,7 +112,7 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
     # An old run with only the pickle: refused, with the conversion command.
     run = tmp_path / "old"
     run.mkdir()
-    shutil.copy(SHIPPED / "model.zip", run / "model.zip")
+    shutil.copy(shipped_zip(), run / "model.zip")
     shutil.copy(SHIPPED / "config.yaml", run / "config.yaml")
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -130,8 +132,34 @@ def test_statistics_are_npz_and_pickles_are_refused(tmp_path):
     with pytest.raises(ValueError, match="--convert-pickle"):
         load_policy(run)
     convert_pickle(run / "vecnormalize.pkl")
-    pol = load_policy(run)
+    pol = load_policy(run, trust=True)
     np.testing.assert_array_equal(pol.obs_norm.obs_mean, stats.obs_mean)
+
+
+def test_a_run_with_only_an_sb3_zip_loads_only_with_trust_and_converts_to_the_same_policy(tmp_path, capsys):
+    from agents.harness import rundir
+    from agents.loading import load_pretrained
+
+    run = zip_run(tmp_path / "old")
+    with pytest.raises(ValueError, match=r"no policy.npz beside it; .* pass --trust .* --convert-model"):
+        load_policy(run)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots"])
+    assert e.value.code == 2 and "--trust" in capsys.readouterr().err.strip().splitlines()[-1]
+    import gymnasium as gym
+
+    env = gym.make("TetherDeploy-v0")
+    obs = np.array([env.reset(seed=s, options={"randomize": {"theta_deg": 5.0, "phi_deg": 5.0}})[0] for s in range(64)])
+    env.close()
+    ref = load_pretrained("ppo_TetherDeploy-v0").predict(obs, deterministic=True)[0]
+    trusted = load_policy(run, trust=True)
+    np.testing.assert_array_equal(trusted.predict(obs, deterministic=True)[0], ref)
+    with pytest.raises(SystemExit):  # converting unpickles too: only with --trust
+        rundir.main(["--convert-model", str(run)])
+    assert rundir.main(["--convert-model", str(run), "--trust"]) == 0
+    safe = load_policy(run)
+    assert type(safe.model).__name__ == "SafeModel" and safe.net_kind == "actor_critic_mean"
+    np.testing.assert_array_equal(safe.predict(obs, deterministic=True)[0], ref)
 
 
 class _FakeModel:
