@@ -20,7 +20,15 @@ from agents.action_map import ResidualMixer
 from agents.gain_selector import GainSelector, GainSelectorPolicy
 from agents.learned import LearnedPolicy
 from agents.obs_stats import LEGACY_NORMALIZER_FILE, NORMALIZER_FILE, ObsNormalizer
-from agents.safe_io import MAX_MODEL_BYTES, MAX_SELECTOR_BYTES, check_zip_size, parse_json_limited, read_json_limited, read_yaml
+from agents.safe_io import (
+    MAX_MODEL_BYTES,
+    MAX_SELECTOR_BYTES,
+    _one_line,
+    check_zip_size,
+    parse_json_limited,
+    read_json_limited,
+    read_yaml,
+)
 from agents.safe_model import SAFE_MODEL_FILE, load_policy_npz
 from tether_env import env_scenario
 from tether_env.envs.core import make_params
@@ -91,7 +99,7 @@ def load_model(model_zip: str | os.PathLike, algo: str, **kwargs: Any):
     try:
         return cls.load(str(model_zip), **kwargs)
     except Exception as e:  # noqa: BLE001 - SB3/torch raise many types for a damaged zip
-        raise ValueError(f"cannot load {algo} model {model_zip}: {type(e).__name__}: {e}") from None
+        raise ValueError(f"cannot load {algo} model {model_zip}: {type(e).__name__}: {_one_line(e)}") from None
 
 
 @dataclass

@@ -555,3 +555,31 @@ def test_the_re_plans_of_a_hold_are_capped(monkeypatch):
     b = dynamics.step_hold_batch(S, np.array([T, T]), p.dtau, np.array([n, n]), p.phi_max_rad, p.step_rate)
     single = dynamics.step_hold(s0, T, p.dtau, n, p.phi_max_rad, p.step_rate)
     np.testing.assert_array_equal(b[:, 0], np.array(single))
+
+
+def test_a_time_limit_that_overflows_the_step_count_is_a_value_error():
+    with pytest.raises(ValueError, match=r"max_time_min / control_interval_min = inf control intervals; at most 1e\+09"):
+        make_params("deploy", max_time_min=1e308, control_interval_min=0.1)
+    with pytest.raises(ValueError, match="max_time_min"):
+        gym.make("TetherRetrieve-v0", max_time_min=1e300)
+
+
+def test_a_garbage_policy_pth_in_a_trusted_zip_is_one_line(tmp_path, capsys):
+    import zipfile
+
+    from agents.harness import cli
+    from tests.sb3_zip import zip_run
+
+    run = zip_run(tmp_path / "run")
+    src = (run / "model.zip").read_bytes()
+    import io
+
+    with zipfile.ZipFile(io.BytesIO(src)) as zin, zipfile.ZipFile(run / "model.zip", "w") as zout:
+        for n in zin.namelist():
+            zout.writestr(n, b"\x80\x02garbage" * 10 if n == "policy.pth" else zin.read(n))
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots", "--trust"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err) and "cannot load ppo model" in err[-1]
+    assert len([line for line in err if not line.startswith("  ")]) <= 2  # usage + one error line

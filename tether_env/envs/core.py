@@ -187,6 +187,10 @@ class TaskParams:
         return physical_to_state(*vals, self.length_scale_km, self.omega_rad_s)
 
 
+#: The most control intervals an episode may have (``max_time_min / control_interval_min``).
+MAX_EPISODE_STEPS = 10**9
+
+
 def make_params(
     scenario: str = "deploy",
     *,
@@ -282,6 +286,9 @@ def make_params(
     t_max = _positive("max_time_min", pick(max_time_min, 200.0 if sc.name == "deploy" else 300.0))
     if dt > t_max:
         raise ValueError(f"control_interval_min ({dt}) must not exceed max_time_min ({t_max})")
+    if t_max / dt > MAX_EPISODE_STEPS:  # the step count is an integer: 1e308 steps overflow it
+        raise ValueError(f"max_time_min / control_interval_min = {t_max / dt:.3g} control intervals; at most "
+                         f"{MAX_EPISODE_STEPS:.0e} are allowed (max_time_min {t_max}, control_interval_min {dt})")
     t_lo = _nonneg("tension_min_N", tension_min_N)
     rule = mission_defaults(l0, lm, mass, omega, (init[1], init[3], init[4], init[5]))
     t_hi = _positive("tension_max_N", pick(tension_max_N, rule["tension_max_N"]))
