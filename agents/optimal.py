@@ -75,6 +75,7 @@ __all__ = [
     "start_key",
     "fly_law",
     "fly_schedule",
+    "guess_check",
     "main",
     "mission_start",
     "optimal_schedule",
@@ -623,6 +624,28 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         {"theta_max_deg": theta_max_deg, "box_margin": box_margin, "limit_margin": limit_margin})
 
 
+def guess_check(res: OptimalResult, n_constant: int = 3, max_iter: int = 400, **solve_kw: Any) -> list[dict]:
+    """Several initial guesses at the optimum's deadline and at the one below it: the law's flight
+    and ``n_constant`` constant-tension flights, each time-compressed or flown to that deadline,
+    solved from scratch (not from the optimum). Guesses that agree find ``N_opt`` feasible and
+    ``N_opt - 1`` not. One dict per solve: ``N``, ``guess``, ``status``, ``feasible``."""
+    start, p = res.start, res.start.params
+    X_law, A_law, info = fly_law(start)
+    out = []
+    for N in (res.N_opt, res.N_opt - 1):
+        if N <= p.hold_steps:
+            continue
+        guesses = [("law", lambda N=N: resample_guess(X_law, A_law, N, p.hold_steps))] if info["is_success"] else []
+        for j in range(n_constant):
+            a = -1.0 + 2.0 * (j + 1) / (n_constant + 1)
+            guesses.append((f"const_{a:+.2f}", lambda a=a, N=N: _constant_guess(start, a, N)))
+        for name, make in guesses:
+            r = solve_horizon(start, N, *make(), guess_name=name, max_iter=max_iter, **solve_kw)
+            out.append({"N": N, "t_min": N * p.control_interval_min, "guess": name, "status": r.status,
+                        "feasible": r.feasible, "iterations": r.iterations, "seconds": round(r.seconds, 2)})
+    return out
+
+
 def _cut(r: HorizonSolve) -> HorizonSolve:
     # A feasible solve whose flight succeeded after ``steps`` < N intervals: its first ``steps`` intervals.
     f, steps = r.flown, r.flown.steps
@@ -833,12 +856,13 @@ def plot(res: OptimalResult, path: str | os.PathLike) -> None:
     plt.close(fig)
 
 
-def write_outputs(res: OptimalResult, out: str | os.PathLike) -> dict[str, Path]:
-    """``optimal.json``, ``schedule.csv`` and ``optimal.png`` in ``out`` (created), each atomically."""
+def write_outputs(res: OptimalResult, out: str | os.PathLike, extra: dict | None = None) -> dict[str, Path]:
+    """``optimal.json`` (with ``extra``'s entries), ``schedule.csv`` and ``optimal.png`` in ``out``
+    (created), each atomically."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "optimal.json", "csv": out / "schedule.csv", "png": out / "optimal.png"}
-    write_text_atomic(paths["json"], json.dumps(res.to_json(), indent=2, default=_json_default) + "\n")
+    write_text_atomic(paths["json"], json.dumps({**res.to_json(), **(extra or {})}, indent=2, default=_json_default) + "\n")
     write_text_atomic(paths["csv"], schedule_csv(res))
     plot(res, paths["png"])
     return paths
@@ -912,6 +936,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "processes may share OUT")
     ap.add_argument("--constant-guesses", type=int, default=0, help="extra constant-tension initial guesses per deadline")
     ap.add_argument("--max-iter", type=int, default=400, help="IPOPT iterations per NLP (default: %(default)s)")
+    ap.add_argument("--check-guesses", action="store_true",
+                    help="then solve the optimum's deadline and the one below it from the law's flight and 3 "
+                         "constant tensions, each from scratch, and record whether they agree (guess_check)")
     ap.add_argument("--quiet", action="store_true", help="print only the result")
     return ap
 
@@ -961,7 +988,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except NoFeasibleSchedule as e:  # the solver found no schedule (e.g. too few --max-iter): an outcome, not a crash
         ap.exit(1, f"{ap.prog}: error: {e}; --max-iter {args.max_iter} (raise it, or --constant-guesses "
                    f"{args.constant_guesses}, to search harder)\n")
-    paths = write_outputs(res, args.out)
+    extra = {}
+    if args.check_guesses:
+        extra["guess_check"] = guess_check(res, max_iter=args.max_iter, theta_max_deg=args.theta_max_deg)
+        for N in sorted({c["N"] for c in extra["guess_check"]}, reverse=True):
+            rows = [c for c in extra["guess_check"] if c["N"] == N]
+            print(f"N = {N} ({N * p.control_interval_min:.1f} min): feasible from "
+                  f"{sum(c['feasible'] for c in rows)}/{len(rows)} guesses ({', '.join(c['guess'] + ': ' + c['status'] for c in rows)})")
+    paths = write_outputs(res, args.out, extra)
     lo, hi = res.bracket
     print(f"{args.env} {p.l0_km:g} -> {p.lm_km:g} km: minimum time {res.t_opt_min:.1f} min (N = {res.N_opt} intervals; "
           f"N = {lo} {res.bracket_status[0]}); flown: {res.flown.reason} at {res.flown.t_end_min:.1f} min; "

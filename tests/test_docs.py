@@ -79,12 +79,13 @@ def heldout_record(model: str) -> dict:
 
 
 def expected_cells(model: str, set_name: str) -> list[list[str]]:
-    """The numbers the row (model, set) must print in its five data cells: the mission-function
+    """The numbers the row (model, set) must print in its six data cells: the mission-function
     baseline, the tuned law, the shipped learned policy, the learned policy over seeds (mean and
-    95 % CI of success and time) and the paired difference on fresh missions."""
+    95 % CI of success and time), the paired difference on fresh missions, and the law's and the
+    learned policy's mean gap to the time-optimal bound (%) with the episodes bounded of the set."""
     if set_name == "fresh":
         h = heldout_record(model)
-        return [[], h["law"], h["policy"], [], h["paired"]]
+        return [[], h["law"], h["policy"], [], h["paired"], []]
     comp = json.loads((PRETRAINED / model / "comparison.json").read_text(encoding="utf-8"))
     summ = json.loads((PRETRAINED / model / "summary.json").read_text(encoding="utf-8"))["metrics"]
     pols = comp["sets"][set_name]["policies"]
@@ -97,7 +98,11 @@ def expected_cells(model: str, set_name: str) -> list[list[str]]:
     t = summ[f"{set_name}_success_weighted_mission_time_min"]
     seeds = [f"{s['mean']:.3f}", f"{s['ci_low']:.3f}", f"{s['ci_high']:.3f}",
              f"{t['mean']:.1f}", f"{t['ci_low']:.1f}", f"{t['ci_high']:.1f}"]
-    return [run("mission_function"), run("rate_tracking"), run(learned_name(comp)), seeds, []]
+    bound = comp["sets"][set_name].get("time_optimal")
+    gaps = [] if bound is None else [
+        *(f"{100 * pols[p]['optimality_gap']['mean']:.1f}" for p in ("rate_tracking", learned_name(comp))),
+        str(bound["n_bounded"]), str(comp["sets"][set_name]["n_episodes"])]
+    return [run("mission_function"), run("rate_tracking"), run(learned_name(comp)), seeds, [], gaps]
 
 
 def row_key(cells: list[str]) -> tuple[str, str]:
@@ -113,8 +118,8 @@ def check_results(text: str) -> list[str]:
     """Every mismatch between the README's results table and the shipped files (empty: all agree)."""
     errors, seen = [], []
     for cells in table_rows(text):
-        if len(cells) != 7:
-            errors.append(f"results row has {len(cells)} cells, not 7: {cells}")
+        if len(cells) != 8:
+            errors.append(f"results row has {len(cells)} cells, not 8: {cells}")
             continue
         model, kind = row_key(cells)
         seen.append((model, kind))

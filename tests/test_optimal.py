@@ -183,3 +183,12 @@ def test_cli_reports_no_feasible_schedule_in_one_line(tmp_path, capsys):
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert line.startswith("python -m agents.optimal: error: no feasible schedule") and "--max-iter 1" in line
     assert not (tmp_path / "o" / "optimal.json").exists()
+
+
+def test_other_initial_guesses_agree_on_the_optimum(short):
+    """From scratch (the law's flight and a constant tension), no guess finds a schedule one
+    interval shorter than the optimum, and at least one finds the optimum's deadline feasible."""
+    checks = optimal.guess_check(short, n_constant=1)
+    at, below = ([c for c in checks if c["N"] == n] for n in (short.N_opt, short.N_opt - 1))
+    assert len(at) == len(below) == 2
+    assert any(c["feasible"] for c in at) and not any(c["feasible"] for c in below)
