@@ -186,7 +186,7 @@ def test_docs_use_no_session_words_or_machine_paths(path):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("model", sorted(p.name for p in PRETRAINED.iterdir() if p.is_dir()))
+@pytest.mark.parametrize("model", sorted(p.name for p in PRETRAINED.iterdir() if (p / "config.yaml").is_file()))
 def test_shipped_model_has_a_card_and_a_portable_command(model):
     card = PRETRAINED / model / "README.md"
     assert card.exists(), f"agents/pretrained/{model} has no model card (README.md)"

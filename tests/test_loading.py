@@ -91,7 +91,7 @@ def test_a_residual_keeps_the_gains_it_was_trained_on(monkeypatch, tmp_path):
 
 
 def test_every_shipped_residual_records_its_base_gains():
-    for d in sorted(p for p in PRETRAINED_DIR.iterdir() if p.is_dir()):
+    for d in sorted(p for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file()):
         cfg = read_config(d / "config.yaml")
         if cfg.get("residual_base") == "rate_tracking":
             rate_tracking.law_from_record(cfg["residual_base_gains"])  # a valid record
