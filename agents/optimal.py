@@ -624,15 +624,16 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
         {"theta_max_deg": theta_max_deg, "box_margin": box_margin, "limit_margin": limit_margin})
 
 
-def guess_check(res: OptimalResult, n_constant: int = 3, max_iter: int = 400, **solve_kw: Any) -> list[dict]:
-    """Several initial guesses at the optimum's deadline and at the one below it: the law's flight
-    and ``n_constant`` constant-tension flights, each time-compressed or flown to that deadline,
-    solved from scratch (not from the optimum). Guesses that agree find ``N_opt`` feasible and
-    ``N_opt - 1`` not. One dict per solve: ``N``, ``guess``, ``status``, ``feasible``."""
-    start, p = res.start, res.start.params
+def guess_check(start: MissionStart, N_opt: int, n_constant: int = 3, max_iter: int = 400,
+                **solve_kw: Any) -> list[dict]:
+    """Several initial guesses at the optimum's deadline ``N_opt`` and at the one below it: the
+    law's flight and ``n_constant`` constant-tension flights, each time-compressed or flown to that
+    deadline, solved from scratch (not from the optimum). Guesses that agree find ``N_opt``
+    feasible and ``N_opt - 1`` not. One dict per solve: ``N``, ``guess``, ``status``, ``feasible``."""
+    p = start.params
     X_law, A_law, info = fly_law(start)
     out = []
-    for N in (res.N_opt, res.N_opt - 1):
+    for N in (N_opt, N_opt - 1):
         if N <= p.hold_steps:
             continue
         guesses = [("law", lambda N=N: resample_guess(X_law, A_law, N, p.hold_steps))] if info["is_success"] else []
@@ -990,7 +991,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    f"{args.constant_guesses}, to search harder)\n")
     extra = {}
     if args.check_guesses:
-        extra["guess_check"] = guess_check(res, max_iter=args.max_iter, theta_max_deg=args.theta_max_deg)
+        extra["guess_check"] = guess_check(res.start, res.N_opt, max_iter=args.max_iter, theta_max_deg=args.theta_max_deg)
         for N in sorted({c["N"] for c in extra["guess_check"]}, reverse=True):
             rows = [c for c in extra["guess_check"] if c["N"] == N]
             print(f"N = {N} ({N * p.control_interval_min:.1f} min): feasible from "

@@ -188,7 +188,7 @@ def test_cli_reports_no_feasible_schedule_in_one_line(tmp_path, capsys):
 def test_other_initial_guesses_agree_on_the_optimum(short):
     """From scratch (the law's flight and a constant tension), no guess finds a schedule one
     interval shorter than the optimum, and at least one finds the optimum's deadline feasible."""
-    checks = optimal.guess_check(short, n_constant=1)
+    checks = optimal.guess_check(short.start, short.N_opt, n_constant=1)
     at, below = ([c for c in checks if c["N"] == n] for n in (short.N_opt, short.N_opt - 1))
     assert len(at) == len(below) == 2
     assert any(c["feasible"] for c in at) and not any(c["feasible"] for c in below)
