@@ -189,8 +189,9 @@ def find_run_files(path: str | os.PathLike, resume: bool = False) -> RunFiles:
 def untrusted_zip_message(model_zip: Path) -> str:
     """Why a run with only an SB3 zip is not loaded, and the two ways on."""
     return (f"{model_zip} is a Stable-Baselines3 zip with no {SAFE_MODEL_FILE} beside it; loading it unpickles "
-            f"objects, which can run code. If you trust its source, pass --trust (trust=True), or convert it once: "
-            f"python -m agents.harness.rundir --convert-model {model_zip.parent} --trust")
+            f"objects, which can run code. If you trust its source, convert it once: python -m agents.harness.rundir "
+            f"--convert-model {model_zip.parent} --trust (or load it as it is: --trust on train.py --evaluate and "
+            f"the render command, trust=True in agents.load_policy)")
 
 
 def refuse_legacy_pickle(files: RunFiles) -> None:

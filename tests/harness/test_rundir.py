@@ -141,7 +141,7 @@ def test_a_run_with_only_an_sb3_zip_loads_only_with_trust_and_converts_to_the_sa
     from agents.loading import load_pretrained
 
     run = zip_run(tmp_path / "old")
-    with pytest.raises(ValueError, match=r"no policy.npz beside it; .* pass --trust .* --convert-model"):
+    with pytest.raises(ValueError, match=r"no policy.npz beside it; .* --convert-model .* --trust .* trust=True"):
         load_policy(run)
     with pytest.raises(SystemExit) as e:
         cli.main(["--evaluate", str(run), "--out", str(tmp_path / "ev"), "--no-plots"])
