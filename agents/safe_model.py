@@ -180,11 +180,15 @@ def load_policy_npz(path: str | os.PathLike, device: str = "cpu") -> SafeModel:
             if "meta" not in names:
                 raise ValueError("it has no meta entry")
             raw = z["meta"]
-            if raw.dtype.kind != "U" or raw.shape != ():
+            if not isinstance(raw, np.ndarray) or raw.dtype.kind != "U" or raw.shape != ():
                 raise ValueError("its meta entry is not one string")
             meta = parse_json_limited(str(raw[()]), f"the meta entry of {path}")
             weights = {n[2:]: z[n] for n in names if n.startswith("w:")}
             extra = [n for n in names if n != "meta" and not n.startswith("w:")]
+            # numpy hands back the raw bytes of an entry that is no .npy array
+            not_arrays = [k for k, w in weights.items() if not isinstance(w, np.ndarray)]
+            if not_arrays:
+                raise ValueError(f"its weight entries {not_arrays[:5]} are not arrays")
     except ValueError as e:
         raise ValueError(f"{path} is not a policy.npz: {e}") from None
     except Exception as e:  # noqa: BLE001 - numpy raises many types for a damaged file

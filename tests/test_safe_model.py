@@ -77,6 +77,16 @@ def test_pickles_and_bad_weights_are_refused(tmp_path):
         load_policy_npz(_write(tmp_path / "extra.npz", {**e, "payload": np.zeros(3)}))
     with pytest.raises(ValueError, match="no meta"):
         load_policy_npz(_write(tmp_path / "nometa.npz", {n: v for n, v in e.items() if n != "meta"}))
+    import zipfile
+
+    for entry in (f"{k}.npy", "meta.npy"):  # an entry that is no .npy array: numpy returns its bytes
+        raw = tmp_path / "raw.npz"
+        raw.write_bytes(SHIPPED.read_bytes())
+        with zipfile.ZipFile(SHIPPED) as zin, zipfile.ZipFile(raw, "w") as zout:
+            for n in zin.namelist():
+                zout.writestr(n, b"garbage" * 9 if n == entry else zin.read(n))
+        with pytest.raises(ValueError, match="not arrays|not one string"):
+            load_policy_npz(raw)
     (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04junk")
     with pytest.raises(ValueError, match="not a policy.npz"):
         load_policy_npz(tmp_path / "junk.npz")
