@@ -353,29 +353,19 @@ def _bounds(p, N: int, start: Sequence[float], theta_max_rad: float, box_margin:
     return lo, hi
 
 
+_SOLVERS: dict = {}
+
+
 def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_margin, reg, max_iter, tol, verbose,
                   pinned=()):
     import casadi as ca
 
-    X = ca.SX.sym("X", 6, N + 1)
-    A = ca.SX.sym("A", 1, N)
     t_lo, t_span = p.tension_min_hat, p.tension_max_hat - p.tension_min_hat
-    g = []
-    for k in range(N):
-        T = t_lo + 0.5 * (A[0, k] + 1.0) * t_span  # core.action_to_tension_hat
-        g.append(X[:, k + 1] - casadi_interval(int(n_sub[k]), p.dtau)(X[:, k], T))
     lbg, ubg = [np.zeros(6 * N)], [np.zeros(6 * N)]
-    # A pinned interval keeps the env's count at n_k: rate_scale(X_k) <= n_k step_rate / dtau
-    # (dynamics.substep_count), each term of the max as a smooth inequality.
+    caps = {k: int(n_sub[k]) * p.step_rate / p.dtau * (1.0 - 1e-7) for k in pinned}
     for k in pinned:
-        cap = int(n_sub[k]) * p.step_rate / p.dtau * (1.0 - 1e-7)
-        lam, dlam, dth, dphi = X[0, k], X[1, k], X[3, k], X[5, k]
-        g.append(ca.vertcat(dlam - cap * lam, -dlam - cap * lam, dth, dphi))
-        lbg.append(np.array([-np.inf, -np.inf, -(cap - 1.0), -cap]))
-        ubg.append(np.array([0.0, 0.0, cap - 1.0, cap]))
-    dA = A[0, 1:] - A[0, :-1]
-    obj = reg * ca.sumsqr(dA)
-    w = ca.vertcat(ca.vec(X), ca.vec(A))
+        lbg.append(np.array([-np.inf, -np.inf, -(caps[k] - 1.0), -caps[k]]))
+        ubg.append(np.array([0.0, 0.0, caps[k] - 1.0, caps[k]]))
     lo, hi = _bounds(p, N, start, theta_max_rad, box_margin, limit_margin)
     lbw = np.concatenate([lo.T.reshape(-1), -np.ones(N)])
     ubw = np.concatenate([hi.T.reshape(-1), np.ones(N)])
@@ -384,7 +374,29 @@ def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_m
     opts = {"ipopt.print_level": 5 if verbose else 0, "print_time": False, "ipopt.max_iter": int(max_iter),
             "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "ipopt.acceptable_constr_viol_tol": 1e-9,
             "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes"}
-    solver = ca.nlpsol("tether_min_time", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*g)}, opts)
+    # The NLP depends on the start only through its bounds: the solver of one (N, counts, pins,
+    # settings) serves every guess of that deadline (building it, derivatives included, is ~30 %
+    # of a solve).
+    key = (N, tuple(int(v) for v in n_sub), tuple(sorted(caps.items())), float(reg), float(tol), int(max_iter),
+           bool(verbose), float(p.dtau), float(t_lo), float(t_span))
+    solver = _SOLVERS.get(key)
+    if solver is None:
+        X = ca.SX.sym("X", 6, N + 1)
+        A = ca.SX.sym("A", 1, N)
+        g = []
+        for k in range(N):
+            T = t_lo + 0.5 * (A[0, k] + 1.0) * t_span  # core.action_to_tension_hat
+            g.append(X[:, k + 1] - casadi_interval(int(n_sub[k]), p.dtau)(X[:, k], T))
+        # A pinned interval keeps the env's count at n_k: rate_scale(X_k) <= n_k step_rate / dtau
+        # (dynamics.substep_count), each term of the max as a smooth inequality.
+        for k in pinned:
+            lam, dlam, dth, dphi = X[0, k], X[1, k], X[3, k], X[5, k]
+            g.append(ca.vertcat(dlam - caps[k] * lam, -dlam - caps[k] * lam, dth, dphi))
+        obj = reg * ca.sumsqr(A[0, 1:] - A[0, :-1])
+        w = ca.vertcat(ca.vec(X), ca.vec(A))
+        solver = ca.nlpsol("tether_min_time", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*g)}, opts)
+        _SOLVERS.clear()  # one at a time: a solver holds its whole expression graph
+        _SOLVERS[key] = solver
     sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
     st = solver.stats()
     wv = np.asarray(sol["x"]).reshape(-1)
