@@ -13,7 +13,7 @@ from agents.evaluation.sets import eval_sets
 from agents.loading import PRETRAINED_DIR
 
 #: Starts with a shipped bound, of the 50 of each env's evaluation sets (50: the table is complete).
-SHIPPED_ROWS = {"TetherDeploy-v0": 50, "TetherRetrieve-v0": 32}
+SHIPPED_ROWS = {"TetherDeploy-v0": 50, "TetherRetrieve-v0": 50}
 
 
 @pytest.fixture(scope="module", params=optimal.ENV_IDS)
