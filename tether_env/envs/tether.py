@@ -38,7 +38,8 @@ class TetherEnv(gym.Env):
 
     The dynamics are Eqs. (1a)-(1c) in nondimensional form, integrated by classical RK4 with the
     tension held over each control interval and a substep count sized to the state's fastest
-    rate (``tether_env.dynamics.substep_count``). The host's ground track comes from the
+    rate (``tether_env.dynamics.substep_count``), re-planned within the interval when the state
+    speeds up more than twofold (``tether_env.dynamics.step_hold``). The host's ground track comes from the
     Markley-Jeletic J2 propagator.
 
     ## Action Space
@@ -223,7 +224,10 @@ class TetherEnv(gym.Env):
       ``agents.learned.LearnedPolicy`` cuts the observation); the tension ceiling gained the
       stopping-tension floor; info has ``l0_km`` and
       ``lm_km``; no registered ``max_episode_steps``; start widths and observation bounds are
-      checked at construction.
+      checked at construction; the RK4 substeps re-plan within an interval that speeds up more
+      than twofold (an interval that reels the tether in no longer diverges to ``non_finite``;
+      ordinary intervals give the same numbers); a time limit of more than 1e9 control
+      intervals is refused.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
