@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from agents.action_map import ResidualMixer
+from agents.safe_model import SafeModel
 from tether_env.envs.core import clip_array
 
 __all__ = ["LearnedPolicy", "sb3_deterministic_predictor", "sb3_predictor_kind"]
@@ -39,8 +40,6 @@ def sb3_predictor_kind(model: Any) -> str | None:
         from stable_baselines3.common.preprocessing import is_image_space
     except ImportError:  # no SB3: whatever the model is, its own predict serves it
         return None
-    from agents.safe_model import SafeModel
-
     policy = getattr(model, "policy", None)
     safe = type(model) is SafeModel  # its predict is the policy's own
     if not (safe or isinstance(model, BaseAlgorithm)) or not isinstance(policy, BasePolicy):

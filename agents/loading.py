@@ -406,10 +406,18 @@ RECOMMENDED = {
 }
 
 
+def shipped_policy_names() -> list[str]:
+    """The directories of :data:`PRETRAINED_DIR` that are shipped policies (a run dir with its
+    ``config.yaml``; ``bounds/`` holds the time-optimal tables, not a policy)."""
+    if not PRETRAINED_DIR.is_dir():
+        return []
+    return sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file())
+
+
 def pretrained_dir(name: str) -> Path:
     """The directory of a shipped policy: an env id (its recommended policy, :data:`RECOMMENDED`)
     or the name of a directory of :data:`PRETRAINED_DIR`; ValueError naming what is allowed."""
-    shipped = sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file()) if PRETRAINED_DIR.is_dir() else []
+    shipped = shipped_policy_names()
     d = RECOMMENDED.get(name, name)
     if d not in shipped:
         raise ValueError(f"no shipped policy {name!r}; give an env id {sorted(RECOMMENDED)} or one of {shipped}")

@@ -71,6 +71,7 @@ __all__ = [
     "load_bounds",
     "set_bounds",
     "shipped_bounds_path",
+    "scenario_start",
     "solve_eval_starts",
     "start_key",
     "fly_law",
@@ -479,6 +480,12 @@ def _constant_guess(start: MissionStart, a: float, N: int) -> tuple[np.ndarray, 
     return np.array(x).T, np.full(N, float(a))
 
 
+def _constant_guesses(start: MissionStart, n: int, N: int) -> list[tuple[str, Callable[[], tuple[np.ndarray, np.ndarray]]]]:
+    # ``n`` constant-tension guesses of N intervals, the actions spread evenly inside (-1, 1).
+    levels = [-1.0 + 2.0 * (j + 1) / (n + 1) for j in range(n)]
+    return [(f"const_{a:+.2f}", lambda a=a: _constant_guess(start, a, N)) for a in levels]
+
+
 @dataclass
 class OptimalResult:
     """The minimum mission time of one start and its schedule.
@@ -584,10 +591,7 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
             g.append((f"best_N{best.N}", lambda: resample_guess(best.X, best.A, N, p.hold_steps)))
         if law["success"]:
             g.append(("law", lambda: resample_guess(X_law, A_law, N, p.hold_steps)))
-        for j in range(n_constant_guesses):
-            a = -1.0 + 2.0 * (j + 1) / (n_constant_guesses + 1)
-            g.append((f"const_{a:+.2f}", lambda a=a: _constant_guess(start, a, N)))
-        return g
+        return g + _constant_guesses(start, n_constant_guesses, N)
 
     best: HorizonSolve | None = None
     lo = p.hold_steps if n_low is None else int(n_low)
@@ -649,10 +653,7 @@ def guess_check(start: MissionStart, N_opt: int, n_constant: int = 3, max_iter: 
         if N <= p.hold_steps:
             continue
         guesses = [("law", lambda N=N: resample_guess(X_law, A_law, N, p.hold_steps))] if info["is_success"] else []
-        for j in range(n_constant):
-            a = -1.0 + 2.0 * (j + 1) / (n_constant + 1)
-            guesses.append((f"const_{a:+.2f}", lambda a=a, N=N: _constant_guess(start, a, N)))
-        for name, make in guesses:
+        for name, make in guesses + _constant_guesses(start, n_constant, N):
             r = solve_horizon(start, N, *make(), guess_name=name, max_iter=max_iter, **solve_kw)
             out.append({"N": N, "t_min": N * p.control_interval_min, "guess": name, "status": r.status,
                         "feasible": r.feasible, "iterations": r.iterations, "seconds": round(r.seconds, 2)})
@@ -686,6 +687,11 @@ BOUND_TABLE_VERSION = 1
 SHIPPED_BOUNDS = "pretrained/bounds/{env_id}.json"
 
 
+def scenario_start(env_id: str, evalset: Any, scenario: Mapping[str, Any]) -> MissionStart:
+    """The start of one scenario (``{"seed", "options"}``) of an evaluation set (its env kwargs)."""
+    return mission_start(env_id, seed=int(scenario["seed"]), options=scenario.get("options"), **evalset.env_kwargs)
+
+
 def eval_starts(env_id: str, names: Any = None, n_episodes: int = 10, n_missions: int | None = None,
                 env_kwargs: dict | None = None) -> list[tuple[str, int, MissionStart]]:
     """``(set name, episode, start)`` of every episode of the evaluation sets ``names`` (default all,
@@ -698,7 +704,7 @@ def eval_starts(env_id: str, names: Any = None, n_episodes: int = 10, n_missions
     out, seen = [], set()
     for name, es in sets.items():
         for i, sc in enumerate(es.scenarios):
-            st = mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **es.env_kwargs)
+            st = scenario_start(env_id, es, sc)
             if st.key() not in seen:
                 seen.add(st.key())
                 out.append((name, i, st))
@@ -816,8 +822,7 @@ def set_bounds(env_id: str, evalset: Any, table: Mapping[str, dict] | None = Non
         return [None] * len(evalset.scenarios)
     out = []
     for sc in evalset.scenarios:
-        st = mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **evalset.env_kwargs)
-        row = table.get(st.key())
+        row = table.get(scenario_start(env_id, evalset, sc).key())
         out.append(None if row is None or row.get("t_opt_min") is None else float(row["t_opt_min"]))
     return out
 

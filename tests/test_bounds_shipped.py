@@ -10,7 +10,7 @@ import pytest
 
 from agents import optimal
 from agents.evaluation.sets import eval_sets
-from agents.loading import PRETRAINED_DIR
+from agents.loading import PRETRAINED_DIR, shipped_policy_names
 
 #: Starts with a shipped bound, of the 50 of each env's evaluation sets (50: the table is complete).
 SHIPPED_ROWS = {"TetherDeploy-v0": 50, "TetherRetrieve-v0": 50}
@@ -50,7 +50,7 @@ def test_every_schedule_flies_to_its_bound_within_the_constraints(shipped):
         assert row["bracket_min"][0] is None or row["bracket_min"][0] < row["t_opt_min"]
 
 
-@pytest.mark.parametrize("model", sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file()))
+@pytest.mark.parametrize("model", shipped_policy_names())
 def test_the_shipped_comparisons_carry_the_tables_bounds(model):
     comp = json.loads((PRETRAINED_DIR / model / "comparison.json").read_text())
     table = optimal.load_bounds(comp["env_id"])

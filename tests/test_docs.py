@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from agents.loading import shipped_policy_names
+
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 PRETRAINED = ROOT / "agents" / "pretrained"
@@ -186,7 +188,7 @@ def test_docs_use_no_session_words_or_machine_paths(path):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("model", sorted(p.name for p in PRETRAINED.iterdir() if (p / "config.yaml").is_file()))
+@pytest.mark.parametrize("model", shipped_policy_names())
 def test_shipped_model_has_a_card_and_a_portable_command(model):
     card = PRETRAINED / model / "README.md"
     assert card.exists(), f"agents/pretrained/{model} has no model card (README.md)"

@@ -13,7 +13,7 @@ import pytest
 import agents
 import tether_env  # noqa: F401
 from agents import rate_tracking
-from agents.loading import PRETRAINED_DIR, RECOMMENDED, load_policy, load_pretrained, read_config
+from agents.loading import PRETRAINED_DIR, RECOMMENDED, load_policy, load_pretrained, read_config, shipped_policy_names
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -91,7 +91,7 @@ def test_a_residual_keeps_the_gains_it_was_trained_on(monkeypatch, tmp_path):
 
 
 def test_every_shipped_residual_records_its_base_gains():
-    for d in sorted(p for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file()):
+    for d in (PRETRAINED_DIR / n for n in shipped_policy_names()):
         cfg = read_config(d / "config.yaml")
         if cfg.get("residual_base") == "rate_tracking":
             rate_tracking.law_from_record(cfg["residual_base_gains"])  # a valid record

@@ -315,7 +315,7 @@ def step_hold_batch(
         done += k
         left[stopped] = 0
         if adapt:
-            _replan(y, h, left, done, stopped, limit, step_rate)
+            _replan(y, h, left, done, limit, step_rate)
         # Phase 2: only those with substeps left.
         while True:
             idx = np.flatnonzero(left > 0)
@@ -330,7 +330,7 @@ def step_hold_batch(
                 left[idx[out]] = 0
                 stopped[idx[out]] = True
             if adapt:
-                _replan(y, h, left, done, stopped, limit, step_rate, idx)
+                _replan(y, h, left, done, limit, step_rate, idx)
         bad = ~((np.abs(y[1]) < RATE_MAX) & (np.abs(y[3]) < RATE_MAX) & (np.abs(y[5]) < RATE_MAX))
     if phi_max_rad is None:
         bad |= stopped
@@ -339,7 +339,7 @@ def step_hold_batch(
     return y
 
 
-def _replan(y, h, left, done, stopped, limit, step_rate, idx=None) -> None:
+def _replan(y, h, left, done, limit, step_rate, idx=None) -> None:
     # step_hold's re-plan, in place, for the tethers (of idx) with substeps left whose last
     # substep ended too fast for its h.
     idx = np.flatnonzero(left > 0) if idx is None else idx[left[idx] > 0]

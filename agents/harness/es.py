@@ -257,7 +257,7 @@ def _write_run(cand: _Candidate, x: np.ndarray, out: Path, record: dict[str, Any
     cand.layer.set(x)
     out.mkdir(parents=True, exist_ok=True)
     (out / SAFE_MODEL_FILE).unlink(missing_ok=True)
-    (out / "model.zip").unlink(missing_ok=True)  # an older run's SB3 zip would shadow nothing, but mislead
+    (out / "model.zip").unlink(missing_ok=True)  # an older run's zip would load (with --trust) in place of it
     if cand.files.vecnormalize is not None:
         atomic_write(out / cand.files.vecnormalize.name, lambda tmp: shutil.copyfile(cand.files.vecnormalize, tmp))
     cfg = dict(cand.cfg)

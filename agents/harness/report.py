@@ -235,40 +235,38 @@ def _set_table(s: Mapping[str, Any]) -> list[str]:
     pols = s["policies"]
     names = list(pols)
     single = s["n_episodes"] == 1
-    bound = s.get("time_optimal")
-    # The time-optimal bound is a column of its own: its mean time and how many starts it covers.
-    extra = (lambda cell: [cell]) if bound else (lambda cell: [])
-    na = extra("")
-    lines = ["| metric | " + " | ".join(names + extra("time_optimal")) + " |",
-             "|---|" + "---|" * (len(names) + len(extra(0)))]
+    bound = s.get("time_optimal")  # a column of its own: how many starts it covers and their mean time
+
+    def row(label: str, cells: list[str], bound_cell: str = "") -> str:
+        return f"| {label} | " + " | ".join(cells + ([bound_cell] if bound else [])) + " |"
+
+    head = names + (["time_optimal"] if bound else [])
+    lines = ["| metric | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
     for m in METRICS:
         label, fmt = _LABELS[m]
         cells = []
         for n in names:
             mu, sd = pols[n][f"mean_{m}"], pols[n][f"std_{m}"]
             cells.append("n/a" if mu is None else (fmt.format(mu) if single else f"{fmt.format(mu)} ± {fmt.format(sd)}"))
-        lines.append(f"| {label} | " + " | ".join(cells + na) + " |")
+        lines.append(row(label, cells))
         if m == "success_rate":
-            lines.append("| successes | " + " | ".join(
-                [f"{pols[n]['n_successes']}/{pols[n]['n_episodes']}" for n in names]
-                + extra(f"{bound['n_bounded']}/{s['n_episodes']} bounded" if bound else "")) + " |")
-            lines.append("| mean mission time of successes [min] | " + " | ".join(
-                ["n/a" if pols[n]["mean_mission_time_successes_min"] is None else f"{pols[n]['mean_mission_time_successes_min']:.1f}"
-                 for n in names] + extra(f"{bound['mean_t_opt_min']:.1f}" if bound else "")) + " |")
+            lines.append(row("successes", [f"{pols[n]['n_successes']}/{pols[n]['n_episodes']}" for n in names],
+                             bound and f"{bound['n_bounded']}/{s['n_episodes']} bounded"))
+            lines.append(row("mean mission time of successes [min]",
+                             ["n/a" if pols[n]["mean_mission_time_successes_min"] is None
+                              else f"{pols[n]['mean_mission_time_successes_min']:.1f}" for n in names],
+                             bound and f"{bound['mean_t_opt_min']:.1f}"))
             if bound:
-                lines.append("| gap to the time-optimal bound | " + " | ".join(
-                    ["n/a" if pols[n]["optimality_gap"]["mean"] is None
-                     else f"{100 * pols[n]['optimality_gap']['mean']:+.1f} % ({pols[n]['optimality_gap']['n']})"
-                     for n in names] + na) + " |")
+                gaps = [pols[n]["optimality_gap"] for n in names]
+                lines.append(row("gap to the time-optimal bound",
+                                 ["n/a" if g["mean"] is None else f"{100 * g['mean']:+.1f} % ({g['n']})" for g in gaps]))
     ends = []
     for n in names:
         e0 = pols[n]["episodes"][0]
         ends.append(f"{e0['termination_reason'] or 'running'} at {e0['t_end_min']:.1f} min, R={e0['return']:.2f}")
-    if bound:
-        b0 = bound["t_opt_min"][0]
-        ends.append("n/a" if b0 is None else f"{b0:.1f} min")
-    lines.append(f"| episode 0 ({'exact case' if pols[names[0]]['episodes'][0].get('paper_case') else 'seed ' + str(s['seeds'][0])}) | "
-                 + " | ".join(ends) + " |")
+    b0 = bound["t_opt_min"][0] if bound else None
+    lines.append(row(f"episode 0 ({'exact case' if pols[names[0]]['episodes'][0].get('paper_case') else 'seed ' + str(s['seeds'][0])})",
+                     ends, "n/a" if b0 is None else f"{b0:.1f} min"))
     return lines
 
 

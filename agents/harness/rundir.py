@@ -135,13 +135,8 @@ def _write_pieces(model: Any, venv: Any, d: Path, with_buffer: bool, safe: bool 
     # The pickle-free policy (what loading reads; not in a checkpoint, which --resume reads), then
     # model.zip last: a reader that finds it finds its companions of the same save.
     if safe:
-        atomic_write(d / SAFE_MODEL_FILE, lambda t: save_policy_npz(model, t, _algo_name(model)))
+        atomic_write(d / SAFE_MODEL_FILE, lambda t: save_policy_npz(model, t))
     atomic_write(d / "model.zip", lambda t: model.save(t))
-
-
-def _algo_name(model: Any) -> str:
-    # The registry name of an SB3 algorithm (PPO -> "ppo"; DDPG is a TD3 subclass with its own name).
-    return type(model).__name__.lower()
 
 
 def save_run(model: Any, venv: Any, out: Path, with_buffer: bool) -> None:
@@ -229,7 +224,7 @@ def convert_model(run: Path) -> Path:
         raise ValueError(f"no model.zip in {run}")
     model = load_model(z, detect_algo(z))
     dst = z.with_name(SAFE_MODEL_FILE)
-    atomic_write(dst, lambda t: save_policy_npz(model, t, _algo_name(model)))
+    atomic_write(dst, lambda t: save_policy_npz(model, t))
     return dst
 
 
