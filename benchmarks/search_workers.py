@@ -10,7 +10,7 @@ generation's last end); then the ratio of the medians (2 workers over 1) of both
 workers a generation can hold a candidate more than its popsize (asked while the last ones ran),
 which the figures include.
 
-    python benchmarks/search_workers.py --generations 3 --popsize 8 --missions 16 --repeats 2
+    python benchmarks/search_workers.py --generations 3 --popsize 8 --missions 16 --repeats 2 [--flights 2]
 """
 
 from __future__ import annotations
@@ -46,10 +46,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--missions", type=int, default=16, help="training missions per generation")
     ap.add_argument("--paper-starts", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=2, help="pairs of (1 worker, 2 workers) runs")
+    ap.add_argument("--flights", type=int, default=0,
+                    help="also time this many pairs of one generation's flight alone, in one batch of popsize "
+                         "candidates and in one of popsize/2 (what each of 2 workers flies): their ratio is what 2 "
+                         "workers could reach if the study's bookkeeping cost nothing")
     args = ap.parse_args(argv)
     for name in ("generations", "popsize", "missions", "repeats"):
         if getattr(args, name) < 1:
             ap.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.flights < 0:
+        ap.error(f"--flights must be >= 0, got {args.flights}")
     import optuna
 
     from agents.harness import es
@@ -76,8 +82,37 @@ def main(argv: list[str] | None = None) -> int:
     for i, what in ((0, "whole run"), (1, "the search")):
         m1, m2 = (statistics.median(r[i] for r in rates[w]) for w in (1, 2))
         print(f"median generations/h, {what}: 1 worker {m1:.1f}, 2 workers {m2:.1f}; ratio 2/1 = {m2 / m1:.2f}x")
+    if args.flights:
+        flight_ceiling(args)
     print(f"(load average {os.getloadavg()[0]:.2f} at the end)")
     return 0
+
+
+def flight_ceiling(args: argparse.Namespace) -> None:
+    """Time generation 0's flight (``_Candidate.score_batch``) of popsize candidates and of half as
+    many, alternating, and print the medians and their ratio."""
+    import numpy as np
+    import torch
+
+    from agents.evaluation.seeds import es_train_seed
+    from agents.harness.es import _Candidate
+
+    torch.set_num_threads(1)  # as each ES worker
+    cand = _Candidate(Path(args.model))
+    x0 = cand.layer.get()
+    rng = np.random.default_rng(0)
+    xs = [x0 + 0.01 * rng.standard_normal(x0.size) for _ in range(args.popsize)]
+    half = -(-args.popsize // 2)
+    seed = es_train_seed(0, 0)
+    times: dict[int, list[float]] = {args.popsize: [], half: []}
+    for _ in range(args.flights):
+        for n in (args.popsize, half):
+            t0 = time.perf_counter()
+            cand.score_batch(xs[:n], seed, args.missions, args.paper_starts)
+            times[n].append(time.perf_counter() - t0)
+    m_full, m_half = (statistics.median(times[n]) for n in (args.popsize, half))
+    print(f"one generation's flight alone (median of {args.flights}): {args.popsize} candidates {m_full:.2f} s, "
+          f"{half} candidates {m_half:.2f} s; ratio = {m_full / m_half:.2f}x, the most 2 workers can reach")
 
 
 if __name__ == "__main__":

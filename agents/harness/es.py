@@ -105,6 +105,9 @@ RECORD_KEY = ES_RECORD_KEY
 #: Half-width of each parameter's search box around its start, in the layer's weight units: wide
 #: enough that CMA-ES never meets it (steps are ~0.01), so the box only maps the search onto [0, 1].
 BOX_HALF_WIDTH = 1.0
+#: How often (s) a worker that waits for the rest of its generation looks at the study again: a
+#: look is one read of the study under its lock, and a generation takes seconds.
+POLL_INTERVAL_S = 0.1
 #: Generation means a worker validates in one batch (each flies the whole validation set).
 VALIDATION_BATCH = 16
 #: Optuna's CmaEsSampler keeps its generation and optimizer in trial system attributes with this prefix.
@@ -343,9 +346,10 @@ class ESObjective:
         self.n_missions, self.n_paper_starts, self.residual_finish, self.n_val = n_missions, n_paper_starts, residual_finish, n_val
         self.verbose = verbose
         self._cand: _Candidate | None = None
+        self._gens: dict[int, int | None] = {}  # trial id -> CMA-ES generation, of the trials this process asked
 
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_cand": None}
+        return {**self.__dict__, "_cand": None, "_gens": {}}
 
     def candidate(self) -> "_Candidate":
         if self._cand is None:
@@ -373,46 +377,58 @@ class ESObjective:
     batch_size = 1
 
     def _generation(self, trial: Any) -> int | None:
-        self.params(trial)  # Optuna samples a trial's relative parameters (and its generation) at the first suggest
+        if trial._trial_id in self._gens:
+            return self._gens[trial._trial_id]
+        # Optuna samples a trial's relative parameters (and writes its generation) at its first
+        # suggest; the other suggests (a storage write each) wait for evaluate_batch, outside the lock.
+        name, x = _names(1)[0], self.x_start[0]
+        trial.suggest_float(name, x - BOX_HALF_WIDTH, x + BOX_HALF_WIDTH)
         attrs = trial.storage.get_trial_system_attrs(trial._trial_id)
         gen = attrs.get(_CMA + "generation")
         if gen is None and "fixed_params" not in attrs:
             raise ValueError(f"trial {trial.number} was not sampled by CMA-ES (the start must finish first)")
+        self._gens[trial._trial_id] = gen
         return gen
 
     #: Candidates per generation (set by :func:`finetune`); 0: no limit on asks (the sampler's own).
     popsize = 0
 
-    def _asked(self, study: Any) -> tuple[int | None, int, int]:
-        """(the latest generation, its trials asked, its trials complete) among running and complete trials."""
+    @staticmethod
+    def _asked(trials: Sequence[Any]) -> tuple[int | None, int, int]:
+        """(the latest generation, its trials asked, its trials complete) among the running and
+        complete ones of the study's ``trials``."""
         from optuna.trial import TrialState
 
         rows = [(t.system_attrs.get(_CMA + "generation"), t.state)
-                for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.COMPLETE))]
+                for t in trials if t.state in (TrialState.RUNNING, TrialState.COMPLETE)]
         gens = [g for g, _ in rows if g is not None]
         if not gens:
             return None, 0, 0
         g = max(gens)
         return g, sum(1 for x, _ in rows if x == g), sum(1 for x, st in rows if x == g and st == TrialState.COMPLETE)
 
-    def ready(self, study: Any) -> bool:
+    def ready(self, study: Any, trials: Sequence[Any]) -> bool:
         """False while the latest generation has all its candidates asked but not all finished: a
-        candidate asked now would be a surplus of that generation (the workers wait instead)."""
+        candidate asked now would be a surplus of that generation (the workers wait instead).
+        ``trials``: the study's, read under the lock."""
         if not self.popsize or self.batch_size >= self.popsize:
             return True  # one worker asks each generation whole: nothing of it runs elsewhere
-        g, asked, complete = self._asked(study)
+        g, asked, complete = self._asked(trials)
         return g is None or asked < self.popsize or complete >= self.popsize
 
-    def batch_ends(self, trial: Any) -> bool:
+    def batch_ends(self, batch: Sequence[Any], before: Sequence[Any]) -> bool:
         """No more asks in this batch after the start (trial 0: CMA-ES reads its search space from
-        it), nor once the trial's generation has all its candidates."""
-        gen = self._generation(trial)
+        it), nor once the last trial's generation has all its candidates. ``batch``: the trials
+        asked so far in this batch, ``before``: the study's trials before its first ask (under
+        the lock nobody else asks meanwhile)."""
+        gen = self._generation(batch[-1])
         if gen is None:
             return True
         if not self.popsize or self.batch_size >= self.popsize:
             return False  # one worker: its batch of popsize is the generation
-        g, asked, _ = self._asked(trial.study)
-        return g == gen and asked >= self.popsize
+        g, asked, _ = self._asked(before)
+        asked = (asked if g == gen else 0) + sum(1 for t in batch if self._generation(t) == gen)
+        return asked >= self.popsize
 
     def evaluate_batch(self, trials: Sequence[Any]) -> list[float | None]:
         """The values of ``trials`` (None: past the run, pruned), each scored as :meth:`__call__`
@@ -438,9 +454,11 @@ class ESObjective:
                           flush=True)
         return values
 
-    def study_done(self, study: Any) -> bool:
-        """True once CMA-ES has made its last generation's update (the next ask is past the run)."""
-        return any(t.system_attrs.get(_CMA + "generation", -1) >= self.generations for t in study.get_trials(deepcopy=False))
+    def study_done(self, study: Any, trials: Sequence[Any] | None = None) -> bool:
+        """True once CMA-ES has made its last generation's update (the next ask is past the run).
+        ``trials``: the study's, read already."""
+        trials = study.get_trials(deepcopy=False) if trials is None else trials
+        return any(t.system_attrs.get(_CMA + "generation", -1) >= self.generations for t in trials)
 
 
 class ESValidation(ESObjective):
@@ -527,7 +545,7 @@ def finetune(model_dir: str | Path, out: str | Path, seed: int = 0, generations:
                 "validation_missions": n_val, "parameters": int(x_start.size)}
     url = storage or default_storage_url(out)
     kw = dict(storage_url=url, workers=workers, heartbeat_interval_s=heartbeat_interval_s, seed=seed, pruner="none",
-              n_evaluations=1)
+              n_evaluations=1, poll_interval_s=POLL_INTERVAL_S)
     search = TuneConfig(study_name=name, n_trials=1 + (generations + 1) * (popsize + workers), sampler="cmaes",
                         sampler_options={"x0": dict(zip(_names(x_start.size), x_start.tolist())),
                                          "sigma0": sigma0 / (2.0 * BOX_HALF_WIDTH), "popsize": popsize}, **kw)

@@ -5,7 +5,7 @@ The engine is written against an objective callable ``objective(trial) -> float`
 that spawned workers can run it), so it works the same for a real training run
 (:mod:`agents.harness.hyperparams_opt`), the classical gains (:mod:`agents.tune_classical`), the
 output-layer evolution strategy (:mod:`agents.harness.es`, CMA-ES as the study's sampler) and the
-millisecond objectives of the tests. An objective with a ``study_done(study) -> bool`` method
+millisecond objectives of the tests. An objective with a ``study_done(study, trials) -> bool`` method
 ends the study itself (e.g. after an evolution strategy's last generation).
 
 Rules that hold for every worker, on any machine, on the same storage URL and study name:
@@ -37,7 +37,7 @@ import warnings
 import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -444,12 +444,13 @@ class StudyCounts:
     failed: int
 
 
-def study_counts(study: Any) -> StudyCounts:
-    """Count the study's trials by state (finished = COMPLETE + PRUNED)."""
+def study_counts(study: Any, trials: Sequence[Any] | None = None) -> StudyCounts:
+    """Count the study's trials by state (finished = COMPLETE + PRUNED); ``trials``: a list read
+    from it already (one read of a study with running trials costs tens of ms)."""
     from optuna.trial import TrialState
 
     n = {s: 0 for s in TrialState}
-    for t in study.get_trials(deepcopy=False):
+    for t in study.get_trials(deepcopy=False) if trials is None else trials:
         n[t.state] += 1
     return StudyCounts(n[TrialState.COMPLETE] + n[TrialState.PRUNED], n[TrialState.RUNNING], n[TrialState.WAITING], n[TrialState.FAIL])
 
@@ -485,13 +486,13 @@ class _Signals:
             signal.signal(s, h)
 
 
-def _is_surplus(study: Any, number: int, n_trials: int) -> bool:
-    """True if the finished trials plus the running ones numbered below ``number`` already fill
-    the study: then two workers raced for the last slot and this one lost."""
+def _is_surplus(trials: Sequence[Any], number: int, n_trials: int) -> bool:
+    """True if, among the study's ``trials``, the finished ones plus the running ones numbered below
+    ``number`` already fill the study: then two workers raced for the last slot and this one lost."""
     from optuna.trial import TrialState
 
     done = ahead = 0
-    for t in study.get_trials(deepcopy=False):
+    for t in trials:
         if t.state in (TrialState.COMPLETE, TrialState.PRUNED):
             done += 1
         elif t.state == TrialState.RUNNING and t.number < number:
@@ -562,7 +563,7 @@ def run_worker(cfg: TuneConfig, objective: Objective, worker_index: int = 0) -> 
                     time.sleep(cfg.poll_interval_s)
                 continue
             with lock:
-                trial, done = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
+                trial, done, _ = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
             if done:
                 break
             if trial is None:
@@ -624,21 +625,25 @@ def _run_batch(cfg: TuneConfig, study: Any, storage: Any, lock: "StudyLock", obj
     from optuna.storages._heartbeat import get_heartbeat_thread
     from optuna.trial import TrialState
 
-    trials = []
+    trials: list = []
     done = False
     with lock:
         ready = getattr(objective, "ready", None)
-        if ready is not None and not ready(study):  # e.g. the rest of a generation runs elsewhere
+        if ready is not None:
             optuna.storages.fail_stale_trials(study)
-            c = study_counts(study)
-            study_done = getattr(objective, "study_done", None)
-            return "done" if c.running == 0 and study_done is not None and study_done(study) else "wait"
+            seen = study.get_trials(deepcopy=False)
+            if not ready(study, seen):  # e.g. the rest of a generation runs elsewhere
+                study_done = getattr(objective, "study_done", None)
+                ended = study_counts(study, seen).running == 0 and study_done is not None and study_done(study, seen)
+                return "done" if ended else "wait"
+        before = None  # the study's trials before this batch's first ask
         while len(trials) < batch:
-            trial, done = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
+            trial, done, seen = _next_trial(cfg, study, storage, getattr(objective, "study_done", None))
             if trial is None:
                 break
+            before = seen if before is None else before
             trials.append(trial)
-            if getattr(objective, "batch_ends", None) is not None and objective.batch_ends(trial):
+            if getattr(objective, "batch_ends", None) is not None and objective.batch_ends(trials, before):
                 break  # e.g. the last candidate of a generation: the next ask would update CMA-ES
     if not trials:
         return "done" if done else "wait"
@@ -684,27 +689,30 @@ def _run_batch(cfg: TuneConfig, study: Any, storage: Any, lock: "StudyLock", obj
 
 
 def _next_trial(cfg: TuneConfig, study: Any, storage: Any,
-                study_done: Callable[[Any], bool] | None = None) -> tuple[Any, bool]:
-    """Under the study lock: ``(trial to run or None, study done)``. ``study_done(study)``: an
-    objective's own end of the study (e.g. an evolution strategy's last generation), before
-    ``cfg.n_trials``."""
+                study_done: Callable[[Any, Sequence[Any]], bool] | None = None) -> tuple[Any, bool, list]:
+    """Under the study lock: ``(trial to run or None, study done, the study's trials before the
+    ask)``. ``study_done(study, trials)``: an objective's own end of the study (e.g. an evolution
+    strategy's last generation), before ``cfg.n_trials``. The study is read once: under the lock
+    only finished trials can change meanwhile, which none of the checks below miscounts."""
     import optuna
     from optuna.trial import TrialState
 
     optuna.storages.fail_stale_trials(study)  # a killed worker's trial -> FAIL -> retried
-    c = study_counts(study)
-    if c.finished >= cfg.n_trials or (study_done is not None and c.running == 0 and study_done(study)):
-        return None, True
-    if study_done is not None and study_done(study):
-        return None, False  # the last trials run elsewhere
+    trials = study.get_trials(deepcopy=False)
+    c = study_counts(study, trials)
+    ended = study_done is not None and study_done(study, trials)
+    if c.finished >= cfg.n_trials or (ended and c.running == 0):
+        return None, True, trials
+    if ended:
+        return None, False, trials  # the last trials run elsewhere
     if cfg.enqueued_only and c.waiting == 0:
         # Nothing waiting: done unless something still runs (a stale one comes back as WAITING);
         # failed ones stay failed (a rerun enqueues them again).
-        return None, c.running == 0
+        return None, c.running == 0, trials
     if not cfg.enqueued_only and c.finished + c.running >= cfg.n_trials:
-        return None, False
+        return None, False, trials
     # Under the lock the new trial's number is the number of trials so far.
-    study.sampler = make_sampler(cfg, len(study.get_trials(deepcopy=False)))
+    study.sampler = make_sampler(cfg, len(trials))
     trial = study.ask()
     # With the lock these cannot happen; they guard a storage whose lock is not honoured.
     if cfg.enqueued_only:
@@ -712,15 +720,15 @@ def _next_trial(cfg: TuneConfig, study: Any, storage: Any,
         if fixed is None or _is_duplicate(study, trial.number, fixed):
             trial.set_user_attr("surplus", True)
             study.tell(trial, state=TrialState.FAIL)
-            return None, False
-    elif _is_surplus(study, trial.number, cfg.n_trials):
+            return None, False, trials
+    elif _is_surplus(trials, trial.number, cfg.n_trials):
         fixed = storage.get_trial(trial._trial_id).system_attrs.get("fixed_params")
         trial.set_user_attr("surplus", True)
         study.tell(trial, state=TrialState.FAIL)
         if fixed:  # a popped retry: give it back
             study.enqueue_trial(fixed, user_attrs=dict(trial.user_attrs, surplus=False))
-        return None, False
-    return trial, False
+        return None, False, trials
+    return trial, False, trials
 
 
 def _tell(study: Any, trial: Any, state: Any, value: float | None, notes: Mapping[str, str]) -> bool:
