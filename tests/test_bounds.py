@@ -121,3 +121,61 @@ def test_the_comparison_shows_the_bound_column_and_each_gap():
     # no bound known: no column, no gap
     plain = build_comparison("TetherDeploy-v0", {}, {"missions": info}, {"missions": eps}, bounds={"missions": [None] * 3})
     assert "time_optimal" not in plain["sets"]["missions"] and "time_optimal" not in comparison_markdown(plain)
+
+
+def _seed_dir(tmp_path, model="selector_TetherDeploy-v0"):
+    import shutil
+
+    from agents.loading import PRETRAINED_DIR
+
+    src = PRETRAINED_DIR / model
+    for f in ["comparison.json", "summary.json", "summary.md", *(p.name for p in src.glob("comparison_seed*.json"))]:
+        shutil.copy(src / f, tmp_path / f)
+    for f in tmp_path.glob("comparison_seed*.json"):  # as they were before the bounds
+        c = json.loads(f.read_text())
+        c.pop("optimality_gap_definition", None)
+        for s in c["sets"].values():
+            s.pop("time_optimal", None)
+            for p in s["policies"].values():
+                p.pop("optimality_gap", None)
+        f.write_text(json.dumps(c, indent=2))
+    s = json.loads((tmp_path / "summary.json").read_text())
+    s["metrics"] = {k: v for k, v in s["metrics"].items() if not k.endswith("_optimality_gap")}
+    (tmp_path / "summary.json").write_text(json.dumps(s, indent=2))
+    return tmp_path
+
+
+def test_add_seed_gaps_gives_each_seed_the_bounds_and_the_summary_a_ci(tmp_path):
+    from agents.harness.multiseed import add_seed_gaps
+
+    d = _seed_dir(tmp_path)
+    before = json.loads((d / "summary.json").read_text())["metrics"]
+    new = add_seed_gaps(d)
+    assert set(new) == {"paper_optimality_gap", "randomized_optimality_gap", "missions_optimality_gap"}
+    comp = json.loads((d / "comparison.json").read_text())
+    seed1 = json.loads((d / "comparison_seed1.json").read_text())
+    for name in comp["sets"]:
+        assert seed1["sets"][name]["time_optimal"] == comp["sets"][name]["time_optimal"]
+    after = json.loads((d / "summary.json").read_text())["metrics"]
+    assert {k: v for k, v in after.items() if k in before} == before  # the rest stays as it was
+    assert after["missions_optimality_gap"]["per_seed"]["0"] == comp["sets"]["missions"]["policies"]["selector"]["optimality_gap"]["mean"]
+    assert "missions_optimality_gap" in (d / "summary.md").read_text()
+
+
+def test_add_seed_gaps_refuses_other_episodes_and_a_comparison_without_bounds(tmp_path):
+    from agents.harness.multiseed import add_seed_gaps, main
+
+    d = _seed_dir(tmp_path)
+    f = d / "comparison_seed2.json"
+    c = json.loads(f.read_text())
+    c["sets"]["missions"]["policies"]["rate_tracking"]["episodes"][3]["lm_km"] += 1.0
+    f.write_text(json.dumps(c))
+    with pytest.raises(ValueError, match="missions set is not comparison.json's"):
+        add_seed_gaps(d)
+    comp = json.loads((d / "comparison.json").read_text())
+    for s in comp["sets"].values():
+        s.pop("time_optimal")
+    (d / "comparison.json").write_text(json.dumps(comp))
+    with pytest.raises(ValueError, match="no time_optimal section"):
+        add_seed_gaps(d)
+    assert main(["--add-gaps", str(d)]) == 2

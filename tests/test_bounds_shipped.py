@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from agents import optimal
 from agents.evaluation.sets import eval_sets
+from agents.harness.report import optimality_gap
 from agents.loading import PRETRAINED_DIR, shipped_policy_names
 
 #: Starts with a shipped bound, of the 50 of each env's evaluation sets (50: the table is complete).
@@ -64,3 +66,26 @@ def test_the_shipped_comparisons_carry_the_tables_bounds(model):
                 assert p["optimality_gap"]["n"] <= s["time_optimal"]["n_bounded"]
         else:
             assert "time_optimal" not in s
+
+
+@pytest.mark.parametrize("model", shipped_policy_names())
+def test_every_seed_of_a_shipped_model_has_its_gap_and_the_summary_its_ci(model):
+    d = PRETRAINED_DIR / model
+    comp = json.loads((d / "comparison.json").read_text())
+    summary = json.loads((d / "summary.json").read_text())
+    files = sorted(d.glob("comparison_seed*.json"))
+    assert len(files) == len(summary["seeds"]) - 1 >= 2
+    learned = comp["sets"]["randomized"]["paired"]["learned"]
+    for name, s in comp["sets"].items():
+        per_seed = [s["policies"][learned]["optimality_gap"]["mean"]]
+        for f in files:
+            other = json.loads(f.read_text())["sets"][name]
+            assert other["time_optimal"] == s["time_optimal"], (f, name)
+            eps = other["policies"][learned]["episodes"]
+            assert other["policies"][learned]["optimality_gap"] == optimality_gap(eps, s["time_optimal"]["t_opt_min"])
+            per_seed.append(other["policies"][learned]["optimality_gap"]["mean"])
+        m = summary["metrics"][f"{name}_optimality_gap"]
+        assert m["n"] == len(summary["seeds"])
+        assert sorted(m["per_seed"].values()) == pytest.approx(sorted(per_seed))
+        assert m["mean"] == pytest.approx(np.mean(per_seed))
+        assert m["ci_low"] <= m["mean"] <= m["ci_high"]

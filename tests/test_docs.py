@@ -84,7 +84,8 @@ def expected_cells(model: str, set_name: str) -> list[list[str]]:
     """The numbers the row (model, set) must print in its six data cells: the mission-function
     baseline, the tuned law, the shipped learned policy, the learned policy over seeds (mean and
     95 % CI of success and time), the paired difference on fresh missions, and the law's and the
-    learned policy's mean gap to the time-optimal bound (%) with the episodes bounded of the set."""
+    learned policy's mean gap to the time-optimal bound (%) with the episodes bounded of the set,
+    then the learned policy's gap over its seeds (their number, the mean and 95 % CI, %)."""
     if set_name == "fresh":
         h = heldout_record(model)
         return [[], h["law"], h["policy"], [], h["paired"], []]
@@ -101,9 +102,11 @@ def expected_cells(model: str, set_name: str) -> list[list[str]]:
     seeds = [f"{s['mean']:.3f}", f"{s['ci_low']:.3f}", f"{s['ci_high']:.3f}",
              f"{t['mean']:.1f}", f"{t['ci_low']:.1f}", f"{t['ci_high']:.1f}"]
     bound = comp["sets"][set_name].get("time_optimal")
+    g = summ.get(f"{set_name}_optimality_gap")
     gaps = [] if bound is None else [
         *(f"{100 * pols[p]['optimality_gap']['mean']:.1f}" for p in ("rate_tracking", learned_name(comp))),
-        str(bound["n_bounded"]), str(comp["sets"][set_name]["n_episodes"])]
+        str(bound["n_bounded"]), str(comp["sets"][set_name]["n_episodes"]), str(g["n"]),
+        *(f"{100 * g[k]:.1f}" for k in ("mean", "ci_low", "ci_high"))]
     return [run("mission_function"), run("rate_tracking"), run(learned_name(comp)), seeds, [], gaps]
 
 

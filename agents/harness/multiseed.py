@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from agents.harness.tuning import TuneConfig, enqueue_fixed, open_study, run_study
+from tether_env.atomic import write_text_atomic
 
 #: A seed's run: ``seed -> {"metrics": {...}, "curve": [[t, r], ...]}``.
 SeedRun = Callable[[int], Mapping[str, Any]]
@@ -198,8 +200,8 @@ def write_summary(results: Mapping[int, Mapping[str, Any]], out_dir: str | Path,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize_seeds(results, seed=seed)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    (out / "summary.md").write_text(summary_markdown(summary, title))
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_text_atomic(out / "summary.md", summary_markdown(summary, title))
     summary["learning_curve"] = "learning_curve_seeds.png" if plot_seed_curves(results, out / "learning_curve_seeds.png", title) else None
     return summary
 
@@ -214,6 +216,18 @@ SET_METRICS = ("success_rate", "success_weighted_mission_time_min", "mean_missio
 SEED_VALUE_KEY = "mean_mission_time_min"
 
 
+def set_metrics(st: Mapping[str, Any], set_name: str, algo: str) -> dict[str, float]:
+    """The learned policy ``algo``'s :data:`SET_METRICS` on one set of a comparison
+    (``<set>_<metric>``), and its mean gap to the time-optimal bound (``<set>_optimality_gap``)
+    where the set has bounds."""
+    sp = st.get("policies", {}).get(algo, {})
+    out = {f"{set_name}_{k}": sp[k] for k in SET_METRICS if isinstance(sp.get(k), (int, float))}
+    gap = (sp.get("optimality_gap") or {}).get("mean")
+    if isinstance(gap, (int, float)):
+        out[f"{set_name}_optimality_gap"] = gap
+    return out
+
+
 def run_result(out: str | Path, algo: str) -> dict[str, Any]:
     """A finished run's ``{"metrics", "curve"}``: every ``mean_<metric>`` of the learned policy in
     ``comparison.json`` (plus ``success_rate``), its :data:`SET_METRICS` on each evaluation set
@@ -226,10 +240,7 @@ def run_result(out: str | Path, algo: str) -> dict[str, Any]:
     metrics = {k: pol[k] for k in pol if k.startswith("mean_") and (pol[k] is None or isinstance(pol[k], (int, float)))}
     metrics["success_rate"] = pol.get("success_rate", pol.get("mean_success_rate"))
     for set_name, st in comp.get("sets", {}).items():  # the paper case, randomized and mission sets
-        sp = st.get("policies", {}).get(algo, {})
-        for k in SET_METRICS:
-            if isinstance(sp.get(k), (int, float)):
-                metrics[f"{set_name}_{k}"] = sp[k]
+        metrics.update(set_metrics(st, set_name, algo))
     curve: list[list[float]] = []
     ep = out / "episodes.csv"
     if ep.is_file():
@@ -319,3 +330,91 @@ def _finish(results: Mapping[int, Mapping[str, Any]], seeds: Sequence[int], wher
     if missing:
         print(f"[train.py] seeds not finished (yet): {missing}", flush=True)
     return 0 if not missing else 1
+
+
+# ---------------------------------------------------------------------------------------------
+# The gap to the time-optimal bound, over a shipped model's seeds
+# ---------------------------------------------------------------------------------------------
+def add_seed_gaps(model_dir: str | Path) -> dict[str, Any]:
+    """Give a model dir's other seeds the optimality gap that ``comparison.json`` has.
+
+    Each ``comparison_seed<s>.json`` gets, from ``comparison.json``'s ``time_optimal`` sections,
+    the same bounds (:func:`agents.harness.report.add_bounds`): its sets must be the same episodes
+    (seeds, randomization, env kwargs and every episode's seed and mission), else ValueError. Then
+    ``summary.json`` (and ``summary.md``) gain ``<set>_optimality_gap``, the learned policy's mean
+    gap on each set, over the seeds, with the same bootstrap as its other metrics; the rest of the
+    summary stays as it is. Returns those new metrics."""
+    from agents.harness.report import add_bounds
+    from agents.safe_io import MAX_RESULT_BYTES, read_json_limited
+
+    d = Path(model_dir)
+    comp = read_json_limited(d / "comparison.json", MAX_RESULT_BYTES)
+    summary = read_json_limited(d / "summary.json", MAX_RESULT_BYTES)
+    bounded = {k: st["time_optimal"] for k, st in comp["sets"].items() if "time_optimal" in st}
+    if not bounded:
+        raise ValueError(f"{d / 'comparison.json'} has no time_optimal section: re-make it with train.py --evaluate {d}")
+    learned = {st["paired"]["learned"] for st in comp["sets"].values() if "paired" in st}
+    if len(learned) != 1:
+        raise ValueError(f"{d / 'comparison.json'} names no single learned policy in its paired sections: {sorted(learned)}")
+    algo = learned.pop()
+    files = {int(f.stem[len("comparison_seed"):]): f for f in d.glob("comparison_seed*.json")
+             if f.stem[len("comparison_seed"):].isdigit()}
+    shipped = [s for s in summary["seeds"] if s not in files]
+    if len(shipped) != 1 or sorted(files) != sorted(s for s in summary["seeds"] if s != shipped[0]):
+        raise ValueError(f"{d}: summary.json's seeds {summary['seeds']} should be the shipped one plus those of "
+                         f"comparison_seed<s>.json ({sorted(files)})")
+
+    def gaps(c: Mapping[str, Any]) -> dict[str, float]:
+        return {k: v for name, st in c["sets"].items() for k, v in set_metrics(st, name, algo).items()
+                if k.endswith("_optimality_gap")}
+
+    results = {shipped[0]: {"metrics": gaps(comp)}}
+    for s, f in sorted(files.items()):
+        other = read_json_limited(f, MAX_RESULT_BYTES)
+        for name in bounded:
+            a, b = comp["sets"][name], other["sets"].get(name, {})
+            if any(a.get(k) != b.get(k) for k in ("seeds", "randomize", "env_kwargs", "n_episodes")) or \
+                    _starts(a) != _starts(b):
+                raise ValueError(f"{f}: its {name} set is not comparison.json's (other episodes): no bounds for it")
+        add_bounds(other, {k: v["t_opt_min"] for k, v in bounded.items()}, next(iter(bounded.values()))["source"])
+        write_text_atomic(f, json.dumps(other, indent=2, allow_nan=False))
+        results[s] = {"metrics": gaps(other)}
+    new = summarize_seeds(results, confidence=summary["confidence"], seed=summary["bootstrap"]["seed"])["metrics"]
+    summary["metrics"].update(new)
+    write_text_atomic(d / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    md = d / "summary.md"
+    title = md.read_text(encoding="utf-8").splitlines()[0].removeprefix("# ") if md.is_file() else "Summary across seeds"
+    write_text_atomic(md, summary_markdown(summary, title))
+    return new
+
+
+def _starts(st: Mapping[str, Any]) -> list[tuple]:
+    # Each episode's seed and mission, of every policy of a comparison set.
+    return [(p, e.get("seed"), e.get("l0_km"), e.get("lm_km")) for p, pol in sorted(st.get("policies", {}).items())
+            for e in pol.get("episodes", [])]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m agents.harness.multiseed --add-gaps DIR [DIR ...]``: :func:`add_seed_gaps` of each dir."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m agents.harness.multiseed",
+                                 description="The optimality gap over a shipped model's seeds (summary.json).")
+    ap.add_argument("--add-gaps", nargs="+", required=True, metavar="DIR",
+                    help="model dirs with comparison.json (with time_optimal), comparison_seed<s>.json and summary.json")
+    args = ap.parse_args(argv)
+    for d in args.add_gaps:
+        try:
+            new = add_seed_gaps(d)
+        except (OSError, ValueError, KeyError) as e:
+            print(f"python -m agents.harness.multiseed: {d}: {e}", file=sys.stderr)
+            return 2
+        for k, m in new.items():
+            ci = "n/a" if m["ci_low"] is None else f"[{100 * m['ci_low']:+.1f}, {100 * m['ci_high']:+.1f}] %"
+            mean = "n/a" if m["mean"] is None else f"{100 * m['mean']:+.1f} %"
+            print(f"{d}: {k} over seeds {', '.join(m['per_seed'])}: mean {mean}, CI {ci}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -13,7 +13,7 @@ from agents.harness.config import _plain
 from agents.harness.rundir import write_text
 
 __all__ = ["METRICS", "MISSION_TIME_DEFINITION", "GAP_DEFINITION", "TUNED_LAW", "VERDICT_CONFIDENCE", "build_comparison",
-           "comparison_markdown", "optimality_gap",
+           "add_bounds", "comparison_markdown", "optimality_gap",
            "paired_difference", "summarize", "time_verdict", "verdict_lines", "write_comparison"]
 
 #: Metric name -> per-episode key. Each appears in comparison.json as ``mean_<name>`` and
@@ -159,6 +159,21 @@ def optimality_gap(episodes: Sequence[Mapping[str, Any]], bounds: Sequence[float
     return {"mean": float(np.mean(gaps)) if gaps else None, "n": len(gaps)}
 
 
+def add_bounds(comp: dict[str, Any], bounds: Mapping[str, Sequence[float | None]], source: str) -> dict[str, Any]:
+    """Give the comparison document ``comp``, in place, ``time_optimal`` on each set that ``bounds``
+    (set name -> each episode's bound, min, None where unknown) covers, each policy of it its
+    ``optimality_gap`` (:func:`optimality_gap`) and, with any, ``optimality_gap_definition``; returns ``comp``."""
+    for name, st in comp["sets"].items():
+        b = bounds.get(name)
+        if b is not None and any(v is not None for v in b):
+            st["time_optimal"] = _time_optimal_section(b, source)
+            for pol in st["policies"].values():
+                pol["optimality_gap"] = optimality_gap(pol["episodes"], b)
+    if any("time_optimal" in st for st in comp["sets"].values()):
+        comp["optimality_gap_definition"] = GAP_DEFINITION
+    return comp
+
+
 def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[str, Mapping[str, Any]],
                      episodes: Mapping[str, Mapping[str, list[dict]]], seed_policy: str = "",
                      skipped: Mapping[str, str] | None = None, learned: str | None = None,
@@ -193,11 +208,6 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
         paired = _paired_section(out_sets[name]["policies"], learned) if learned is not None else None
         if paired is not None:
             out_sets[name]["paired"] = paired
-        b = (bounds or {}).get(name)
-        if b is not None and any(v is not None for v in b):
-            out_sets[name]["time_optimal"] = _time_optimal_section(b, bounds_source)
-            for pol in out_sets[name]["policies"].values():
-                pol["optimality_gap"] = optimality_gap(pol["episodes"], b)
     top = "randomized" if "randomized" in out_sets else next(iter(out_sets))
     t = out_sets[top]
     comp = {
@@ -212,8 +222,7 @@ def build_comparison(env_id: str, env_kwargs: Mapping[str, Any], sets: Mapping[s
         "policies": t["policies"],
         "sets": out_sets,
     }
-    if any("time_optimal" in s for s in out_sets.values()):
-        comp["optimality_gap_definition"] = GAP_DEFINITION
+    add_bounds(comp, bounds or {}, bounds_source)
     if skipped:
         comp["policies_skipped"] = dict(skipped)
     return comp
