@@ -409,24 +409,36 @@ def _solve_counts(p, start, N, X0, A0, n_sub, theta_max_rad, box_margin, limit_m
 def solve_horizon(start: MissionStart, N: int, X_guess: np.ndarray, A_guess: np.ndarray, guess_name: str = "",
                   theta_max_deg: float = THETA_MAX_DEG, box_margin: float = BOX_MARGIN, limit_margin: float = LIMIT_MARGIN,
                   reg: float = 1e-4, max_iter: int = 400, tol: float = 1e-8, max_recounts: int = 4,
-                  verbose: bool = False) -> HorizonSolve:
+                  verbose: bool = False, prefix: Sequence[float] = ()) -> HorizonSolve:
     """The feasibility NLP of a deadline of ``N`` control intervals, from the guess ``X_guess`` (6, N+1)
     and ``A_guess`` (N,). The RK4 counts come from the guess's states; while the solution's own
     counts differ it is re-solved from itself with them (at most ``max_recounts`` times); an interval
     whose count changes again is pinned to the smaller count by bounding its start's rates (the
     count sits on a step of ``substep_count``'s ceil). A converged schedule is flown on the env
     (:func:`fly_schedule`) even if its counts did not settle: ``feasible`` means the flight succeeded
-    with every margin >= 0."""
+    with every margin >= 0.
+
+    ``prefix``: actions already flown from ``start`` (a receding-horizon re-solve, agents.nmpc). The
+    NLP then starts from the exact state those actions reach on the env, and the flown check flies
+    ``prefix`` followed by the schedule from ``start`` (so ``flown`` counts the prefix's steps too)."""
     p = start.params
     if N <= p.hold_steps:
         raise ValueError(f"N must exceed hold_steps = {p.hold_steps}, got {N}")
     t0 = time.perf_counter()
+    prefix = [float(a) for a in prefix]
+    x_start = start.state
+    if prefix:  # the env is deterministic: replaying the prefix gives the current state bit for bit
+        done = fly_schedule(start.env_id, start, prefix, theta_max_deg)
+        if done.steps != len(prefix) or done.reason:
+            raise ValueError(f"prefix of {len(prefix)} actions ends the episode after {done.steps} ({done.reason!r}); "
+                             "a re-solve needs a running episode")
+        x_start = tuple(float(v) for v in done.states[:, -1])
     n_sub = substep_counts(np.asarray(X_guess), p)
     X0, A0 = np.asarray(X_guess, dtype=np.float64), np.asarray(A_guess, dtype=np.float64)
     iters = 0
     pinned: set[int] = set()
     for r in range(max_recounts + 1):
-        status, it, Xs, As = _solve_counts(p, start.state, N, X0, A0, n_sub, math.radians(theta_max_deg), box_margin,
+        status, it, Xs, As = _solve_counts(p, x_start, N, X0, A0, n_sub, math.radians(theta_max_deg), box_margin,
                                            limit_margin, reg, max_iter, tol, verbose, sorted(pinned))
         iters += it
         converged = status in _SOLVED
@@ -444,7 +456,7 @@ def solve_horizon(start: MissionStart, N: int, X_guess: np.ndarray, A_guess: np.
         n_sub, X0, A0 = own, Xs, As
     else:
         status = "substep_counts_not_settled"
-    flown = fly_schedule(start.env_id, start, As, theta_max_deg)
+    flown = fly_schedule(start.env_id, start, prefix + As.tolist(), theta_max_deg)
     ok = flown.success and flown.min_margin >= 0.0
     return HorizonSolve(N, status, True, ok, Xs, As, n_sub, iters, time.perf_counter() - t0, guess_name, flown, r)
 

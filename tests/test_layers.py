@@ -17,7 +17,7 @@ PACKAGES = ("tether_env", "agents")
 AGENT_LAYERS = (
     ("policies", ("agents.safe_io", "agents.mission_function", "agents.length_rate", "agents.rate_tracking", "agents.gain_selector",
                   "agents.action_map", "agents.obs_stats", "agents.safe_model", "agents.learned", "agents.loading", "agents")),
-    ("evaluation", ("agents.evaluation", "agents.optimal")),
+    ("evaluation", ("agents.evaluation", "agents.optimal", "agents.nmpc")),
     ("engines", ("agents.harness", "agents.tune_classical", "agents.render_cli")),
 )
 

@@ -1,0 +1,237 @@
+"""A receding-horizon (NMPC) reference controller on :mod:`agents.optimal`'s transcription.
+
+A shrinking-horizon, deadline-tightening controller of one exact start:
+
+* at the episode's start it flies the tuned rate-tracking law from the start
+  (:func:`agents.optimal.fly_law`): its actions are the first plan and its mission time the first
+  deadline;
+* every ``resolve_every`` control intervals it re-solves, from the exact current state, the
+  feasibility NLP of :func:`agents.optimal.solve_horizon` with a deadline some intervals (the
+  tightening step) shorter than the plan's remaining time, warm-started from the plan's remaining part
+  time-compressed to that deadline (:func:`agents.optimal.resample_guess`), IPOPT capped at
+  ``max_iter`` iterations per NLP;
+* it adopts the new plan only if IPOPT converged and the actions flown so far followed by the new
+  plan fly, on a fresh env from the start, to a success with every constraint margin >= 0;
+  otherwise it keeps its plan, which stays feasible because the env is deterministic;
+* the tightening step starts at ``tighten`` intervals and is multiplied by ``growth`` after each
+  adopted plan and divided by it (down to one interval) after each refused one, and is at most
+  half the plan's remaining approach (its time less the hold): with a fixed step
+  the planned time falls by only ``tighten`` intervals per re-solve, and the state commits to a
+  slow approach before the deadline gets near the optimum (retrieval 5 -> 1 km at a 1-min
+  interval: 56 min with a fixed 2-interval step every 3 intervals, the optimum 33 min), and a
+  step that cannot fall below its first value stops short of the optimum (the deploy paper case:
+  37.2 min with steps of at least 10 intervals, the optimum 36.7 min);
+* between re-solves it applies its plan's actions.
+
+The exact state: the controller is an episode runner over a ``gym.make`` env of its own, and the
+state it re-solves from is the env's own internal state (``env.unwrapped.state``, nondimensional),
+not one reconstructed from the observation. The NLP's start is that state as reached by replaying
+the actions flown so far from the start on a fresh env (``solve_horizon(prefix=...)``); after every
+step the running env's state is checked to be, bit for bit, the state the adopted plan's flight
+reached (a RuntimeError otherwise), so the plan's feasibility check is the flight that happens.
+
+Every re-solve's wall time (s, the guess, IPOPT and the flown checks) is recorded, so that the
+compute per control step can be reported. The controller uses the env's full state: it is a
+reference (how close a state-feedback re-planner gets to the bound at what compute), not a policy
+of the observation.
+
+Needs the ``optimal`` extra (``casadi``, IPOPT bundled).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents import optimal
+from agents.optimal import THETA_MAX_DEG, FlownOutcome, MissionStart
+
+__all__ = ["NMPCFlight", "NMPCSolve", "NMPCController", "fly_nmpc"]
+
+
+@dataclass(frozen=True)
+class NMPCSolve:
+    """One re-solve: at control step ``step`` (intervals flown), the deadline ``N`` (intervals from
+    that step) tried, IPOPT's status and iterations, whether the plan was adopted, its wall time
+    (s) and, if adopted, the planned mission time (min)."""
+
+    step: int
+    N: int
+    status: str
+    iterations: int
+    adopted: bool
+    seconds: float
+    planned_t_min: float | None
+
+
+@dataclass
+class NMPCFlight:
+    """The NMPC's episode from one start.
+
+    ``actions`` (K,) in [-1, 1], ``states`` (6, K+1) nondimensional, ``t_end_min`` the env's time
+    (min) at the end, ``reason`` the env's termination reason; ``law_t_min`` / ``law_success``: the
+    tuned law's own flight from the start (the first plan); ``solves``: every re-solve in order;
+    ``law_seconds``: the wall time (s) of the law's flight; ``flown``: the actions replayed on a
+    fresh env (:func:`agents.optimal.fly_schedule`), with the per-step constraint margins.
+    """
+
+    env_id: str
+    start: MissionStart
+    success: bool
+    reason: str
+    steps: int
+    t_end_min: float
+    actions: np.ndarray
+    states: np.ndarray
+    law_success: bool
+    law_t_min: float
+    law_seconds: float
+    solves: list[NMPCSolve]
+    flown: FlownOutcome
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def solve_seconds(self) -> float:
+        """Total wall time (s) of the re-solves."""
+        return float(sum(s.seconds for s in self.solves))
+
+    @property
+    def seconds_per_solve(self) -> float:
+        """Mean wall time (s) of one re-solve (NaN without one)."""
+        return self.solve_seconds / len(self.solves) if self.solves else math.nan
+
+    @property
+    def seconds_per_step(self) -> float:
+        """Wall time (s) per control step: the law's flight and every re-solve over the steps flown."""
+        return (self.law_seconds + self.solve_seconds) / max(1, self.steps)
+
+    def summary(self) -> dict:
+        return {"env_id": self.env_id, "key": self.start.key(), "success": self.success, "reason": self.reason,
+                "steps": self.steps, "t_end_min": self.t_end_min, "law_success": self.law_success,
+                "law_t_min": self.law_t_min, "n_solves": len(self.solves),
+                "n_adopted": sum(s.adopted for s in self.solves), "seconds_per_solve": self.seconds_per_solve,
+                "seconds_per_step": self.seconds_per_step, "min_margin": self.flown.min_margin,
+                "settings": self.settings}
+
+
+def _int_arg(name: str, v: object, lo: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    return int(v)
+
+
+class NMPCController:
+    """The shrinking-horizon, deadline-tightening NMPC (see the module docstring).
+
+    ``resolve_every``: control intervals between re-solves (>= 1; an interval is the env's
+    ``control_interval_min``, 0.1 min by default); ``tighten``: the first tightening step, intervals by
+    which a re-solve's deadline undercuts the plan's remaining time (>= 1); ``max_iter``: IPOPT iterations per NLP
+    (>= 1); ``growth``: the factor (>= 1; 1 is a fixed step) of the tightening step after an
+    adopted plan (and its divisor after a refused one); ``max_recounts``: re-solves per NLP while its
+    RK4 counts change (>= 0, see :func:`agents.optimal.solve_horizon`); ``theta_max_deg``: the no-tumbling bound (deg, in (0, 180]).
+    """
+
+    def __init__(self, resolve_every: int = 10, tighten: int = 4, max_iter: int = 100, growth: float = 2.0,
+                 max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG) -> None:
+        self.resolve_every = _int_arg("resolve_every", resolve_every, 1)
+        self.tighten = _int_arg("tighten", tighten, 1)
+        self.max_iter = _int_arg("max_iter", max_iter, 1)
+        try:
+            g = float(growth)
+        except (TypeError, ValueError):
+            g = math.nan
+        if not (math.isfinite(g) and g >= 1.0):
+            raise ValueError(f"growth must be a factor >= 1, got {growth!r}")
+        self.growth = g
+        self.max_recounts = _int_arg("max_recounts", max_recounts, 0)
+        try:
+            th = float(theta_max_deg)
+        except (TypeError, ValueError):
+            th = math.nan
+        if not (math.isfinite(th) and 0.0 < th <= 180.0):
+            raise ValueError(f"theta_max_deg must be an angle in (0, 180] deg, got {theta_max_deg!r}")
+        self.theta_max_deg = th
+
+    def settings(self) -> dict:
+        return {"resolve_every": self.resolve_every, "tighten": self.tighten, "max_iter": self.max_iter,
+                "growth": self.growth, "max_recounts": self.max_recounts, "theta_max_deg": self.theta_max_deg}
+
+    def fly(self, start: MissionStart) -> NMPCFlight:
+        """Run one episode from ``start`` (:func:`agents.optimal.mission_start`) under the NMPC."""
+        if not isinstance(start, MissionStart):
+            raise ValueError(f"start must be an agents.optimal.MissionStart, got {type(start).__name__}")
+        if start.env_id not in optimal.ENV_IDS:
+            raise ValueError(f"start.env_id must be one of {optimal.ENV_IDS}, got {start.env_id!r}")
+        t0 = time.perf_counter()
+        X_law, A_law, law_info = optimal.fly_law(start)
+        law_seconds = time.perf_counter() - t0
+        p = start.params
+        # The plan: the actions still to fly and the exact env states they reach (from the current one).
+        plan_X, plan_A = np.asarray(X_law, dtype=np.float64), np.asarray(A_law, dtype=np.float64)
+        solves: list[NMPCSolve] = []
+        applied: list[float] = []
+        env = optimal._make_env(start.env_id, start.env_kwargs)
+        try:
+            env.reset(seed=start.seed, options=start.options)
+            u = env.unwrapped
+            if tuple(u.state) != tuple(start.state):
+                raise ValueError(f"the env's start {u.state} is not the given start {start.state}")
+            states = [tuple(u.state)]
+            info: dict = {"t_min": 0.0, "termination_reason": "", "is_success": False}
+            k = 0
+            step = float(self.tighten)
+            while plan_A.size:
+                M = plan_A.size
+                # at most half the remaining approach at once (a warm start from a plan compressed
+                # further rarely converges), and never below the hold (N > hold_steps)
+                cut = min(int(round(step)), max(self.tighten, (M - p.hold_steps) // 2))
+                N = M - cut
+                if k % self.resolve_every == 0 and N < M and N > p.hold_steps:
+                    plan_X, plan_A = self._resolve(start, applied, plan_X, plan_A, N, k, solves)
+                    step = step * self.growth if solves[-1].adopted else max(1.0, step / self.growth)
+                a = float(plan_A[0])
+                _, _, term, trunc, info = env.step(np.array([a], dtype=np.float64))  # float64: the exact action
+                applied.append(a)
+                states.append(tuple(u.state))
+                plan_X, plan_A = plan_X[:, 1:], plan_A[1:]
+                k += 1
+                # Determinism: the running env is where the adopted plan's own flight went.
+                if tuple(u.state) != tuple(plan_X[:, 0]):
+                    raise RuntimeError(f"step {k}: the env's state {u.state} is not the plan's {tuple(plan_X[:, 0])}")
+                if term or trunc:
+                    break
+        finally:
+            env.close()
+        acts = np.array(applied, dtype=np.float64)
+        flown = optimal.fly_schedule(start.env_id, start, acts, self.theta_max_deg)
+        return NMPCFlight(start.env_id, start, bool(info["is_success"]), str(info["termination_reason"]), len(acts),
+                          float(info["t_min"]), acts, np.array(states, dtype=np.float64).T, bool(law_info["is_success"]),
+                          float(law_info["t_min"]), law_seconds, solves, flown, self.settings())
+
+    def _resolve(self, start: MissionStart, applied: list[float], plan_X: np.ndarray, plan_A: np.ndarray, N: int,
+                 k: int, solves: list[NMPCSolve]) -> tuple[np.ndarray, np.ndarray]:
+        # One re-solve at step k: the new plan (its flown states from the current state) if adopted,
+        # else the current plan unchanged.
+        p = start.params
+        t0 = time.perf_counter()
+        Xg, Ag = optimal.resample_guess(plan_X, plan_A, N, p.hold_steps)
+        r = optimal.solve_horizon(start, N, Xg, Ag, guess_name=f"plan_step{k}", theta_max_deg=self.theta_max_deg,
+                                  max_iter=self.max_iter, max_recounts=self.max_recounts, prefix=applied)
+        # feasible: converged, and prefix + plan flew to a success with every margin >= 0
+        adopted = bool(r.feasible)
+        if adopted:
+            steps = r.flown.steps - len(applied)  # a success before the deadline ends the plan there
+            new_X, new_A = r.flown.states[:, len(applied):], r.A[:steps].copy()
+            planned = r.flown.t_end_min
+        secs = time.perf_counter() - t0
+        solves.append(NMPCSolve(k, N, r.status, r.iterations, adopted, secs, planned if adopted else None))
+        return (new_X, new_A) if adopted else (plan_X, plan_A)
+
+
+def fly_nmpc(start: MissionStart, resolve_every: int = 10, tighten: int = 4, max_iter: int = 100, growth: float = 2.0,
+             max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG) -> NMPCFlight:
+    """One episode from ``start`` under :class:`NMPCController` with these settings."""
+    return NMPCController(resolve_every, tighten, max_iter, growth, max_recounts, theta_max_deg).fly(start)

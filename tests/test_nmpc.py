@@ -1,0 +1,114 @@
+"""The NMPC reference controller (agents.nmpc): it succeeds, beats the law it starts from, cannot beat
+the time-optimal bound, flies within the constraints, is deterministic, and refuses bad settings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi", reason="agents.nmpc needs casadi (the 'optimal' extra)")
+
+from agents import nmpc, optimal  # noqa: E402
+
+#: A short mission: retrieval 5 -> 1 km at a 2-min control interval (the law: 37 intervals, a
+#: 3-interval hold); the NMPC's flight takes a few seconds, the bisection of its optimum ~10 s.
+SHORT = dict(env_id="TetherRetrieve-v0", l0_km=5.0, lm_km=1.0, control_interval_min=2.0)
+SETTINGS = dict(resolve_every=8, tighten=4, max_iter=100)
+
+
+@pytest.fixture(scope="module")
+def start():
+    return optimal.mission_start(SHORT["env_id"], SHORT["l0_km"], SHORT["lm_km"],
+                                 control_interval_min=SHORT["control_interval_min"])
+
+
+@pytest.fixture(scope="module")
+def flight(start):
+    return nmpc.fly_nmpc(start, **SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def optimum(start):
+    # n_low 10 (20 min) is checked, not assumed: optimal_schedule solves the bracket's lower end.
+    return optimal.optimal_schedule(start.env_id, start=start, n_low=10)
+
+
+def test_the_flight_succeeds_and_beats_the_law_it_starts_from(flight, start):
+    assert flight.law_success and flight.success and flight.reason == "success"
+    assert flight.t_end_min < flight.law_t_min
+    assert flight.steps == len(flight.actions) == flight.states.shape[1] - 1
+    assert flight.t_end_min == pytest.approx(flight.steps * start.params.control_interval_min)
+    # the time it flew is the last adopted plan's, and each adopted plan is faster than the one before
+    planned = [s.planned_t_min for s in flight.solves if s.adopted]
+    assert planned and planned[-1] == pytest.approx(flight.t_end_min)
+    assert all(b < a for a, b in zip([flight.law_t_min] + planned, planned))
+    assert all(s.seconds > 0 and s.iterations <= SETTINGS["max_iter"] * 3 for s in flight.solves)  # 1 + max_recounts NLPs
+    assert flight.seconds_per_step > 0 and flight.seconds_per_solve > 0
+
+
+def test_the_flight_cannot_beat_the_optimum(flight, optimum):
+    assert optimum.flown.success and optimum.bracket[0] == optimum.N_opt - 1
+    assert flight.t_end_min >= optimum.t_opt_min - 1e-9
+    assert all(s.planned_t_min >= optimum.t_opt_min - 1e-9 for s in flight.solves if s.adopted)
+
+
+def test_the_constraints_hold_at_every_flown_step(flight, start):
+    f = flight.flown
+    assert f.success and f.steps == flight.steps
+    np.testing.assert_array_equal(f.states, flight.states)  # the replay on a fresh env is the episode, bit for bit
+    for name, m in f.margins.items():
+        m = m[np.isfinite(m)]
+        assert m.size and m.min() >= 0.0, name
+    assert np.isfinite(f.margins["box"]).sum() == start.params.hold_steps
+    assert np.all(np.abs(flight.actions) <= 1.0)
+
+
+def test_the_same_start_gives_the_same_actions(flight, start):
+    again = nmpc.NMPCController(**SETTINGS).fly(start)
+    np.testing.assert_array_equal(again.actions, flight.actions)
+    assert [(s.step, s.N, s.status, s.adopted) for s in again.solves] == [(s.step, s.N, s.status, s.adopted)
+                                                                           for s in flight.solves]
+
+
+def test_a_refused_plan_is_kept(start):
+    # One IPOPT iteration converges nowhere: every re-solve is refused and the law's flight is flown.
+    f = nmpc.fly_nmpc(start, resolve_every=20, tighten=4, max_iter=1, max_recounts=0)
+    _, A_law, info = optimal.fly_law(start)
+    assert f.solves and not any(s.adopted for s in f.solves)
+    np.testing.assert_array_equal(f.actions, A_law)
+    assert f.success and f.t_end_min == info["t_min"] == f.law_t_min
+
+
+def test_a_re_solve_starts_from_the_state_the_prefix_reaches(start):
+    X, A, _ = optimal.fly_law(start)
+    k, p = 5, start.params
+    N = len(A) - k
+    r = optimal.solve_horizon(start, N, X[:, k:], A[k:], prefix=A[:k])
+    np.testing.assert_array_equal(r.X[:, 0], X[:, k])  # the NLP's first state is the env's, exactly
+    assert r.feasible and r.flown.steps == len(A)
+    with pytest.raises(ValueError, match="ends the episode"):
+        optimal.solve_horizon(start, p.hold_steps + 1, X[:, :p.hold_steps + 2], A[:p.hold_steps + 1], prefix=A)
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(resolve_every=0), "resolve_every must be an integer >= 1, got 0"),
+    (dict(resolve_every=2.5), "resolve_every must be an integer >= 1, got 2.5"),
+    (dict(tighten=0), "tighten must be an integer >= 1, got 0"),
+    (dict(tighten=True), "tighten must be an integer >= 1, got True"),
+    (dict(max_iter=0), "max_iter must be an integer >= 1, got 0"),
+    (dict(growth=0.5), "growth must be a factor >= 1, got 0.5"),
+    (dict(growth=math.nan), "growth must be a factor >= 1, got nan"),
+    (dict(max_recounts=-1), "max_recounts must be an integer >= 0, got -1"),
+    (dict(theta_max_deg=200.0), r"theta_max_deg must be an angle in \(0, 180\] deg, got 200.0"),
+    (dict(theta_max_deg="x"), r"theta_max_deg must be an angle in \(0, 180\] deg, got 'x'"),
+])
+def test_bad_settings_are_refused(kw, words):
+    with pytest.raises(ValueError, match=words):
+        nmpc.NMPCController(**kw)
+
+
+def test_a_start_that_is_not_a_mission_start_is_refused():
+    with pytest.raises(ValueError, match="start must be an agents.optimal.MissionStart, got dict"):
+        nmpc.NMPCController().fly({"env_id": "TetherDeploy-v0"})
