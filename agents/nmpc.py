@@ -21,6 +21,11 @@ A shrinking-horizon, deadline-tightening controller of one exact start:
   interval: 56 min with a fixed 2-interval step every 3 intervals, the optimum 33 min), and a
   step that cannot fall below its first value stops short of the optimum (the deploy paper case:
   37.2 min with steps of at least 10 intervals, the optimum 36.7 min);
+* a re-solve step is a short line search of up to ``max_tries`` NLPs from the same state, each
+  after the last with the step grown (adopted) or shrunk (refused): the early states leave the most
+  room, and a step changed only ``resolve_every`` intervals later meets a state committed to the
+  plan (the deploy paper case: with one NLP per re-solve step every 20 intervals it kept 37.2 min
+  from step 20 on, every later deadline, down to one interval shorter, infeasible);
 * between re-solves it applies its plan's actions.
 
 The exact state: the controller is an episode runner over a ``gym.make`` env of its own, and the
@@ -131,11 +136,13 @@ class NMPCController:
     which a re-solve's deadline undercuts the plan's remaining time (>= 1); ``max_iter``: IPOPT iterations per NLP
     (>= 1); ``growth``: the factor (>= 1; 1 is a fixed step) of the tightening step after an
     adopted plan (and its divisor after a refused one); ``max_recounts``: re-solves per NLP while its
-    RK4 counts change (>= 0, see :func:`agents.optimal.solve_horizon`); ``theta_max_deg``: the no-tumbling bound (deg, in (0, 180]).
+    RK4 counts change (>= 0, see :func:`agents.optimal.solve_horizon`); ``max_tries``: NLPs per re-solve
+    step (>= 1), each with the step grown or shrunk by the last one's outcome; ``theta_max_deg``: the no-tumbling bound (deg, in (0, 180]).
     """
 
     def __init__(self, resolve_every: int = 10, tighten: int = 4, max_iter: int = 100, growth: float = 2.0,
-                 max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG) -> None:
+                 max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG, max_tries: int = 3) -> None:
+        self.max_tries = _int_arg("max_tries", max_tries, 1)
         self.resolve_every = _int_arg("resolve_every", resolve_every, 1)
         self.tighten = _int_arg("tighten", tighten, 1)
         self.max_iter = _int_arg("max_iter", max_iter, 1)
@@ -157,7 +164,8 @@ class NMPCController:
 
     def settings(self) -> dict:
         return {"resolve_every": self.resolve_every, "tighten": self.tighten, "max_iter": self.max_iter,
-                "growth": self.growth, "max_recounts": self.max_recounts, "theta_max_deg": self.theta_max_deg}
+                "growth": self.growth, "max_recounts": self.max_recounts, "theta_max_deg": self.theta_max_deg,
+                "max_tries": self.max_tries}
 
     def fly(self, start: MissionStart) -> NMPCFlight:
         """Run one episode from ``start`` (:func:`agents.optimal.mission_start`) under the NMPC."""
@@ -184,14 +192,21 @@ class NMPCController:
             k = 0
             step = float(self.tighten)
             while plan_A.size:
-                M = plan_A.size
-                # at most half the remaining approach at once (a warm start from a plan compressed
-                # further rarely converges), and never below the hold (N > hold_steps)
-                cut = min(int(round(step)), max(self.tighten, (M - p.hold_steps) // 2))
-                N = M - cut
-                if k % self.resolve_every == 0 and N < M and N > p.hold_steps:
+                for _ in range(self.max_tries if k % self.resolve_every == 0 else 0):
+                    M = plan_A.size
+                    # at most half the remaining approach at once (a warm start from a plan compressed
+                    # further rarely converges), and never below the hold (N > hold_steps)
+                    cut = min(int(round(step)), max(self.tighten, (M - p.hold_steps) // 2))
+                    N = M - cut
+                    if N >= M or N <= p.hold_steps:
+                        break
                     plan_X, plan_A = self._resolve(start, applied, plan_X, plan_A, N, k, solves)
-                    step = step * self.growth if solves[-1].adopted else max(1.0, step / self.growth)
+                    if solves[-1].adopted:
+                        step *= self.growth
+                    elif cut == 1:  # nothing shorter to try from this state
+                        break
+                    else:
+                        step = max(1.0, step / self.growth)
                 a = float(plan_A[0])
                 _, _, term, trunc, info = env.step(np.array([a], dtype=np.float64))  # float64: the exact action
                 applied.append(a)
@@ -232,6 +247,6 @@ class NMPCController:
 
 
 def fly_nmpc(start: MissionStart, resolve_every: int = 10, tighten: int = 4, max_iter: int = 100, growth: float = 2.0,
-             max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG) -> NMPCFlight:
+             max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG, max_tries: int = 3) -> NMPCFlight:
     """One episode from ``start`` under :class:`NMPCController` with these settings."""
-    return NMPCController(resolve_every, tighten, max_iter, growth, max_recounts, theta_max_deg).fly(start)
+    return NMPCController(resolve_every, tighten, max_iter, growth, max_recounts, theta_max_deg, max_tries).fly(start)

@@ -41,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tighten", type=int, default=4, help="the first tightening step (intervals)")
     ap.add_argument("--growth", type=float, default=2.0, help="the tightening step's factor after an adopted plan")
     ap.add_argument("--max-iter", type=int, default=100, help="IPOPT iterations per NLP")
+    ap.add_argument("--max-tries", type=int, default=3, help="NLPs per re-solve step (a refused plan retried smaller)")
     ap.add_argument("--json", default=None, help="also write the per-start summaries here")
     args = ap.parse_args(argv)
     if args.max_starts is not None and args.max_starts < 1:
@@ -48,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.skip < 0:
         ap.error(f"--skip must be >= 0, got {args.skip}")
     try:
-        ctl = NMPCController(args.resolve_every, args.tighten, args.max_iter, args.growth)
+        ctl = NMPCController(args.resolve_every, args.tighten, args.max_iter, args.growth, max_tries=args.max_tries)
     except ValueError as e:
         ap.error(str(e))
     from agents.evaluation.sets import eval_sets

@@ -15,7 +15,7 @@ from agents import nmpc, optimal  # noqa: E402
 #: A short mission: retrieval 5 -> 1 km at a 2-min control interval (the law: 37 intervals, a
 #: 3-interval hold); the NMPC's flight takes a few seconds, the bisection of its optimum ~10 s.
 SHORT = dict(env_id="TetherRetrieve-v0", l0_km=5.0, lm_km=1.0, control_interval_min=2.0)
-SETTINGS = dict(resolve_every=8, tighten=4, max_iter=100)
+SETTINGS = dict(resolve_every=8, tighten=4, max_iter=100, max_tries=3)
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +45,13 @@ def test_the_flight_succeeds_and_beats_the_law_it_starts_from(flight, start):
     assert planned and planned[-1] == pytest.approx(flight.t_end_min)
     assert all(b < a for a, b in zip([flight.law_t_min] + planned, planned))
     assert all(s.seconds > 0 and s.iterations <= SETTINGS["max_iter"] * 3 for s in flight.solves)  # 1 + max_recounts NLPs
+    # at one step at most max_tries NLPs: after a refused deadline a longer one (a smaller step), after
+    # an adopted one a shorter one
+    for k in {s.step for s in flight.solves}:
+        at = [s for s in flight.solves if s.step == k]
+        assert len(at) <= SETTINGS["max_tries"] and k % SETTINGS["resolve_every"] == 0
+        for a, b in zip(at, at[1:]):
+            assert b.N < a.N if a.adopted else b.N > a.N
     assert flight.seconds_per_step > 0 and flight.seconds_per_solve > 0
 
 
@@ -74,7 +81,7 @@ def test_the_same_start_gives_the_same_actions(flight, start):
 
 def test_a_refused_plan_is_kept(start):
     # One IPOPT iteration converges nowhere: every re-solve is refused and the law's flight is flown.
-    f = nmpc.fly_nmpc(start, resolve_every=20, tighten=4, max_iter=1, max_recounts=0)
+    f = nmpc.fly_nmpc(start, resolve_every=20, tighten=4, max_iter=1, max_recounts=0, max_tries=1)
     _, A_law, info = optimal.fly_law(start)
     assert f.solves and not any(s.adopted for s in f.solves)
     np.testing.assert_array_equal(f.actions, A_law)
@@ -101,6 +108,7 @@ def test_a_re_solve_starts_from_the_state_the_prefix_reaches(start):
     (dict(growth=0.5), "growth must be a factor >= 1, got 0.5"),
     (dict(growth=math.nan), "growth must be a factor >= 1, got nan"),
     (dict(max_recounts=-1), "max_recounts must be an integer >= 0, got -1"),
+    (dict(max_tries=0), "max_tries must be an integer >= 1, got 0"),
     (dict(theta_max_deg=200.0), r"theta_max_deg must be an angle in \(0, 180\] deg, got 200.0"),
     (dict(theta_max_deg="x"), r"theta_max_deg must be an angle in \(0, 180\] deg, got 'x'"),
 ])
