@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -167,8 +168,9 @@ class NMPCController:
                 "growth": self.growth, "max_recounts": self.max_recounts, "theta_max_deg": self.theta_max_deg,
                 "max_tries": self.max_tries}
 
-    def fly(self, start: MissionStart) -> NMPCFlight:
-        """Run one episode from ``start`` (:func:`agents.optimal.mission_start`) under the NMPC."""
+    def fly(self, start: MissionStart, log: Callable[[str], None] | None = None) -> NMPCFlight:
+        """Run one episode from ``start`` (:func:`agents.optimal.mission_start`) under the NMPC;
+        ``log`` (if given) is called with a line per re-solve."""
         if not isinstance(start, MissionStart):
             raise ValueError(f"start must be an agents.optimal.MissionStart, got {type(start).__name__}")
         if start.env_id not in optimal.ENV_IDS:
@@ -201,6 +203,10 @@ class NMPCController:
                     if N >= M or N <= p.hold_steps:
                         break
                     plan_X, plan_A = self._resolve(start, applied, plan_X, plan_A, N, k, solves)
+                    if log is not None:
+                        s = solves[-1]
+                        log(f"step {k}: deadline {N} intervals: {s.status}, {s.iterations} it, {s.seconds:.1f} s, "
+                            f"{'adopted, plan ' + format(s.planned_t_min, '.1f') + ' min' if s.adopted else 'refused'}")
                     if solves[-1].adopted:
                         step *= self.growth
                     elif cut == 1:  # nothing shorter to try from this state

@@ -42,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--growth", type=float, default=2.0, help="the tightening step's factor after an adopted plan")
     ap.add_argument("--max-iter", type=int, default=100, help="IPOPT iterations per NLP")
     ap.add_argument("--max-tries", type=int, default=3, help="NLPs per re-solve step (a refused plan retried smaller)")
+    ap.add_argument("--verbose", action="store_true", help="print a line per re-solve to stderr")
     ap.add_argument("--json", default=None, help="also write the per-start summaries here")
     args = ap.parse_args(argv)
     if args.max_starts is not None and args.max_starts < 1:
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for ep, sc in scenarios:
         st = optimal.scenario_start(args.env, es, sc)
-        f = ctl.fly(st)
+        f = ctl.fly(st, log=(lambda s: print(f"  episode {ep} {s}", file=sys.stderr, flush=True)) if args.verbose else None)
         b = bounds.get(st.key(), {}).get("t_opt_min")
         gap = f.t_end_min / b - 1.0 if (b and f.success) else None
         row = {**f.summary(), "episode": ep, "l0_km": st.params.l0_km, "lm_km": st.params.lm_km, "t_opt_min": b,
