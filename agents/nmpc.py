@@ -209,10 +209,12 @@ class NMPCController:
                             f"{'adopted, plan ' + format(s.planned_t_min, '.1f') + ' min' if s.adopted else 'refused'}")
                     if solves[-1].adopted:
                         step *= self.growth
-                    elif cut == 1:  # nothing shorter to try from this state
+                        continue
+                    # shrink from the cut tried (the step may exceed its cap); the same deadline
+                    # again from the same state would be refused again (determinism)
+                    step = max(1.0, cut / self.growth)
+                    if int(round(step)) >= cut:
                         break
-                    else:
-                        step = max(1.0, step / self.growth)
                 a = float(plan_A[0])
                 _, _, term, trunc, info = env.step(np.array([a], dtype=np.float64))  # float64: the exact action
                 applied.append(a)

@@ -13,9 +13,9 @@ pytest.importorskip("casadi", reason="agents.nmpc needs casadi (the 'optimal' ex
 from agents import nmpc, optimal  # noqa: E402
 
 #: A short mission: retrieval 5 -> 1 km at a 2-min control interval (the law: 37 intervals, a
-#: 3-interval hold); the NMPC's flight takes a few seconds, the bisection of its optimum ~10 s.
+#: 3-interval hold); the NMPC's flight takes ~5 s, the bisection of its optimum ~10 s.
 SHORT = dict(env_id="TetherRetrieve-v0", l0_km=5.0, lm_km=1.0, control_interval_min=2.0)
-SETTINGS = dict(resolve_every=8, tighten=4, max_iter=100, max_tries=3)
+SETTINGS = dict(resolve_every=12, tighten=4, max_iter=100, max_tries=2)
 
 
 @pytest.fixture(scope="module")
