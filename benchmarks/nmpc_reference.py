@@ -1,9 +1,9 @@
 """The NMPC reference controller (agents.nmpc) on evaluation starts: its mission time against the
 tuned law it starts from and the shipped time-optimal bound, and its compute.
 
-    python benchmarks/nmpc_reference.py --env TetherDeploy-v0 --set paper
-    python benchmarks/nmpc_reference.py --env TetherDeploy-v0 --set randomized --max-starts 4 --skip 1
-    python benchmarks/nmpc_reference.py --env TetherRetrieve-v0 --set paper --resolve-every 20 --tighten 10
+    python benchmarks/nmpc_reference.py --env TetherDeploy-v0 --set paper --resolve-every 20 --tighten 10
+    python benchmarks/nmpc_reference.py --env TetherDeploy-v0 --set randomized --skip 1 --max-starts 9 --resolve-every 20 --tighten 10
+    python benchmarks/nmpc_reference.py --env TetherRetrieve-v0 --set paper --resolve-every 100 --tighten 40 --max-iter 300
 
 Per start (one line each, as a markdown table): success, the NMPC's mission time (min), the law's,
 the shipped bound ``t_opt`` (``agents/pretrained/bounds/<env>.json``, blank where it has none), the
