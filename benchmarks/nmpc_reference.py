@@ -9,7 +9,8 @@ Per start (one line each, as a markdown table): success, the NMPC's mission time
 the shipped bound ``t_opt`` (``agents/pretrained/bounds/<env>.json``, blank where it has none), the
 gap ``t/t_opt - 1``, the re-solves (adopted/all), and the compute: wall seconds per re-solve and
 per control step (the law's flight and every re-solve over the steps flown). Then the means over
-the starts (the gap over those with a bound). ``--json PATH`` also writes every start's summary.
+the starts (the gap over those with a bound). ``--json PATH`` also writes every start's summary and
+actions, after each start.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents import optimal  # noqa: E402
 from agents.nmpc import NMPCController  # noqa: E402
+from tether_env.atomic import write_text_atomic  # noqa: E402
 
 
 def _fmt(v: float | None, spec: str) -> str:
@@ -43,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-iter", type=int, default=100, help="IPOPT iterations per NLP")
     ap.add_argument("--max-tries", type=int, default=3, help="NLPs per re-solve step (a refused plan retried smaller)")
     ap.add_argument("--verbose", action="store_true", help="print a line per re-solve to stderr")
-    ap.add_argument("--json", default=None, help="also write the per-start summaries here")
+    ap.add_argument("--json", default=None, help="also write each start's summary and actions here (after every start)")
     args = ap.parse_args(argv)
     if args.max_starts is not None and args.max_starts < 1:
         ap.error(f"--max-starts must be >= 1, got {args.max_starts}")
@@ -71,8 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         b = bounds.get(st.key(), {}).get("t_opt_min")
         gap = f.t_end_min / b - 1.0 if (b and f.success) else None
         row = {**f.summary(), "episode": ep, "l0_km": st.params.l0_km, "lm_km": st.params.lm_km, "t_opt_min": b,
-               "gap": gap, "solves": [s.__dict__ for s in f.solves]}
+               "gap": gap, "solves": [s.__dict__ for s in f.solves], "actions": f.actions.tolist()}
         rows.append(row)
+        if args.json:  # after every start: a killed run keeps what it flew
+            write_text_atomic(args.json, json.dumps(rows, indent=1, default=float) + "\n")
         print(f"| {ep} | {st.params.l0_km:.4g} -> {st.params.lm_km:.4g} | {f.success} | {f.t_end_min:.1f} | "
               f"{f.law_t_min:.1f}{'' if f.law_success else ' (failed)'} | {_fmt(b, '.1f')} | {_fmt(gap, '+.3f')} | "
               f"{row['n_adopted']}/{row['n_solves']} | {_fmt(f.seconds_per_solve, '.2f')} | "
@@ -88,8 +92,6 @@ def main(argv: list[str] | None = None) -> int:
           f"({sum(r['t_opt_min'] is not None for r in rows)} with a bound), gap {mean('gap'):+.4f}, "
           f"solves {mean('n_solves'):.1f}, {mean('seconds_per_solve'):.2f} s/solve, "
           f"{mean('seconds_per_step'):.3f} s/step; wall {time.perf_counter() - t0:.0f} s")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1, default=float) + "\n")
     return 0
 
 

@@ -155,7 +155,9 @@ def test_the_deploy_paper_case_beats_the_open_loop_search():
 
 @pytest.mark.slow
 def test_the_deploy_paper_case_optimum():
-    r = optimal.optimal_schedule("TetherDeploy-v0")
+    # The bracket starts at 35 min (optimal_schedule solves its lower end if the bisection ends
+    # there): the same optimum as from the hold, in 2 fewer bisection steps.
+    r = optimal.optimal_schedule("TetherDeploy-v0", n_low=350)
     assert r.flown.success and r.t_opt_min <= 39.7
     assert abs(r.flown.t_end_min - r.t_opt_min) <= r.start.params.control_interval_min + 1e-9
     assert r.bracket[0] == r.N_opt - 1 and math.isfinite(r.flown.min_margin) and r.flown.min_margin >= 0
