@@ -551,7 +551,7 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
                      n_constant_guesses: int = 0, max_iter: int = 400, log: Callable[[str], None] | None = None,
                      n_low: int | None = None, env_kwargs: dict | None = None, theta_max_deg: float = THETA_MAX_DEG,
                      box_margin: float = BOX_MARGIN, limit_margin: float = LIMIT_MARGIN, start: MissionStart | None = None,
-                     **solve_kw: Any) -> OptimalResult:
+                     schedule: Sequence[float] | None = None, **solve_kw: Any) -> OptimalResult:
     """The minimum mission time (min) of one start of ``env_id`` (lengths km; ``seed=None``: the exact
     start, see :func:`mission_start`) and its tension schedule.
 
@@ -564,6 +564,9 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
     ``env_kwargs``: more keyword arguments of ``gym.make`` (e.g. ``control_interval_min``);
     ``theta_max_deg``, ``box_margin``, ``limit_margin`` and ``solve_kw``: those of :func:`solve_horizon`.
     ``start``: a :class:`MissionStart` made already (then the mission arguments are not used).
+    ``schedule``: actions known to fly from the start to a success (e.g. :mod:`agents.nmpc`'s): solved
+    at its own deadline from its flight first, so that the bisection starts below it when it is
+    shorter than the law (ValueError if it does not fly to a success).
     """
     log = log or (lambda s: None)
     t0 = time.perf_counter()
@@ -619,6 +622,16 @@ def optimal_schedule(env_id: str, l0_km: float | None = None, lm_km: float | Non
             raise NoFeasibleSchedule(f"no feasible schedule at the upper deadline N = {hi} ({r.status})")
         best = _cut(r)  # a flown success before the deadline lowers it at once
         hi = best.N
+    if schedule is not None:
+        given = fly_schedule(env_id, start, schedule, theta_max_deg)
+        if not given.success:
+            raise ValueError(f"schedule does not fly to a success from this start ({given.reason or 'no end'} "
+                             f"after {given.steps} steps)")
+        if given.steps < hi:
+            A_given = np.asarray([float(a) for a in schedule][:given.steps])
+            r, _ = attempt(given.steps, [("schedule", lambda: (given.states, A_given))])
+            if r.feasible:
+                best, hi = _cut(r), min(hi, r.N)
     while True:
         while hi - lo > 1:
             mid = (lo + hi) // 2

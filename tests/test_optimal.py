@@ -194,3 +194,14 @@ def test_other_initial_guesses_agree_on_the_optimum(short):
     at, below = ([c for c in checks if c["N"] == n] for n in (short.N_opt, short.N_opt - 1))
     assert len(at) == len(below) == 2
     assert any(c["feasible"] for c in at) and not any(c["feasible"] for c in below)
+
+
+def test_a_given_schedule_starts_the_bisection_below_it(short):
+    """A schedule that flies (here the optimum's own) is solved at its own deadline first, and the
+    bisection goes on below it; one that does not fly to a success is a ValueError."""
+    p = short.start.params
+    res = optimal.optimal_schedule(SHORT["env_id"], start=short.start, schedule=list(short.actions), n_low=short.N_opt - 2)
+    assert res.N_opt == short.N_opt and res.flown.success
+    assert res.solves[0]["guess"] == "schedule" and res.solves[0]["N"] == short.N_opt
+    with pytest.raises(ValueError, match="does not fly to a success"):
+        optimal.optimal_schedule(SHORT["env_id"], start=short.start, schedule=[1.0] * (p.hold_steps + 2))
