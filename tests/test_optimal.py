@@ -200,7 +200,7 @@ def test_a_given_schedule_starts_the_bisection_below_it(short):
     """A schedule that flies (here the optimum's own) is solved at its own deadline first, and the
     bisection goes on below it; one that does not fly to a success is a ValueError."""
     p = short.start.params
-    res = optimal.optimal_schedule(SHORT["env_id"], start=short.start, schedule=list(short.actions), n_low=short.N_opt - 2)
+    res = optimal.optimal_schedule(SHORT["env_id"], start=short.start, schedule=list(short.actions), n_low=short.N_opt - 1)
     assert res.N_opt == short.N_opt and res.flown.success
     assert res.solves[0]["guess"] == "schedule" and res.solves[0]["N"] == short.N_opt
     with pytest.raises(ValueError, match="does not fly to a success"):
