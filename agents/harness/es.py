@@ -454,10 +454,9 @@ class ESObjective:
                           flush=True)
         return values
 
-    def study_done(self, study: Any, trials: Sequence[Any] | None = None) -> bool:
+    def study_done(self, study: Any, trials: Sequence[Any]) -> bool:
         """True once CMA-ES has made its last generation's update (the next ask is past the run).
-        ``trials``: the study's, read already."""
-        trials = study.get_trials(deepcopy=False) if trials is None else trials
+        ``trials``: the study's, read under the lock."""
         return any(t.system_attrs.get(_CMA + "generation", -1) >= self.generations for t in trials)
 
 
