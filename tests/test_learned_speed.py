@@ -475,6 +475,50 @@ def test_run_policy_gives_the_results_of_its_loop_indexed_by_the_alive_rows(scen
     assert len({r[1] for r in got}) > 1  # episodes end at different steps: the whole and the indexed step
 
 
+@pytest.mark.parametrize("scenario, deadline_min, learned", [
+    ("retrieve", None, True), ("deploy", None, False), ("retrieve", 60.0, False),
+])
+def test_parts_flown_in_one_batch_give_each_part_its_own_run(scenario, deadline_min, learned):
+    """run_parts flies missions, randomized paper starts and the exact start in one env batch; each
+    part's results are those of its own run_policy, bit for bit (a learned policy is called on each
+    part's rows alone)."""
+    from agents.evaluation.missions import PAPER_RANDOMIZE, paper_case
+    from agents.evaluation.rollout import Part, run_parts, run_policy
+    from agents.rate_tracking import RateTrackingPolicy
+    from agents.tune_classical import training_set
+
+    missions, rand = training_set(scenario, 5, 2)
+    if learned:
+        shipped = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+        calls = []
+
+        class Counted(LearnedPolicy):
+            def predict(self, observation, *args, **kwargs):
+                calls.append(len(observation))
+                return super().predict(observation, *args, **kwargs)
+
+        def make(fam):
+            from agents.action_map import ResidualMixer
+            from agents.loading import read_config
+
+            cfg = read_config(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0" / "config.yaml")
+            return Counted(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg),
+                           obs_dim=shipped.obs_dim)
+    else:
+        make = RateTrackingPolicy
+    paper = [paper_case(scenario)]
+    parts = [Part(missions, 1, 2, rand), Part(paper, 3, 502, PAPER_RANDOMIZE[scenario]),
+             Part(paper, 1, 2, {k: 0.0 for k in rand})]
+    got = run_parts(make, scenario, parts, deadline_min)
+    if learned:
+        assert max(calls) <= len(missions)  # never the parts' rows pooled
+    for res, part in zip(got, parts):
+        assert res == run_policy(make, scenario, part.missions, part.n_starts, part.seed, part.randomize,
+                                 deadline_min=deadline_min)
+    with pytest.raises(ValueError, match="parts is empty"):
+        run_parts(make, scenario, [])
+
+
 # -- the rows of an earlier decode serve a batch of some of its rows ----------------------------
 
 

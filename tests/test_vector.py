@@ -279,3 +279,30 @@ def test_the_batch_of_missions_follows_the_resets_and_the_row_subsets():
     paper.seed_envs([0, 1, 2], [0, 1, 2])
     paper.reset_envs(np.arange(3))
     assert isinstance(paper.mp, core.TaskParams) and paper._params(np.array([0, 2])) is paper.mp
+
+
+@pytest.mark.parametrize("env_id", ["TetherDeploy-v0", "TetherRetrieve-v0"])
+def test_a_batch_maps_float32_actions_as_the_env_does_on_one_mission_or_many(env_id):
+    """TetherBatch.step maps its actions in float64 as TetherEnv.step does, both on the family's own
+    scalar mission and on a MissionBatch: float32 actions give the single env's states bit for bit."""
+    from tether_env.envs import core
+    from tether_env.envs.tether_vector import TetherBatch
+
+    sc = "deploy" if env_id == "TetherDeploy-v0" else "retrieve"
+    p = core.make_params(sc, randomize=RANDOMIZE)
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1, 1, (25, 3)).astype(np.float32)
+    other = {"l0_km": p.l0_km * 1.5, "lm_km": p.lm_km}
+    for missions in (None, [None, other, None]):
+        b = TetherBatch(p, 3)
+        b.seed_envs([0, 1, 2], [10, 11, 12])
+        b.reset_envs(np.arange(3), missions=missions)
+        assert isinstance(b.mp, core.TaskParams) == (missions is None)
+        envs = [gym.make(env_id, randomize=RANDOMIZE) for _ in range(3)]
+        for i, env in enumerate(envs):
+            env.reset(seed=10 + i, options={"mission": (missions or [None] * 3)[i]} if missions and missions[i] else None)
+        for a in actions:
+            b.step(a)
+            for i, env in enumerate(envs):
+                env.step(a[i:i + 1])
+                np.testing.assert_array_equal(b.state[:, i], env.unwrapped.state, err_msg=f"env {i}")

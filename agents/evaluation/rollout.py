@@ -24,6 +24,19 @@ def run_law(gains: RateTrackingGains, scenario: str, missions: Sequence[tuple[fl
                       deadline_min=deadline_min)
 
 
+@dataclass(frozen=True)
+class Part:
+    """One block of episodes of :func:`run_parts`: ``n_starts`` seeded starts of each mission
+    (``(l0_km, lm_km)``), drawn within the half-widths ``randomize`` (None: the family's), on reset
+    seeds ``seed + i`` or, given ``seeds``, one per episode."""
+
+    missions: Sequence[tuple[float, float]]
+    n_starts: int
+    seed: int
+    randomize: dict | None = None
+    seeds: Sequence[int] | None = None
+
+
 def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float]], n_starts: int,
                seed: int, randomize: dict | None = None,
                seeds: Sequence[int] | None = None,
@@ -45,24 +58,60 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
     The env's step, the box distance and the results are elementwise per row, so each replica's
     results are those of its own run.
     """
+    [res] = run_parts(make_policy, scenario, [Part(missions, n_starts, seed, randomize, seeds)], deadline_min, replicas)
+    return res
+
+
+def run_parts(make_policy, scenario: str, parts: Sequence[Part], deadline_min: float | None = None,
+              replicas: int = 1) -> list[list[tuple[bool, float, int, float]]]:
+    """:func:`run_policy` of each of ``parts`` (their own missions, starts, seeds and widths), all
+    flown in one env batch: one result list per part, each the list its own :func:`run_policy`
+    gives, bit for bit.
+
+    One batch steps the env once per control interval for every part, where separate runs step it
+    once per part (the fixed numpy cost of a step is paid once). The policy is still called on each
+    part's rows alone (a network's rounding can depend on its row count), unless it has a
+    ``set_parts(starts)`` method: then it is told the offset of each part within a replica and
+    called once per step on every row (:class:`agents.harness.es`'s heads split the rows themselves).
+    Rows are replica-major over the parts in order: row ``r * n + starts[p] + i`` is replica ``r``
+    of part ``p``'s episode ``i``, ``n`` the episodes of all parts.
+    """
     check_deadline(scenario, deadline_min)
     if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
         raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
-    fam = family_params(scenario, randomize, deadline_min)
-    ms = [{"l0_km": m[0], "lm_km": m[1]} for m in missions for _ in range(n_starts)]
+    if not parts:
+        raise ValueError("parts is empty: give at least one Part")
+    fams = [family_params(scenario, p.randomize, deadline_min) for p in parts]
+    ms: list[dict] = []
+    seeds: list[int] = []
+    widths: list[dict] = []
+    starts: list[int] = []
+    for p, f in zip(parts, fams):
+        pm = [{"l0_km": m[0], "lm_km": m[1]} for m in p.missions for _ in range(p.n_starts)]
+        if p.seeds is None:
+            ps = [p.seed + i for i in range(len(pm))]
+        elif len(p.seeds) != len(pm):
+            raise ValueError(f"seeds must give one reset seed per episode ({len(pm)}), got {len(p.seeds)}")
+        else:
+            ps = [int(x) for x in p.seeds]
+        starts.append(len(ms))
+        ms += pm
+        seeds += ps
+        widths += [f.randomize] * len(pm)
     n1 = len(ms)
-    if seeds is None:
-        seeds = [seed + i for i in range(n1)]
-    elif len(seeds) != n1:
-        raise ValueError(f"seeds must give one reset seed per episode ({n1}), got {len(seeds)}")
-    ms, seeds = ms * replicas, list(seeds) * replicas
+    ms, seeds, widths = ms * replicas, seeds * replicas, widths * replicas
     n = len(ms)
+    fam = fams[0]  # the parts' families differ only in their start widths, which only the resets read
     b = TetherBatch(fam, n)
     b.seed_envs(list(range(n)), [int(x) for x in seeds])
-    b.reset_envs(np.arange(n), missions=ms)
+    b.reset_envs(np.arange(n), ranges=widths, missions=ms)
     pol = make_policy(fam)
     if hasattr(pol, "set_replicas"):
         pol.set_replicas(n1)
+    pooled = len(parts) == 1 or hasattr(pol, "set_parts")
+    if len(parts) > 1 and pooled:
+        pol.set_parts(np.array(starts))
+    part_of = np.searchsorted(np.array(starts), np.arange(n) % n1, side="right") - 1
     alive = np.ones(n, dtype=bool)
     t_end, ok, reason = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
     closest = np.full(n, np.inf)
@@ -74,9 +123,7 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
             # While every episode runs, the batch steps whole (slices, not index copies of every
             # array: the same numbers, the env's step is elementwise per row).
             rows = None if idx.size == n else idx
-            if hasattr(pol, "set_rows"):
-                pol.set_rows(idx)
-            a = np.asarray(pol.predict(b.obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
+            a = _predict(pol, b.obs, idx, None if pooled else part_of[idx])
             _, term, trunc = b.step(a, rows)
             d = box_distance(b.state if rows is None else b.state[:, idx], b._params(rows))
             if deadline_min is None:
@@ -91,7 +138,33 @@ def run_policy(make_policy, scenario: str, missions: Sequence[tuple[float, float
                 ok[end] = b.success[end]
                 reason[end] = b.reason[end]
                 alive[end] = False
-    return [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
+    res = [(bool(ok[i]), float(t_end[i]), int(reason[i]), float(closest[i])) for i in range(n)]
+    out = []
+    for k, p in enumerate(parts):
+        lo, hi = starts[k], (starts[k + 1] if k + 1 < len(starts) else n1)
+        out.append([res[r * n1 + j] for r in range(replicas) for j in range(lo, hi)])
+    return out
+
+
+def _predict(pol: Any, obs: np.ndarray, idx: np.ndarray, part: np.ndarray | None) -> np.ndarray:
+    # The actions of rows idx: one predict on them all, or (part given) one per part on its rows.
+    if part is None:
+        if hasattr(pol, "set_rows"):
+            pol.set_rows(idx)
+        return np.asarray(pol.predict(obs[idx], deterministic=True)[0]).reshape(len(idx), -1)[:, 0]
+    a = None
+    for k in np.unique(part):
+        sel = np.flatnonzero(part == k)
+        sub = idx[sel]
+        if hasattr(pol, "set_rows"):
+            pol.set_rows(sub)
+        ak = np.asarray(pol.predict(obs[sub], deterministic=True)[0]).reshape(len(sub), -1)[:, 0]
+        if a is None:
+            a = np.empty(len(idx), dtype=ak.dtype)  # the policy's own dtype, as a run of one part steps it
+        elif ak.dtype != a.dtype:
+            raise TypeError(f"the policy gave {a.dtype} actions on one part and {ak.dtype} on another")
+        a[sel] = ak
+    return a
 
 
 def check_deadline(scenario: str, deadline_min: float | None) -> None:

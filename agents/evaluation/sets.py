@@ -35,7 +35,7 @@ from agents.evaluation.missions import (
     strip_render_mode,
     training_set,
 )
-from agents.evaluation.rollout import EvalResult, run_policy, run_scenarios
+from agents.evaluation.rollout import EvalResult, Part, run_parts, run_scenarios
 from agents.evaluation.scores import score
 from agents.evaluation.seeds import (
     EVAL_SEEDS,
@@ -272,20 +272,24 @@ def run_training_set(make_policy, scenario: str, missions, rand, n_starts: int, 
     ``seed..``, half-widths ``rand``), ``paper_starts`` randomized paper-case starts
     (:data:`PAPER_RANDOMIZE`, seeds ``seed + 500..``) and the exact paper start counted ``exact`` times.
     With ``replicas`` R (:func:`run_policy`'s), a list of R such result lists, one per replica."""
-    dl, r = deadline_min, replicas or 1
-    parts = []
+    r = replicas or 1
+    parts, times = [], []
     if missions:
-        parts.append((1, run_policy(make_policy, scenario, missions, n_starts, seed, rand, deadline_min=dl, replicas=r)))
+        parts.append(Part(missions, n_starts, seed, rand))
+        times.append(1)
     paper = [paper_case(scenario)]
     if paper_starts:
-        parts.append((1, run_policy(make_policy, scenario, paper, paper_starts, seed + 500, PAPER_RANDOMIZE[scenario],
-                                    deadline_min=dl, replicas=r)))
+        parts.append(Part(paper, paper_starts, seed + 500, PAPER_RANDOMIZE[scenario]))
+        times.append(1)
     if exact:
-        parts.append((exact, run_policy(make_policy, scenario, paper, 1, seed, {k: 0.0 for k in rand}, deadline_min=dl,
-                                        replicas=r)))
+        parts.append(Part(paper, 1, seed, {k: 0.0 for k in rand}))
+        times.append(exact)
     out: list[list] = [[] for _ in range(r)]
-    for times, res in parts:
+    if not parts:
+        return out if replicas is not None else out[0]
+    # One env batch for every part (run_parts: the same episodes as a run of each).
+    for count, res in zip(times, run_parts(make_policy, scenario, parts, deadline_min, r)):
         n = len(res) // r
         for k in range(r):
-            out[k] += times * res[k * n:(k + 1) * n]
+            out[k] += count * res[k * n:(k + 1) * n]
     return out if replicas is not None else out[0]

@@ -158,9 +158,10 @@ class _Heads:
 
     Everything but the network is elementwise per row (the action map, the features, the
     observation statistics), so it runs once on the whole batch. The network runs once per
-    candidate on that candidate's active rows, after its weights are copied into the output layer,
-    exactly as a run of that candidate alone calls it (a matmul's rounding can depend on its row
-    count, so the rows are not pooled): each candidate's episodes are those of its own run, bit for bit.
+    candidate and part (:meth:`set_parts`) on that candidate's active rows of the part, after its
+    weights are copied into the output layer, exactly as a run of that candidate on that part alone
+    calls it (a matmul's rounding can depend on its row count, so the rows are not pooled): each
+    candidate's episodes are those of its own run, bit for bit.
     """
 
     def __init__(self, policy: LearnedPolicy, layer: "OutputLayer", xs: Sequence[np.ndarray]):
@@ -169,9 +170,15 @@ class _Heads:
         self.heads = [layer.tensors(x) for x in xs]
         self.n = None
         self.rows = None
+        self.starts = np.zeros(1, dtype=np.int64)
 
     def set_replicas(self, n: int) -> None:
         self.n = int(n)
+
+    def set_parts(self, starts: np.ndarray) -> None:
+        """The offset of each part within a replica (:func:`agents.evaluation.rollout.run_parts`):
+        the network runs on each candidate's rows of each part alone, as a run of that part does."""
+        self.starts = np.asarray(starts, dtype=np.int64)
 
     def set_rows(self, idx: np.ndarray) -> None:
         self.rows = np.asarray(idx)
@@ -184,13 +191,14 @@ class _Heads:
         full, batch, decoded = pol.network_input(np.asarray(observation, dtype=np.float32))
         net = pol._predictor()
         head = self.rows // self.n
+        group = head * len(self.starts) + np.searchsorted(self.starts, self.rows % self.n, side="right") - 1
         action = np.empty((len(full), 1), dtype=np.float32)
         params = self.layer.layer._parameters  # the dict the network reads the layer's tensors from
         saved = params["weight"], params["bias"]
         try:
-            for k in np.unique(head):  # ascending: the rows of each candidate, in the order its own run has them
-                sel = np.flatnonzero(head == k)
-                params["weight"], params["bias"] = self.heads[int(k)]
+            for g in np.unique(group):  # each candidate's rows of each part, in the order its own run has them
+                sel = np.flatnonzero(group == g)
+                params["weight"], params["bias"] = self.heads[int(g) // len(self.starts)]
                 sub = batch[sel]
                 a = net(sub) if net is not None else pol.model.predict(sub, deterministic=True)[0]
                 action[sel] = np.asarray(a, dtype=np.float32).reshape(len(sel), -1)

@@ -217,7 +217,9 @@ class TetherBatch:
         p = self._params(idx)
         sel = slice(None) if idx is None else idx
         old = self.state[:, sel]
-        t_hat = core.action_to_tension_hat(a, p)
+        # In float64, as TetherEnv.step maps its action: float32 actions on one mission's scalar
+        # params would otherwise map in float32.
+        t_hat = core.action_to_tension_hat(np.asarray(a, dtype=np.float64), p)
         self.tension_N[sel] = t_hat * p.newton_per_hat
         n_sub = dynamics.substep_count_batch(old, p.dtau, p.step_rate)
         # Each tether stops at its first substep with |phi| >= phi_max, as in TetherEnv.step.
