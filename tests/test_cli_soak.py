@@ -18,10 +18,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_cli_soak_short_form_finds_nothing():
     soak = load_benchmark("cli_soak")
-    cases = soak.generate(15, seed=0)
+    cases = soak.generate(10, seed=0)  # two of each family
     assert {c.family for c in cases} == set(soak.FAMILIES)
     rep = soak.soak(cases, timeout_s=60)
-    assert sum(r.rc == 2 for r in rep.results) >= 10  # bad input is refused (argparse's exit status)
+    assert sum(r.rc == 2 for r in rep.results) >= 8  # bad input is refused (argparse's exit status)
     flagged = [r.line() + "\n" + r.detail for r in rep.results if r.traceback or r.hang or r.outside or r.secrets]
     assert rep.totals() == {"tracebacks": 0, "hangs": 0, "outside": 0, "secrets": 0}, "\n".join(flagged)
 

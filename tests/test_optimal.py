@@ -119,10 +119,20 @@ def test_cli_bad_input(argv, words, tmp_path, capsys):
     assert words in err
 
 
-def test_cli_writes_the_optimum(short, tmp_path, capsys):
+def test_cli_writes_the_optimum(short, tmp_path, capsys, monkeypatch):
+    # The CLI hands its mission to optimal_schedule (here the fixture's own solve, of the same
+    # arguments) and writes what it returns.
+    calls = []
+
+    def solved(env_id, l0_km, lm_km, seed, **kw):
+        calls.append((env_id, l0_km, lm_km, seed, kw["env_kwargs"]))
+        return short
+
+    monkeypatch.setattr(optimal, "optimal_schedule", solved)
     out = tmp_path / "cli"
     assert optimal.main(["--env", SHORT["env_id"], "--l0-km", "5", "--lm-km", "1", "--control-interval-min", "1",
                          "--out", str(out), "--quiet"]) == 0
+    assert calls == [(SHORT["env_id"], SHORT["l0_km"], SHORT["lm_km"], None, SHORT["env_kwargs"])]
     line = capsys.readouterr().out.splitlines()[0]
     assert f"minimum time {short.t_opt_min:.1f} min" in line
     d = json.loads((out / "optimal.json").read_text())
@@ -143,7 +153,7 @@ def test_cli_refuses_an_existing_file_as_out(tmp_path, capsys):
 def test_the_deploy_paper_case_beats_the_open_loop_search():
     # One NLP: the exact paper deployment (1 -> 100 km) flies to a success at 39.7 min, the best
     # CMA-ES open-loop schedule's time, from the law's flight compressed to it; so the optimum is
-    # at most 39.7 min (the full bisection, ~1 min, is test_the_deploy_paper_case_optimum).
+    # at most 39.7 min (the shipped bound, 36.7 min, is test_the_shipped_deploy_paper_case_bound_is_bracketed).
     s = optimal.mission_start("TetherDeploy-v0")
     X, A, info = optimal.fly_law(s)
     assert info["is_success"]
@@ -154,13 +164,18 @@ def test_the_deploy_paper_case_beats_the_open_loop_search():
 
 
 @pytest.mark.slow
-def test_the_deploy_paper_case_optimum():
-    # The bracket starts at 35 min (optimal_schedule solves its lower end if the bisection ends
-    # there): the same optimum as from the hold, in 2 fewer bisection steps.
-    r = optimal.optimal_schedule("TetherDeploy-v0", n_low=350)
-    assert r.flown.success and r.t_opt_min <= 39.7
-    assert abs(r.flown.t_end_min - r.t_opt_min) <= r.start.params.control_interval_min + 1e-9
-    assert r.bracket[0] == r.N_opt - 1 and math.isfinite(r.flown.min_margin) and r.flown.min_margin >= 0
+def test_the_shipped_deploy_paper_case_bound_is_bracketed():
+    """The bound table's paper-case row, re-solved from its own schedule: that deadline is feasible
+    and flies, the one below it is not (the bisection's lower end, solved from the schedule and from
+    the law), and it is under the 39.7-min CMA-ES schedule. The whole bisection from the law is
+    test_the_bisection_brackets_the_optimum's, on a short mission."""
+    s = optimal.mission_start("TetherDeploy-v0")
+    row = optimal.load_bounds("TetherDeploy-v0")[s.key()]
+    r = optimal.optimal_schedule("TetherDeploy-v0", start=s, schedule=row["actions"], n_low=row["N_opt"] - 1)
+    assert r.N_opt == row["N_opt"] and r.t_opt_min == pytest.approx(row["t_opt_min"]) and r.t_opt_min <= 39.7
+    assert r.flown.success and abs(r.flown.t_end_min - r.t_opt_min) <= s.params.control_interval_min + 1e-9
+    assert r.bracket == (r.N_opt - 1, r.N_opt) and r.bracket_status[0] == "Infeasible_Problem_Detected"
+    assert math.isfinite(r.flown.min_margin) and r.flown.min_margin >= 0
 
 
 def test_cli_refuses_an_out_no_directory_can_be_made_in_before_the_solve(tmp_path, capsys):

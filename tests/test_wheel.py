@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -51,9 +52,13 @@ def _shipped(name: str) -> dict[str, list]:
 
 @pytest.mark.slow
 def test_the_wheel_flies_the_shipped_paper_cases_outside_the_checkout(tmp_path):
-    wheels, site = tmp_path / "wheels", tmp_path / "site"
+    wheels, site, src = tmp_path / "wheels", tmp_path / "site", tmp_path / "src"
+    # Built from a copy: setuptools writes build/ and *.egg-info beside the sources, and the
+    # checkout is not this test's to change (other tests watch it).
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".git", ".venv*", "build", "dist", "runs", "__pycache__", "*.egg-info", ".pytest_cache", ".ruff_cache"))
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "wheel", str(ROOT), "--no-deps", "--no-build-isolation", "-w", str(wheels)],
+    subprocess.run([*pip, "wheel", str(src), "--no-deps", "--no-build-isolation", "-w", str(wheels)],
                    check=True, capture_output=True, cwd=tmp_path)
     (whl,) = wheels.glob("tether_env-*.whl")
     subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(whl)], check=True, capture_output=True)
