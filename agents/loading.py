@@ -77,6 +77,8 @@ def detect_algo(model_zip: str | os.PathLike) -> str:
     for a gain selector's ``selector.json``."""
     if Path(model_zip).name == SELECTOR_MODEL_FILE:
         return SELECTOR_ALGO
+    if Path(model_zip).name == NMPC_MODEL_FILE:
+        return NMPC_ALGO
     if Path(model_zip).suffix == ".npz":
         return load_policy_npz(model_zip).algo
     data = _model_data(model_zip)
@@ -136,7 +138,7 @@ def find_run_files(path: str | os.PathLike, resume: bool = False) -> RunFiles:
 
     In a directory: ``policy.npz``, else ``model.zip``, else ``checkpoint/``'s (or
     ``.checkpoint.old/model.zip``), else a learned
-    gain selector's ``selector.json``, else the single visible ``*.zip`` (hidden files, such as
+    gain selector's ``selector.json``, else an NMPC run's ``nmpc.json``, else the single visible ``*.zip`` (hidden files, such as
     atomic-write temp files, are ignored). Companions are looked
     for next to the zip as ``vecnormalize.npz`` / ``replay_buffer.pkl`` / ``config.yaml`` or as
     ``<stem>_vecnormalize.npz`` etc.; a checkpoint directory's ``../config.yaml`` is used too.
@@ -150,7 +152,8 @@ def find_run_files(path: str | os.PathLike, resume: bool = False) -> RunFiles:
     if p.is_dir():
         # ".checkpoint.old" is complete when a kill hit the checkpoint swap (agents.harness.rundir).
         for cand in (p / SAFE_MODEL_FILE, p / "model.zip", p / "checkpoint" / SAFE_MODEL_FILE,
-                     p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip", p / SELECTOR_MODEL_FILE):
+                     p / "checkpoint" / "model.zip", p / ".checkpoint.old" / "model.zip", p / SELECTOR_MODEL_FILE,
+                     p / NMPC_MODEL_FILE):
             if resume and cand.name == SAFE_MODEL_FILE:
                 continue
             if _regular(cand):
@@ -279,6 +282,10 @@ def load_policy(
     if env_id is not None and isinstance(cfg.get("env_id"), str) and cfg["env_id"] != env_id:
         raise ValueError(f"{files.model} was trained on {cfg['env_id']}, not on {env_id}")
     algo = algo or cfg.get("algo") or detect_algo(files.model)
+    if algo == NMPC_ALGO or files.model.name == NMPC_MODEL_FILE:
+        # the NMPC plans from the env's exact state (an evaluation-layer tool), not from observations
+        raise ValueError(f"{files.model.parent} is an NMPC run dir: load it with agents.nmpc.NMPCPolicy.load, or "
+                         f"compare it with train.py --evaluate")
     if algo == SELECTOR_ALGO or files.model.name == SELECTOR_MODEL_FILE:
         if not isinstance(read_json_limited(files.model, MAX_SELECTOR_BYTES), dict):  # size and depth first
             raise ValueError(f"{files.model}: not a gain selector (a JSON object)")
@@ -348,7 +355,7 @@ def warn_untrained_missions(cfg: dict[str, Any], scenario: str, env_kwargs: dict
 
     from tether_env.envs.core import MISSION_RANGES_KM
 
-    if not cfg:
+    if not cfg or cfg.get("algo") == NMPC_ALGO:  # an NMPC is not trained: it plans each start
         return None
     trained = training_missions(cfg, scenario)
     kw = {k: v for k, v in (env_kwargs or {}).items() if v is not None}
@@ -392,6 +399,14 @@ SELECTOR_ALGO = "selector"
 SELECTOR_MODEL_FILE = "selector.json"
 
 
+#: The algorithm name of an NMPC run dir (:class:`agents.nmpc.NMPCPolicy`: flights planned per start).
+NMPC_ALGO = "nmpc"
+
+
+#: Its model file: the controller's settings and every flight it made, keyed by start.
+NMPC_MODEL_FILE = "nmpc.json"
+
+
 def policy_label(cfg: dict[str, Any], algo: str) -> str:
     """A saved policy's name in tables: its algorithm, ``<algo>_es`` after ES fine-tuning."""
     return f"{algo}_es" if isinstance(cfg.get(ES_RECORD_KEY), dict) else algo
@@ -408,10 +423,12 @@ RECOMMENDED = {
 
 def shipped_policy_names() -> list[str]:
     """The directories of :data:`PRETRAINED_DIR` that are shipped policies (a run dir with its
-    ``config.yaml``; ``bounds/`` holds the time-optimal tables, not a policy)."""
+    ``config.yaml``; ``bounds/`` holds the time-optimal tables and ``nmpc_*`` the NMPC reference's
+    flights, not policies of the observation)."""
     if not PRETRAINED_DIR.is_dir():
         return []
-    return sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / "config.yaml").is_file())
+    return sorted(p.name for p in PRETRAINED_DIR.iterdir()
+                  if (p / "config.yaml").is_file() and not (p / NMPC_MODEL_FILE).exists())
 
 
 def pretrained_dir(name: str) -> Path:

@@ -45,17 +45,26 @@ Needs the ``optimal`` extra (``casadi``, IPOPT bundled).
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from agents import optimal
+from agents.loading import NMPC_ALGO, NMPC_MODEL_FILE
 from agents.optimal import THETA_MAX_DEG, FlownOutcome, MissionStart
 
-__all__ = ["NMPCFlight", "NMPCSolve", "NMPCController", "fly_nmpc"]
+__all__ = ["NMPCFlight", "NMPCSolve", "NMPCController", "NMPCPolicy", "fly_nmpc", "NMPC_ALGO", "NMPC_MODEL_FILE"]
+
+#: Version of that file's format.
+NMPC_FILE_VERSION = 1
+#: The most bytes an NMPC file may have (a retrieval flight is ~40 KB of actions).
+MAX_NMPC_BYTES = 64 << 20
 
 
 @dataclass(frozen=True)
@@ -258,3 +267,140 @@ def fly_nmpc(start: MissionStart, resolve_every: int = 10, tighten: int = 4, max
              max_recounts: int = 2, theta_max_deg: float = THETA_MAX_DEG, max_tries: int = 3) -> NMPCFlight:
     """One episode from ``start`` under :class:`NMPCController` with these settings."""
     return NMPCController(resolve_every, tighten, max_iter, growth, max_recounts, theta_max_deg, max_tries).fly(start)
+
+
+class NMPCPolicy:
+    """The NMPC as a policy of :func:`agents.evaluation.rollout.run_scenarios` (``train.py
+    --evaluate`` of an NMPC run dir).
+
+    The controller re-plans from the env's exact state, which an observation does not hold, so the
+    policy flies each episode's start with :class:`NMPCController` before the episodes begin
+    (``begin_episodes``: the start of every scenario, :func:`agents.optimal.mission_start`) and then
+    replays that flight's actions row by row. The env is deterministic, so the replay is the flight,
+    bit for bit; the actions are float64 (``action_dtype``), as the controller stepped them.
+
+    ``flights`` maps a start's key (:meth:`agents.optimal.MissionStart.key`) to ``{"actions": [...],
+    "summary": {...}}`` (:meth:`NMPCFlight.summary`); a start already there is not flown again. With
+    ``save_to``, the settings and every flight are written there (:data:`NMPC_MODEL_FILE`'s format)
+    after each new flight and once the starts are known, atomically, so a killed evaluation keeps
+    every flight it finished. ``log`` (if given) gets a line per new flight.
+    """
+
+    name = NMPC_ALGO
+    action_dtype = np.float64
+
+    def __init__(self, env_id: str, controller: NMPCController, flights: Mapping[str, Mapping[str, Any]] | None = None,
+                 save_to: str | os.PathLike | None = None, log: Callable[[str], None] | None = None) -> None:
+        if env_id not in optimal.ENV_IDS:
+            raise ValueError(f"env_id must be one of {optimal.ENV_IDS}, got {env_id!r}")
+        if not isinstance(controller, NMPCController):
+            raise ValueError(f"controller must be an NMPCController, got {type(controller).__name__}")
+        self.env_id = env_id
+        self.controller = controller
+        self.flights: dict[str, dict[str, Any]] = {k: {"actions": list(v["actions"]), "summary": dict(v["summary"])}
+                                                   for k, v in (flights or {}).items()}
+        self.save_to = None if save_to is None else Path(save_to)
+        self.log = log
+        self._actions: list[np.ndarray] = []
+        self._k = np.zeros(0, dtype=np.int64)
+        self._rows: np.ndarray | None = None
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, save_to: str | os.PathLike | None = None,
+             log: Callable[[str], None] | None = None) -> "NMPCPolicy":
+        """The policy of an NMPC file (``nmpc.json``, or a run dir holding one); ValueError naming the
+        file for anything malformed."""
+        from agents.safe_io import read_json_limited
+
+        p = Path(path)
+        if p.is_dir():
+            p = p / NMPC_MODEL_FILE
+        if not p.is_file():
+            raise ValueError(f"{p} is not a regular file (an NMPC run dir holds {NMPC_MODEL_FILE})")
+        d = read_json_limited(p, MAX_NMPC_BYTES)
+        if not isinstance(d, dict) or d.get("format") != NMPC_FILE_VERSION:
+            raise ValueError(f"{p}: not an NMPC file of format {NMPC_FILE_VERSION} (a JSON object with 'format', "
+                             f"'env_id', 'settings' and 'flights')")
+        settings, flights = d.get("settings"), d.get("flights")
+        if not isinstance(settings, dict) or not isinstance(flights, dict):
+            raise ValueError(f"{p}: 'settings' and 'flights' must be JSON objects")
+        try:
+            ctl = NMPCController(**settings)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{p}: bad settings {settings}: {e}") from None
+        for key, f in flights.items():
+            acts = f.get("actions") if isinstance(f, dict) else None
+            if not isinstance(f, dict) or not isinstance(f.get("summary"), dict) or not isinstance(acts, list) or not acts:
+                raise ValueError(f"{p}: flight {key!r} must be an object with a non-empty 'actions' list and a 'summary'")
+            a = np.asarray(acts, dtype=object)
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and -1.0 <= x <= 1.0 for x in a):
+                raise ValueError(f"{p}: flight {key!r}: every action must be a number in [-1, 1]")
+        try:
+            return cls(d.get("env_id"), ctl, flights, save_to, log)
+        except ValueError as e:
+            raise ValueError(f"{p}: {e}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": NMPC_FILE_VERSION, "env_id": self.env_id, "settings": self.controller.settings(),
+                "flights": self.flights}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write :meth:`to_dict` to ``path`` atomically (floats by repr: the actions round-trip exactly)."""
+        from tether_env.atomic import write_text_atomic
+
+        write_text_atomic(path, json.dumps(self.to_dict()) + "\n")
+        return Path(path)
+
+    def begin_episodes(self, env_id: str, env_kwargs: Mapping[str, Any] | None, scenarios: Sequence[Mapping[str, Any]]) -> None:
+        """Know the episodes about to run (env ``i`` reset with ``scenarios[i]``), flying every start
+        not yet flown."""
+        if env_id != self.env_id:
+            raise ValueError(f"this NMPC flies {self.env_id}, not {env_id}")
+        kw = {k: v for k, v in (env_kwargs or {}).items() if k != "render_mode"}
+        acts = []
+        for i, sc in enumerate(scenarios):
+            st = optimal.mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **kw)
+            key = st.key()
+            if key not in self.flights:
+                t0 = time.perf_counter()
+                f = self.controller.fly(st)
+                summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in f.summary().items()}
+                self.flights[key] = {"actions": f.actions.tolist(), "summary": summary}
+                if self.log is not None:
+                    self.log(f"[nmpc] episode {i} ({st.params.l0_km:g} -> {st.params.lm_km:g} km): "
+                             f"{f.reason} at {f.t_end_min:.1f} min (the law {f.law_t_min:.1f}), "
+                             f"{sum(s.adopted for s in f.solves)}/{len(f.solves)} plans adopted, "
+                             f"{f.seconds_per_step:.3f} s a step, {time.perf_counter() - t0:.0f} s")
+                if self.save_to is not None:
+                    self.save(self.save_to)
+            acts.append(np.asarray(self.flights[key]["actions"], dtype=np.float64))
+        if self.save_to is not None:
+            self.save(self.save_to)
+        self._actions = acts
+        self._k = np.zeros(len(acts), dtype=np.int64)
+        self._rows = None
+
+    def set_rows(self, idx: np.ndarray) -> None:
+        """The episodes (indices into ``begin_episodes``' scenarios) of the next ``predict``'s rows."""
+        self._rows = np.asarray(idx, dtype=np.int64)
+
+    def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """``(N, 1)`` float64 actions: each row's episode's next NMPC action (the observation is not
+        read: the flight was planned from the exact state)."""
+        obs = np.asarray(obs)
+        n = 1 if obs.ndim == 1 else obs.shape[0]
+        rows = self._rows
+        if rows is None or rows.shape != (n,):
+            raise RuntimeError("NMPCPolicy.predict needs begin_episodes and then set_rows for its rows "
+                               "(it replays flights planned from each episode's exact start)")
+        out = np.empty((n, 1), dtype=np.float64)
+        for j, i in enumerate(rows):
+            k = int(self._k[i])
+            if k >= self._actions[i].size:
+                raise RuntimeError(f"episode {int(i)} runs past the {self._actions[i].size} actions of its NMPC flight: "
+                                   f"the env is not the one the flight was planned on")
+            out[j, 0] = self._actions[i][k]
+        self._k[rows] += 1
+        self._rows = None
+        return out, None

@@ -120,3 +120,97 @@ def test_bad_settings_are_refused(kw, words):
 def test_a_start_that_is_not_a_mission_start_is_refused():
     with pytest.raises(ValueError, match="start must be an agents.optimal.MissionStart, got dict"):
         nmpc.NMPCController().fly({"env_id": "TetherDeploy-v0"})
+
+
+# -- the NMPC as a policy of train.py --evaluate ------------------------------------------------
+NMPC_ARGS = ["--env", SHORT["env_id"], "--eval-env-kwargs", "l0_km=5", "lm_km=1", "control_interval_min=2",
+             "--eval-sets", "paper", "--resolve-every", "12", "--tighten", "4", "--max-tries", "2", "--no-plots"]
+
+
+@pytest.fixture(scope="module")
+def nmpc_run(tmp_path_factory):
+    from agents.harness import cli
+
+    d = tmp_path_factory.mktemp("nmpc_run")
+    assert cli.main(["nmpc", *NMPC_ARGS, "--out", str(d)]) == 0
+    return d
+
+
+def _nmpc_episode(d):
+    import json
+
+    comp = json.loads((d / "comparison.json").read_text())
+    return comp["sets"]["paper"]["policies"]["nmpc"]["episodes"][0], comp
+
+
+def test_train_py_nmpc_flies_the_controller_and_compares_it(nmpc_run, flight):
+    import json
+
+    ep, comp = _nmpc_episode(nmpc_run)
+    # the evaluation's episode is the controller's own flight from that start, bit for bit
+    assert ep["success"] and ep["t_end_min"] == flight.t_end_min
+    saved = json.loads((nmpc_run / "nmpc.json").read_text())
+    assert saved["settings"] == nmpc.NMPCController(**SETTINGS).settings()
+    [f] = saved["flights"].values()
+    assert f["actions"] == flight.actions.tolist() and f["summary"]["t_end_min"] == flight.t_end_min
+    assert set(comp["sets"]["paper"]["policies"]) >= {"nmpc", "rate_tracking", "mission_function"}
+    assert (nmpc_run / "config.yaml").read_text().startswith("algo: nmpc")
+
+
+def test_evaluate_replays_an_nmpc_run_without_solving(nmpc_run, tmp_path, monkeypatch):
+    import json
+
+    from agents.harness import cli
+
+    def no_solve(self, start, log=None):
+        raise AssertionError("the run dir holds this start's flight")
+
+    monkeypatch.setattr(nmpc.NMPCController, "fly", no_solve)
+    out = tmp_path / "eval"
+    assert cli.main(["--evaluate", str(nmpc_run), "--out", str(out), "--no-plots"]) == 0
+    a, _ = _nmpc_episode(nmpc_run)
+    b, _ = _nmpc_episode(out)
+    assert a == b
+    # the evaluation's out dir holds the flights too: it is an NMPC run dir itself
+    assert json.loads((out / "nmpc.json").read_text()) == json.loads((nmpc_run / "nmpc.json").read_text())
+
+
+def test_an_nmpc_run_refuses_other_settings_and_training(nmpc_run, capsys):
+    from agents.harness import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["nmpc", *NMPC_ARGS[:-7], "--resolve-every", "6", "--tighten", "4", "--out", str(nmpc_run)])
+    assert e.value.code == 2 and "pick another --out, or the same settings" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--resume", str(nmpc_run)])
+    assert e.value.code == 2 and "an NMPC run is not trained" in capsys.readouterr().err
+
+
+def test_an_nmpc_run_dir_is_not_a_policy_of_observations(nmpc_run):
+    from agents.loading import load_policy
+
+    with pytest.raises(ValueError, match="NMPC run dir"):
+        load_policy(nmpc_run)
+
+
+def test_the_nmpc_policy_refuses_a_bad_file_and_a_replay_that_runs_past_its_flight(nmpc_run, tmp_path):
+    import json
+
+    from agents.evaluation.sets import eval_sets, run_set
+
+    d = json.loads((nmpc_run / "nmpc.json").read_text())
+    bad = tmp_path / "nmpc.json"
+    for broken, match in ((dict(d, format=99), "format 1"),
+                          (dict(d, settings={**d["settings"], "tighten": 0}), "tighten"),
+                          (dict(d, flights={"k": {"actions": [0.5, 2.0], "summary": {}}}), r"\[-1, 1\]")):
+        bad.write_text(json.dumps(broken))
+        with pytest.raises(ValueError, match=match):
+            nmpc.NMPCPolicy.load(bad)
+    pol = nmpc.NMPCPolicy.load(nmpc_run)
+    with pytest.raises(RuntimeError, match="begin_episodes"):
+        pol.predict(np.zeros((1, 6)))
+    [key] = pol.flights
+    pol.flights[key]["actions"] = pol.flights[key]["actions"][:-3]  # stops short of the success
+    es = eval_sets(SHORT["env_id"], {k: v for k, v in SHORT.items() if k != "env_id"}, ["paper"])["paper"]
+    with pytest.raises(RuntimeError, match="runs past the"):
+        run_set(pol, SHORT["env_id"], es, record_history=False)

@@ -217,6 +217,12 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
     here (2-40 episodes: 0.4-1.0 s against 0.5-1.5 s of CPU per policy and set at 30 min), the vector
     env for large sets of short tethers.
 
+    A policy may have hooks: ``begin_episodes(env_id, env_kwargs, scenarios)`` is called before the
+    resets (a policy that plans each start, :class:`agents.nmpc.NMPCPolicy`), ``set_rows(idx)``
+    before each ``predict`` with the episodes its rows are, and ``action_dtype`` (default float32,
+    the dtype of SB3's action space) is the dtype its actions are stepped in (float64: the env maps
+    the action exactly as given).
+
     Per episode: ``seed``, ``paper_case`` (episode 0 with every width 0 and no mission draw),
     ``l0_km``, ``lm_km`` (its mission), ``success``, ``termination_reason``, ``t_end_min``,
     ``mission_time_min`` (the time of success; an episode that does not succeed -- failure or time
@@ -231,6 +237,9 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
         raise ValueError(f"backend must be 'envs' or 'vector', got {backend!r}")
     kw = strip_render_mode(env_kwargs)
     n = len(scenarios)
+    if hasattr(policy, "begin_episodes"):
+        policy.begin_episodes(env_id, kw, scenarios)
+    act_dtype = np.dtype(getattr(policy, "action_dtype", np.float32))
     stepper = _VectorStepper(env_id, kw, scenarios) if backend == "vector" else _EnvsStepper(env_id, kw, scenarios)
     try:
         fam = stepper.family
@@ -242,8 +251,10 @@ def run_scenarios(policy: Any, env_id: str, env_kwargs: Mapping[str, Any] | None
         hist: dict[str, list] = {k: [float(info[k][0])] for k in HISTORY_KEYS} if record_history else {}
         while not done.all():
             idx = np.flatnonzero(~done)
+            if hasattr(policy, "set_rows"):
+                policy.set_rows(idx)
             a, _ = policy.predict(obs[idx], deterministic=True)
-            o, r, end, info = stepper.step(idx, np.asarray(a, dtype=np.float32).reshape(len(idx), -1))
+            o, r, end, info = stepper.step(idx, np.asarray(a, dtype=act_dtype).reshape(len(idx), -1))
             obs[idx] = o
             ret[idx] += r
             peak[idx] = np.maximum(peak[idx], info["tension_N"])
@@ -343,7 +354,7 @@ class _VectorStepper:
         self.n = n
 
     def step(self, idx: np.ndarray, actions: np.ndarray):
-        act = np.zeros((self.n, 1), dtype=np.float32)
+        act = np.zeros((self.n, 1), dtype=actions.dtype)
         act[idx] = actions
         o, r, term, trunc, info = self.venv.step(act)
         return o[idx], r[idx], (term | trunc)[idx], {k: np.asarray(info[k])[idx] for k in _INFO_KEYS}

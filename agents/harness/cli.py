@@ -36,8 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
         "the mission-function baseline on a fixed, seeded scenario set.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=(
-            "Other engines, behind the same entry point: train.py es|selector|tune-law|recipe|render --help\n"
-            "(the output-layer ES, the gain selector, the law's gains, the recipes of the shipped policies, a GIF).\n\n"
+            "Other engines, behind the same entry point: train.py es|selector|tune-law|recipe|nmpc|render --help\n"
+            "(the output-layer ES, the gain selector, the law's gains, the recipes of the shipped policies,\n"
+            "the NMPC reference, a GIF).\n\n"
             "Hyperparameters come from tether_env/hyperparams/<algo>.yml (rl-zoo3 style, keyed by env id);\n"
             "--config replaces that file, --hyperparams overrides single keys. With --resume/--evaluate the run's\n"
             "saved config.yaml is the base instead. The comparison evaluates the trained policy (deterministic),\n"
@@ -241,6 +242,9 @@ def resolve(args: argparse.Namespace) -> Plan:
     if mode != "evaluate" and cfg.algo == C.SELECTOR_ALGO:
         raise UsageError(f"--{mode}: a gain selector is not trained by train.py; fit one with "
                          "python -m agents.harness.selector (train.py --evaluate reloads it)")
+    if mode != "evaluate" and cfg.algo == C.NMPC_ALGO:
+        raise UsageError(f"--{mode}: an NMPC run is not trained; fly one with train.py nmpc "
+                         "(train.py --evaluate reloads it)")
     if mode != "evaluate":
         if env_kwargs.get("render_mode") not in (None, "rgb_array"):  # the training envs (tether_env.sb3) draw no window
             raise UsageError(f"--env-kwargs / config env_kwargs: render_mode of the training envs must be None or "
@@ -271,14 +275,21 @@ def resolve(args: argparse.Namespace) -> Plan:
 def _evaluate(plan: Plan, cfg, out: Path) -> None:
     import yaml
 
+    from agents.harness import config as C
     from agents.harness.config import UsageError
     from agents.harness.experiment import Experiment
     from agents.harness.rundir import write_command, write_text
     from agents.loading import load_policy
 
     try:
-        policy = load_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
-                             device=cfg.device, trust=plan.trust)
+        if cfg.algo == C.NMPC_ALGO:
+            from agents.harness.nmpc_run import nmpc_policy
+
+            out.mkdir(parents=True, exist_ok=True)
+            policy = nmpc_policy(plan.files.model, cfg.env_id, out)
+        else:
+            policy = load_policy(plan.files.model, algo=cfg.algo, env_id=cfg.env_id, env_kwargs=cfg.eval_env_kwargs,
+                                 device=cfg.device, trust=plan.trust)
     except ValueError as e:  # a corrupt or foreign file: the user's input
         raise UsageError(f"--evaluate: {e}") from None
     from agents.loading import read_config, warn_untrained_missions
@@ -359,6 +370,7 @@ SUBCOMMANDS = {
     "tune-law": "agents.tune_classical",
     "recipe": "agents.harness.recipes",
     "render": "agents.render_cli",
+    "nmpc": "agents.harness.nmpc_run",
 }
 
 

@@ -46,6 +46,8 @@ ENV_IDS = ("TetherDeploy-v0", "TetherRetrieve-v0")
 ALGO_NAMES = ("ppo", "sac", "td3", "a2c", "ddpg")
 #: A learned gain selector (agents.gain_selector): evaluated by train.py, trained by agents.harness.selector.
 SELECTOR_ALGO = "selector"  # agents.loading.SELECTOR_ALGO
+#: An NMPC run (agents.nmpc): evaluated by train.py, flown by train.py nmpc.
+NMPC_ALGO = "nmpc"  # agents.loading.NMPC_ALGO
 OFF_POLICY = ("sac", "td3", "ddpg")
 #: The shipped hyperparameter files (beside this package in a clone and in site-packages alike).
 HYPERPARAMS_DIR = Path(__file__).resolve().parents[2] / "tether_env" / "hyperparams"
@@ -361,6 +363,10 @@ def check_hyperparams(algo: str, hp: Mapping[str, Any], n_envs: int) -> dict[str
         if hp:
             raise UsageError(f"a gain selector takes no hyperparameters (its fit is in the 'selector_fit' record), got {sorted(hp)}")
         return {}
+    if algo == NMPC_ALGO:  # the controller's settings live in its nmpc.json
+        if hp:
+            raise UsageError(f"an NMPC run takes no hyperparameters (its settings are in its nmpc.json), got {sorted(hp)}")
+        return {}
     cls = algo_class(algo)
     allowed = set(inspect.signature(cls.__init__).parameters) - {
         "self", "env", "policy", "verbose", "tensorboard_log", "seed", "device", "_init_setup_model"}
@@ -575,8 +581,9 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         s = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 - frozen: normalize in place
-        if self.algo not in ALGO_NAMES + (SELECTOR_ALGO,):
-            raise UsageError(f"algo must be one of {ALGO_NAMES} (or {SELECTOR_ALGO!r}, a saved gain selector), "
+        if self.algo not in ALGO_NAMES + (SELECTOR_ALGO, NMPC_ALGO):
+            raise UsageError(f"algo must be one of {ALGO_NAMES} (or {SELECTOR_ALGO!r}, a saved gain selector, or "
+                             f"{NMPC_ALGO!r}, an NMPC run), "
                              f"got {self.algo!r}")
         if self.env_id not in ENV_IDS:
             raise UsageError(f"env_id must be one of {ENV_IDS}, got {self.env_id!r}")
