@@ -214,3 +214,14 @@ def test_the_nmpc_policy_refuses_a_bad_file_and_a_replay_that_runs_past_its_flig
     es = eval_sets(SHORT["env_id"], {k: v for k, v in SHORT.items() if k != "env_id"}, ["paper"])["paper"]
     with pytest.raises(RuntimeError, match="runs past the"):
         run_set(pol, SHORT["env_id"], es, record_history=False)
+
+
+@pytest.mark.parametrize("bad, match", [(["--tighten", "0"], "tighten must be"), (["--eval-sets", "papr"], "papr"),
+                                        (["--eval-env-kwargs", "l0_km=abc"], "l0_km must be")])
+def test_train_py_nmpc_refuses_bad_input_before_writing(tmp_path, capsys, bad, match):
+    from agents.harness import cli
+
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        cli.main(["nmpc", "--env", "TetherDeploy-v0", *bad, "--out", str(out)])
+    assert e.value.code == 2 and match in capsys.readouterr().err and not out.exists()

@@ -71,11 +71,14 @@ def run_nmpc(env_id: str, out: str | Path, settings: dict[str, Any], eval_sets: 
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harness.nmpc_run") -> int:
-    from agents.harness.config import UsageError, parse_kv
+    from agents.harness.config import RunConfig, UsageError, parse_kv
     from agents.nmpc import NMPCController
+    from tether_env import env_scenario
+    from tether_env.envs.core import make_params
 
     d = NMPCController().settings()
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog=prog, description="The NMPC reference as a run dir: it flies every start of the "
+                                 "evaluation sets and compares itself with the laws (train.py --evaluate replays it).",
                                  epilog="A kill keeps every finished flight: the same command continues.")
     ap.add_argument("--env", required=True, choices=("TetherDeploy-v0", "TetherRetrieve-v0"))
     ap.add_argument("--out", required=True, type=Path, help="the run dir (the same one again continues it)")
@@ -101,6 +104,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
         check_out_dir(args.out)
         kw = parse_kv(args.eval_env_kwargs, "--eval-env-kwargs") if args.eval_env_kwargs is not None else None
         NMPCController(**settings)
+        RunConfig(algo=NMPC_ALGO, env_id=args.env, timesteps=0, **{k: v for k, v in (
+            ("eval_sets", args.eval_sets), ("eval_episodes", args.eval_episodes), ("eval_missions", args.eval_missions),
+            ("eval_env_kwargs", kw)) if v is not None})  # the sets' settings, checked before anything is written
+        make_params(env_scenario(args.env), **{k: v for k, v in (kw or {}).items() if k != "render_mode"})
     except (UsageError, ValueError) as e:
         ap.error(str(e))
     try:
