@@ -457,22 +457,24 @@ def test_run_policy_gives_the_results_of_its_loop_indexed_by_the_alive_rows(scen
     from agents.tune_classical import training_set
 
     missions, rand = training_set(scenario, 3, 2)
-    if learned:
-        shipped = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
-
-        def make(fam):
-            from agents.action_map import ResidualMixer
-            from agents.loading import read_config
-
-            cfg = read_config(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0" / "config.yaml")
-            return LearnedPolicy(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg),
-                                 obs_dim=shipped.obs_dim)
-    else:
-        make = RateTrackingPolicy
+    make = _shipped_es_factory(LearnedPolicy) if learned else RateTrackingPolicy
     got = run_policy(make, scenario, missions, 2, 40, rand, deadline_min=deadline_min)
     want = _reference_run_policy(make, scenario, missions, 2, 40, rand, deadline_min=deadline_min)
     assert got == want
     assert len({r[1] for r in got}) > 1  # episodes end at different steps: the whole and the indexed step
+
+
+def _shipped_es_factory(cls):
+    """A policy factory (``make(family)``) of the shipped retrieval ES model's network as ``cls``."""
+    from agents.action_map import ResidualMixer
+    from agents.loading import read_config
+
+    shipped = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
+    cfg = read_config(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0" / "config.yaml")
+
+    def make(fam):
+        return cls(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg), obs_dim=shipped.obs_dim)
+    return make
 
 
 @pytest.mark.parametrize("scenario, deadline_min, learned", [
@@ -488,24 +490,14 @@ def test_parts_flown_in_one_batch_give_each_part_its_own_run(scenario, deadline_
     from agents.tune_classical import training_set
 
     missions, rand = training_set(scenario, 5, 2)
-    if learned:
-        shipped = load_policy(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0")
-        calls = []
+    calls = []
 
-        class Counted(LearnedPolicy):
-            def predict(self, observation, *args, **kwargs):
-                calls.append(len(observation))
-                return super().predict(observation, *args, **kwargs)
+    class Counted(LearnedPolicy):
+        def predict(self, observation, *args, **kwargs):
+            calls.append(len(observation))
+            return super().predict(observation, *args, **kwargs)
 
-        def make(fam):
-            from agents.action_map import ResidualMixer
-            from agents.loading import read_config
-
-            cfg = read_config(PRETRAINED_DIR / "ppo_es_TetherRetrieve-v0" / "config.yaml")
-            return Counted(shipped.model, shipped.obs_norm, residual=ResidualMixer.from_config(fam, cfg),
-                           obs_dim=shipped.obs_dim)
-    else:
-        make = RateTrackingPolicy
+    make = _shipped_es_factory(Counted) if learned else RateTrackingPolicy
     paper = [paper_case(scenario)]
     parts = [Part(missions, 1, 2, rand), Part(paper, 3, 502, PAPER_RANDOMIZE[scenario]),
              Part(paper, 1, 2, {k: 0.0 for k in rand})]
