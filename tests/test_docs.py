@@ -191,7 +191,10 @@ def test_docs_use_no_session_words_or_machine_paths(path):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("model", shipped_policy_names())
+NMPC_RUNS = sorted(p.parent.name for p in PRETRAINED.glob("*/nmpc.json"))  # the NMPC reference's run dirs
+
+
+@pytest.mark.parametrize("model", shipped_policy_names() + NMPC_RUNS)
 def test_shipped_model_has_a_card_and_a_portable_command(model):
     card = PRETRAINED / model / "README.md"
     assert card.exists(), f"agents/pretrained/{model} has no model card (README.md)"

@@ -225,3 +225,24 @@ def test_train_py_nmpc_refuses_bad_input_before_writing(tmp_path, capsys, bad, m
     with pytest.raises(SystemExit) as e:
         cli.main(["nmpc", "--env", "TetherDeploy-v0", *bad, "--out", str(out)])
     assert e.value.code == 2 and match in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize("env_id", ["TetherDeploy-v0"])
+def test_the_shipped_nmpc_run_replays_to_its_comparison(env_id, tmp_path, monkeypatch):
+    import json
+
+    from agents.harness import cli
+    from agents.loading import PRETRAINED_DIR, shipped_policy_names
+
+    d = PRETRAINED_DIR / f"nmpc_{env_id}"
+    assert d.name not in shipped_policy_names()  # a reference, not a policy of the observation
+
+    def no_solve(self, start, log=None):
+        raise AssertionError("the shipped run holds every start of its sets")
+
+    monkeypatch.setattr(nmpc.NMPCController, "fly", no_solve)
+    assert cli.main(["--evaluate", str(d), "--out", str(tmp_path), "--no-plots"]) == 0
+    shipped = json.loads((d / "comparison.json").read_text())
+    assert json.loads((tmp_path / "comparison.json").read_text()) == shipped
+    for s in shipped["sets"].values():
+        assert s["policies"]["nmpc"]["success_rate"] == 1.0
