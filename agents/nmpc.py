@@ -283,14 +283,19 @@ class NMPCPolicy:
     "summary": {...}}`` (:meth:`NMPCFlight.summary`); a start already there is not flown again. With
     ``save_to``, the settings and every flight are written there (:data:`NMPC_MODEL_FILE`'s format)
     after each new flight and once the starts are known, atomically, so a killed evaluation keeps
-    every flight it finished. ``log`` (if given) gets a line per new flight.
+    every flight it finished. ``log`` (if given) gets a line per new flight. ``workers`` processes
+    fly the missing starts at once (each flight is single-threaded and deterministic, so the flights
+    are those of one process, bit for bit); it is not a setting and is not saved.
     """
 
     name = NMPC_ALGO
     action_dtype = np.float64
 
     def __init__(self, env_id: str, controller: NMPCController, flights: Mapping[str, Mapping[str, Any]] | None = None,
-                 save_to: str | os.PathLike | None = None, log: Callable[[str], None] | None = None) -> None:
+                 save_to: str | os.PathLike | None = None, log: Callable[[str], None] | None = None,
+                 workers: int = 1) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         if env_id not in optimal.ENV_IDS:
             raise ValueError(f"env_id must be one of {optimal.ENV_IDS}, got {env_id!r}")
         if not isinstance(controller, NMPCController):
@@ -301,13 +306,14 @@ class NMPCPolicy:
                                                    for k, v in (flights or {}).items()}
         self.save_to = None if save_to is None else Path(save_to)
         self.log = log
+        self.workers = workers
         self._actions: list[np.ndarray] = []
         self._k = np.zeros(0, dtype=np.int64)
         self._rows: np.ndarray | None = None
 
     @classmethod
     def load(cls, path: str | os.PathLike, save_to: str | os.PathLike | None = None,
-             log: Callable[[str], None] | None = None) -> "NMPCPolicy":
+             log: Callable[[str], None] | None = None, workers: int = 1) -> "NMPCPolicy":
         """The policy of an NMPC file (``nmpc.json``, or a run dir holding one); ValueError naming the
         file for anything malformed."""
         from agents.safe_io import read_json_limited
@@ -336,7 +342,7 @@ class NMPCPolicy:
             if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and -1.0 <= x <= 1.0 for x in a):
                 raise ValueError(f"{p}: flight {key!r}: every action must be a number in [-1, 1]")
         try:
-            return cls(d.get("env_id"), ctl, flights, save_to, log)
+            return cls(d.get("env_id"), ctl, flights, save_to, log, workers)
         except ValueError as e:
             raise ValueError(f"{p}: {e}") from None
 
@@ -357,28 +363,44 @@ class NMPCPolicy:
         if env_id != self.env_id:
             raise ValueError(f"this NMPC flies {self.env_id}, not {env_id}")
         kw = {k: v for k, v in (env_kwargs or {}).items() if k != "render_mode"}
-        acts = []
+        jobs, keys = {}, []
         for i, sc in enumerate(scenarios):
-            st = optimal.mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **kw)
-            key = st.key()
-            if key not in self.flights:
-                t0 = time.perf_counter()
-                f = self.controller.fly(st)
-                summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in f.summary().items()}
-                self.flights[key] = {"actions": f.actions.tolist(), "summary": summary}
-                if self.log is not None:
-                    self.log(f"[nmpc] episode {i} ({st.params.l0_km:g} -> {st.params.lm_km:g} km): "
-                             f"{f.reason} at {f.t_end_min:.1f} min (the law {f.law_t_min:.1f}), "
-                             f"{sum(s.adopted for s in f.solves)}/{len(f.solves)} plans adopted, "
-                             f"{f.seconds_per_step:.3f} s a step, {time.perf_counter() - t0:.0f} s")
-                if self.save_to is not None:
-                    self.save(self.save_to)
-            acts.append(np.asarray(self.flights[key]["actions"], dtype=np.float64))
+            seed, options = int(sc["seed"]), sc.get("options")
+            key = optimal.mission_start(env_id, seed=seed, options=options, **kw).key()
+            keys.append(key)
+            if key not in self.flights and key not in jobs:
+                jobs[key] = (i, (self.controller.settings(), env_id, seed, options, kw))
+        if self.workers == 1 or len(jobs) < 2:
+            flown = (_fly_start(job) for _, job in jobs.values())
+            self._keep(flown, jobs)
+        else:
+            import multiprocessing as mp
+
+            # spawn: a fresh interpreter per worker (no forked solver or torch state)
+            with mp.get_context("spawn").Pool(min(self.workers, len(jobs)), initializer=_ignore_sigint) as pool:
+                self._keep(pool.imap_unordered(_fly_start, [job for _, job in jobs.values()]), jobs)
         if self.save_to is not None:
             self.save(self.save_to)
+        acts = [np.asarray(self.flights[key]["actions"], dtype=np.float64) for key in keys]
         self._actions = acts
         self._k = np.zeros(len(acts), dtype=np.int64)
         self._rows = None
+
+    def _keep(self, flown, jobs: Mapping[str, tuple[int, Any]]) -> None:
+        # Store (and save, and log) each flight as it ends.
+        def num(v, fmt):
+            return "n/a" if v is None else format(v, fmt)
+
+        for key, flight, wall_s, l0_km, lm_km in flown:
+            self.flights[key] = flight
+            if self.log is not None:
+                s = flight["summary"]
+                self.log(f"[nmpc] episode {jobs[key][0]} ({l0_km:g} -> {lm_km:g} km): {s['reason']} at "
+                         f"{num(s['t_end_min'], '.1f')} min (the law {num(s['law_t_min'], '.1f')}), "
+                         f"{s['n_adopted']}/{s['n_solves']} plans adopted, {num(s['seconds_per_step'], '.3f')} s a "
+                         f"step, {wall_s:.0f} s")
+            if self.save_to is not None:
+                self.save(self.save_to)
 
     def set_rows(self, idx: np.ndarray) -> None:
         """The episodes (indices into ``begin_episodes``' scenarios) of the next ``predict``'s rows."""
@@ -404,3 +426,23 @@ class NMPCPolicy:
         self._k[rows] += 1
         self._rows = None
         return out, None
+
+
+def _ignore_sigint() -> None:
+    # A flight worker leaves Ctrl-C to the parent, which keeps the finished flights and stops the pool.
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _fly_start(job: tuple) -> tuple[str, dict[str, Any], float, float, float]:
+    """Fly one start (``(settings, env_id, seed, options, env_kwargs)``): its key, its flight as
+    :class:`NMPCPolicy` stores it, the wall seconds and the mission's l0_km and lm_km (a worker of
+    ``NMPCPolicy.workers``)."""
+    settings, env_id, seed, options, kw = job
+    st = optimal.mission_start(env_id, seed=seed, options=options, **kw)
+    t0 = time.perf_counter()
+    f = NMPCController(**settings).fly(st)
+    summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in f.summary().items()}
+    return (st.key(), {"actions": f.actions.tolist(), "summary": summary}, time.perf_counter() - t0,
+            st.params.l0_km, st.params.lm_km)

@@ -216,8 +216,32 @@ def test_the_nmpc_policy_refuses_a_bad_file_and_a_replay_that_runs_past_its_flig
         run_set(pol, SHORT["env_id"], es, record_history=False)
 
 
+def test_workers_fly_the_starts_of_one_process_bit_for_bit(nmpc_run, tmp_path):
+    """Two processes fly the randomized set's two starts; episode 0 (the exact start) is the one
+    process's flight of the fixture, action for action, and each flight is saved."""
+    import json
+
+    from agents.harness import cli
+
+    out = tmp_path / "two"
+    args = [a if a != "paper" else "randomized" for a in NMPC_ARGS]
+    assert cli.main(["nmpc", *args, "--eval-episodes", "2", "--workers", "2", "--out", str(out)]) == 0
+    [one] = json.loads((nmpc_run / "nmpc.json").read_text())["flights"].items()
+    two = json.loads((out / "nmpc.json").read_text())["flights"]
+    def untimed(f):
+        return {k: v for k, v in f["summary"].items() if not k.startswith("seconds_per")}
+
+    assert len(two) == 2 and two[one[0]]["actions"] == one[1]["actions"]
+    assert untimed(two[one[0]]) == untimed(one[1])
+    comp = json.loads((out / "comparison.json").read_text())
+    assert comp["sets"]["randomized"]["policies"]["nmpc"]["success_rate"] == 1.0
+    with pytest.raises(ValueError, match="workers must be an integer >= 1, got 0"):
+        nmpc.NMPCPolicy(SHORT["env_id"], nmpc.NMPCController(), workers=0)
+
+
 @pytest.mark.parametrize("bad, match", [(["--tighten", "0"], "tighten must be"), (["--eval-sets", "papr"], "papr"),
-                                        (["--eval-env-kwargs", "l0_km=abc"], "l0_km must be")])
+                                        (["--eval-env-kwargs", "l0_km=abc"], "l0_km must be"),
+                                        (["--workers", "0"], "--workers must be >= 1, got 0")])
 def test_train_py_nmpc_refuses_bad_input_before_writing(tmp_path, capsys, bad, match):
     from agents.harness import cli
 

@@ -7,8 +7,8 @@ It writes ``DIR/config.yaml`` (algo ``nmpc``, the evaluation sets) and ``DIR/nmp
 controller's settings, then each flight as it ends), flies the NMPC from every start of the
 evaluation sets, and writes the comparison with the laws (``comparison.json``/``.md``), as
 ``train.py --evaluate`` does for a trained policy. A start takes minutes (0.2-0.6 s of compute a
-control step on one core), so the same command again keeps the flights already made and flies only
-the rest; other settings in an existing run dir are refused. ``train.py --evaluate DIR`` replays the
+control step on one core; ``--workers N`` flies N starts at once), so the same command again keeps
+the flights already made and flies only the rest; other settings in an existing run dir are refused. ``train.py --evaluate DIR`` replays the
 flights (seconds), and flies any start of its sets that the run dir lacks.
 
 Needs the ``optimal`` extra (``casadi``).
@@ -37,10 +37,11 @@ def nmpc_policy(model: str | Path, env_id: str, out: str | Path, log=print):
 
 def run_nmpc(env_id: str, out: str | Path, settings: dict[str, Any], eval_sets: Any = None,
              eval_env_kwargs: dict[str, Any] | None = None, eval_episodes: int | None = None,
-             eval_missions: int | None = None, plots: bool = True, log=print) -> dict[str, Any]:
+             eval_missions: int | None = None, plots: bool = True, log=print, workers: int = 1) -> dict[str, Any]:
     """Fly the NMPC with ``settings`` (:meth:`agents.nmpc.NMPCController.settings`) on the
-    evaluation sets of ``env_id`` into the run dir ``out`` (module docstring); returns the
-    comparison. ValueError for bad settings, or an existing run dir of other settings or env."""
+    evaluation sets of ``env_id`` into the run dir ``out`` (module docstring), ``workers`` starts at
+    once; returns the comparison. ValueError for bad settings, or an existing run dir of other
+    settings or env."""
     import yaml
 
     from agents.harness.config import RunConfig
@@ -58,13 +59,13 @@ def run_nmpc(env_id: str, out: str | Path, settings: dict[str, Any], eval_sets: 
     out.mkdir(parents=True, exist_ok=True)
     path = out / NMPC_MODEL_FILE
     if path.exists():  # the same command again: keep the flights made
-        pol = NMPCPolicy.load(path, save_to=path, log=lambda m: log(m, flush=True))
+        pol = NMPCPolicy.load(path, save_to=path, log=lambda m: log(m, flush=True), workers=workers)
         if pol.env_id != env_id or pol.controller.settings() != ctl.settings():
             raise ValueError(f"{path} holds NMPC flights of {pol.env_id} with {pol.controller.settings()}; this run is "
                              f"{env_id} with {ctl.settings()}: pick another --out, or the same settings to continue")
         log(f"[nmpc] {path}: {len(pol.flights)} flights kept", flush=True)
     else:
-        pol = NMPCPolicy(env_id, ctl, save_to=path, log=lambda m: log(m, flush=True))
+        pol = NMPCPolicy(env_id, ctl, save_to=path, log=lambda m: log(m, flush=True), workers=workers)
         pol.save(path)
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     return Experiment(cfg, out).evaluate(pol)
@@ -93,6 +94,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
     ap.add_argument("--eval-missions", type=int, default=None, help="missions in the mission set (default 40)")
     ap.add_argument("--eval-env-kwargs", nargs="*", metavar="KEY=VALUE", default=None,
                     help="env kwargs of the comparison env, e.g. l0_km=5 lm_km=1 control_interval_min=2")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes that fly starts at once, a core each (default 1; the flights are the same)")
     ap.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
     args = ap.parse_args(argv)
     settings = {"resolve_every": args.resolve_every, "tighten": args.tighten, "growth": args.growth,
@@ -102,6 +105,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
 
     try:
         check_out_dir(args.out)
+        if args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         kw = parse_kv(args.eval_env_kwargs, "--eval-env-kwargs") if args.eval_env_kwargs is not None else None
         NMPCController(**settings)
         RunConfig(algo=NMPC_ALGO, env_id=args.env, timesteps=0, **{k: v for k, v in (
@@ -119,7 +124,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m agents.harnes
             args.out.mkdir(parents=True, exist_ok=True)
             write_command(args.out)
             run_nmpc(args.env, args.out, settings, args.eval_sets, kw, args.eval_episodes, args.eval_missions,
-                     plots=not args.no_plots)
+                     plots=not args.no_plots, workers=args.workers)
     except (UsageError, ValueError) as e:
         ap.error(str(e))
     except KeyboardInterrupt:
