@@ -251,7 +251,7 @@ def test_train_py_nmpc_refuses_bad_input_before_writing(tmp_path, capsys, bad, m
     assert e.value.code == 2 and match in capsys.readouterr().err and not out.exists()
 
 
-@pytest.mark.parametrize("env_id", ["TetherDeploy-v0"])
+@pytest.mark.parametrize("env_id", ["TetherDeploy-v0", "TetherRetrieve-v0"])
 def test_the_shipped_nmpc_run_replays_to_its_comparison(env_id, tmp_path, monkeypatch):
     import json
 

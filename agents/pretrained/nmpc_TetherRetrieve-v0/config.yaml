@@ -1,0 +1,23 @@
+algo: nmpc
+env_id: TetherRetrieve-v0
+seed: 0
+n_timesteps: 0
+n_envs: 1
+policy: MlpPolicy
+normalize: false
+env_kwargs: {}
+eval_env_kwargs: {}
+checkpoint_freq: 50000
+eval_episodes: 10
+eval_seed: 12345
+eval_sets:
+- paper
+eval_missions: 40
+eval_mission_seed: 54321
+hyperparams: {}
+device: cpu
+torch_threads: 1
+verbose: 0
+progress: true
+plots: false
+tensorboard_log: null
