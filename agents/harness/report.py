@@ -303,7 +303,7 @@ def comparison_markdown(comp: Mapping[str, Any]) -> str:
     verdicts = verdict_lines(comp)
     if verdicts:
         lines += ["## Verdict", "",
-                  "The learned policy's mission time minus the law's, paired episode by episode over the same "
+                  "The evaluated policy's mission time minus the law's, paired episode by episode over the same "
                   "episodes of a set (a failure counts max_time_min), with the paired t-interval; faster or slower "
                   "only when the interval excludes 0.", "", *(f"- {v}" for v in verdicts), ""]
     lines += [
