@@ -363,22 +363,23 @@ class NMPCPolicy:
         if env_id != self.env_id:
             raise ValueError(f"this NMPC flies {self.env_id}, not {env_id}")
         kw = {k: v for k, v in (env_kwargs or {}).items() if k != "render_mode"}
-        jobs, keys = {}, []
+        todo: dict[str, tuple[int, MissionStart]] = {}  # key -> (first episode, start) of each start to fly
+        keys = []
         for i, sc in enumerate(scenarios):
-            seed, options = int(sc["seed"]), sc.get("options")
-            key = optimal.mission_start(env_id, seed=seed, options=options, **kw).key()
-            keys.append(key)
-            if key not in self.flights and key not in jobs:
-                jobs[key] = (i, (self.controller.settings(), env_id, seed, options, kw))
+            st = optimal.mission_start(env_id, seed=int(sc["seed"]), options=sc.get("options"), **kw)
+            keys.append(st.key())
+            if keys[-1] not in self.flights:
+                todo.setdefault(keys[-1], (i, st))
+        settings = self.controller.settings()
+        jobs = [(settings, st) for _, st in todo.values()]
         if self.workers == 1 or len(jobs) < 2:
-            flown = (_fly_start(job) for _, job in jobs.values())
-            self._keep(flown, jobs)
+            self._keep(map(_fly_start, jobs), todo)
         else:
             import multiprocessing as mp
 
             # spawn: a fresh interpreter per worker (no forked solver or torch state)
             with mp.get_context("spawn").Pool(min(self.workers, len(jobs)), initializer=_ignore_sigint) as pool:
-                self._keep(pool.imap_unordered(_fly_start, [job for _, job in jobs.values()]), jobs)
+                self._keep(pool.imap_unordered(_fly_start, jobs), todo)
         if self.save_to is not None:
             self.save(self.save_to)
         acts = [np.asarray(self.flights[key]["actions"], dtype=np.float64) for key in keys]
@@ -386,16 +387,16 @@ class NMPCPolicy:
         self._k = np.zeros(len(acts), dtype=np.int64)
         self._rows = None
 
-    def _keep(self, flown, jobs: Mapping[str, tuple[int, Any]]) -> None:
+    def _keep(self, flown, todo: Mapping[str, tuple[int, MissionStart]]) -> None:
         # Store (and save, and log) each flight as it ends.
         def num(v, fmt):
             return "n/a" if v is None else format(v, fmt)
 
-        for key, flight, wall_s, l0_km, lm_km in flown:
+        for key, flight, wall_s in flown:
             self.flights[key] = flight
             if self.log is not None:
-                s = flight["summary"]
-                self.log(f"[nmpc] episode {jobs[key][0]} ({l0_km:g} -> {lm_km:g} km): {s['reason']} at "
+                (i, st), s = todo[key], flight["summary"]
+                self.log(f"[nmpc] episode {i} ({st.params.l0_km:g} -> {st.params.lm_km:g} km): {s['reason']} at "
                          f"{num(s['t_end_min'], '.1f')} min (the law {num(s['law_t_min'], '.1f')}), "
                          f"{s['n_adopted']}/{s['n_solves']} plans adopted, {num(s['seconds_per_step'], '.3f')} s a "
                          f"step, {wall_s:.0f} s")
@@ -435,14 +436,11 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _fly_start(job: tuple) -> tuple[str, dict[str, Any], float, float, float]:
-    """Fly one start (``(settings, env_id, seed, options, env_kwargs)``): its key, its flight as
-    :class:`NMPCPolicy` stores it, the wall seconds and the mission's l0_km and lm_km (a worker of
-    ``NMPCPolicy.workers``)."""
-    settings, env_id, seed, options, kw = job
-    st = optimal.mission_start(env_id, seed=seed, options=options, **kw)
+def _fly_start(job: tuple[dict[str, Any], MissionStart]) -> tuple[str, dict[str, Any], float]:
+    """Fly one start (``(settings, start)``): its key, its flight as :class:`NMPCPolicy` stores it
+    and the wall seconds (a worker of ``NMPCPolicy.workers``)."""
+    settings, st = job
     t0 = time.perf_counter()
     f = NMPCController(**settings).fly(st)
     summary = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in f.summary().items()}
-    return (st.key(), {"actions": f.actions.tolist(), "summary": summary}, time.perf_counter() - t0,
-            st.params.l0_km, st.params.lm_km)
+    return st.key(), {"actions": f.actions.tolist(), "summary": summary}, time.perf_counter() - t0

@@ -6,10 +6,11 @@
 It writes ``DIR/config.yaml`` (algo ``nmpc``, the evaluation sets) and ``DIR/nmpc.json`` (the
 controller's settings, then each flight as it ends), flies the NMPC from every start of the
 evaluation sets, and writes the comparison with the laws (``comparison.json``/``.md``), as
-``train.py --evaluate`` does for a trained policy. A start takes minutes (0.2-0.6 s of compute a
-control step on one core; ``--workers N`` flies N starts at once), so the same command again keeps
-the flights already made and flies only the rest; other settings in an existing run dir are refused. ``train.py --evaluate DIR`` replays the
-flights (seconds), and flies any start of its sets that the run dir lacks.
+``train.py --evaluate`` does for a trained policy. A start takes minutes to an hour (0.2-2.8 s of
+compute a control step on one core; ``--workers N`` flies N starts at once), so the same command
+again keeps the flights already made and flies only the rest; other settings in an existing run dir
+are refused. ``train.py --evaluate DIR`` replays the flights (seconds), and flies any start of its
+sets that the run dir lacks.
 
 Needs the ``optimal`` extra (``casadi``).
 """
@@ -50,6 +51,7 @@ def run_nmpc(env_id: str, out: str | Path, settings: dict[str, Any], eval_sets: 
     from tether_env.atomic import write_text_atomic
 
     ctl = NMPCController(**settings)
+    say = lambda m: log(m, flush=True)  # noqa: E731
     changes: dict[str, Any] = {"eval_env_kwargs": dict(eval_env_kwargs or {}), "plots": plots}
     for k, v in (("eval_sets", eval_sets), ("eval_episodes", eval_episodes), ("eval_missions", eval_missions)):
         if v is not None:
@@ -59,13 +61,13 @@ def run_nmpc(env_id: str, out: str | Path, settings: dict[str, Any], eval_sets: 
     out.mkdir(parents=True, exist_ok=True)
     path = out / NMPC_MODEL_FILE
     if path.exists():  # the same command again: keep the flights made
-        pol = NMPCPolicy.load(path, save_to=path, log=lambda m: log(m, flush=True), workers=workers)
+        pol = NMPCPolicy.load(path, save_to=path, log=say, workers=workers)
         if pol.env_id != env_id or pol.controller.settings() != ctl.settings():
             raise ValueError(f"{path} holds NMPC flights of {pol.env_id} with {pol.controller.settings()}; this run is "
                              f"{env_id} with {ctl.settings()}: pick another --out, or the same settings to continue")
-        log(f"[nmpc] {path}: {len(pol.flights)} flights kept", flush=True)
+        say(f"[nmpc] {path}: {len(pol.flights)} flights kept")
     else:
-        pol = NMPCPolicy(env_id, ctl, save_to=path, log=lambda m: log(m, flush=True), workers=workers)
+        pol = NMPCPolicy(env_id, ctl, save_to=path, log=say, workers=workers)
         pol.save(path)
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     return Experiment(cfg, out).evaluate(pol)
